@@ -15,6 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.config import SegmentConfig
 from progvlm.edge.spatial.projection import RayCache
+from progvlm.edge.spatial.support import RANSAC_SEED
 from scipy import ndimage
 
 IntArray = npt.NDArray[np.intp]
@@ -134,6 +135,7 @@ def mask_from_depth(
     mask = np.zeros((h, w), dtype=np.int32)
     if len(sub_idx) < 50:
         return mask
+    o3d.utility.random.seed(RANSAC_SEED)  # deterministic: the same frame gives the same segments
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p_cam[sub_idx]))
     (a, b, c, d), _ = pcd.segment_plane(distance_threshold=config.fallback_plane_m, ransac_n=3, num_iterations=200)
     normal = np.array([a, b, c])

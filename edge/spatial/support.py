@@ -17,6 +17,8 @@ import numpy.typing as npt
 from progvlm.edge.spatial.envelopes import SupportPlane
 
 FloatArray = npt.NDArray[np.float64]
+RANSAC_SEED = 0
+"""Open3D's RANSAC draws from a process-global generator; it is re-seeded before each fit."""
 
 
 def ransac_plane(points: FloatArray, camera_origin: FloatArray, threshold_m: float = 0.01) -> SupportPlane | None:
@@ -25,6 +27,7 @@ def ransac_plane(points: FloatArray, camera_origin: FloatArray, threshold_m: flo
         return None
     import open3d as o3d
 
+    o3d.utility.random.seed(RANSAC_SEED)  # same points, same plane: a frame folds the same way every run
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     _, inliers = pcd.segment_plane(distance_threshold=threshold_m, ransac_n=3, num_iterations=100)
     if len(inliers) < 0.2 * len(points):
