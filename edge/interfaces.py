@@ -136,6 +136,10 @@ class Robot(_Device):
     """
 
     name: str = "robot"
+    time_in_commands_only: bool = False
+    """True for a simulated robot whose clock advances only inside commands (never while idle):
+    the edge can then run in lockstep with it (see :mod:`progvlm.edge.node`). A real robot's
+    clock is the wall clock: False."""
 
     @abc.abstractmethod
     def state(self) -> RobotState:

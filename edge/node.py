@@ -23,6 +23,17 @@ progvlm/<robot>/alive/edge          liveliness      (token)                 held
 Perception does not run while a goal moves the arm: the frame that follows a goal is
 the re-observation the cloud waits for (the paper's feedback loop). Every timestamp is
 the camera's clock (sim time in simulation), so staleness checks compare like with like.
+
+Two timing modes. **Wall clock** (default, real hardware): goals run on the action
+server's worker thread while :meth:`EdgeNode.step` polls the camera; a frame is folded
+whenever a new one exists. **Lockstep** (``lockstep=True``, chosen by the sim launcher
+for a simulator whose clock advances only inside robot commands): goals run inside
+:meth:`EdgeNode.step`, on its thread, and perception folds exactly one frame at each
+observation point -- at start and after every result (refusals included) -- so what the
+edge perceives, and the physics it drives, is a function of the seed and the goals
+alone, not of how fast the edge, the cloud or the transport happen to be. While the
+edge waits for the cloud, no command runs and sim time stands still. Robot state is
+then published from the executor's progress at ``state_hz`` of the robot's clock.
 """
 
 from __future__ import annotations
@@ -54,7 +65,7 @@ from progvlm.common.messages import (
 from progvlm.common.vocabulary import canonical_category
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.control.server import ActionServer
-from progvlm.edge.interfaces import CAMERAS, ROBOTS, Camera, Robot, RobotState
+from progvlm.edge.interfaces import CAMERAS, ROBOTS, Camera, RGBDFrame, Robot, RobotState
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 
 log = logging.getLogger("progvlm.edge")
@@ -91,12 +102,20 @@ class EdgeNode:
 
     def __init__(self, bus: Bus, robot_name: str, robot: Robot, camera: Camera, pipeline: SpatialPipeline,
                  executor: Executor, *, max_frame_age_ms: float = 500.0, state_hz: float = 30.0,
-                 preview_hz: float = 1.0, instruction: str = "") -> None:
+                 preview_hz: float = 1.0, instruction: str = "", lockstep: bool = False) -> None:
         self.bus, self.keys = bus, K.RobotKeys(robot_name)
         self.robot, self.camera, self.pipeline, self.executor = robot, camera, pipeline, executor
         self.max_frame_age_ms, self.state_period, self.preview_period = max_frame_age_ms, 1 / state_hz, 1 / preview_hz
-        self.server = ActionServer(bus, self.keys, executor)
+        self.lockstep = lockstep
+        self.server = ActionServer(bus, self.keys, executor, inline=lockstep)
         self.server.on_accept = self._focus_on_goal
+        self.latest_frame: RGBDFrame | None = None
+        """The frame the latest scene was folded from."""
+        self.timings: dict[str, float] = {"perception_s": 0.0}
+        """Wall seconds this node spent in perception (pipeline update and vocabulary mapping)."""
+        self._observe = True  # lockstep: an observation is due (at start, and after every result)
+        self._t_state_ns = -(2**62)
+        self._pending_focus: int | None = None
         self.latest_scene: SceneGraph | None = None
         self.latest_memory: TaskMemorySnapshot | None = None
         self.counters: dict[str, int] = {"scenes": 0, "stale_frames": 0, "device_errors": 0}
@@ -119,7 +138,26 @@ class EdgeNode:
         # that is the re-observation the cloud plans its next step on.
         self.bus.subscribe(self.keys.action_result, self._on_result, ActionResult)
         self.bus.declare_token(self.keys.edge_alive)
+        if self.lockstep:
+            self.server.on_result = self._observe_after
+            feedback = self.executor.on_progress
+
+            def on_progress(p: Any) -> None:
+                if feedback is not None:
+                    feedback(p)
+                self._state_at(p.state)
+
+            self.executor.on_progress = on_progress
         return self
+
+    def _observe_after(self, _res: ActionResult) -> None:
+        self._observe = True
+
+    def _state_at(self, st: RobotState) -> None:
+        """Lockstep: robot state at ``state_hz`` of the robot's own clock."""
+        if st.stamp_ns - self._t_state_ns >= self.state_period * 1e9:
+            self.pub_state.put(robot_state_msg(st, holding=self.server.holding or not self.busy))
+            self._t_state_ns = st.stamp_ns
 
     def _on_memory(self, _key: str, snap: Any) -> None:
         self.latest_memory = snap
@@ -135,18 +173,25 @@ class EdgeNode:
         for key in ("target_id", "object_id"):
             ids = [c.args[key] for c in goal.calls if isinstance(c.args.get(key), int)]
             if ids:
-                self.pipeline.set_focus_object(int(ids[0]))
+                if self.lockstep:  # applied on the stepping thread, before the next fold
+                    self._pending_focus = int(ids[0])
+                else:
+                    self.pipeline.set_focus_object(int(ids[0]))
                 return
 
     def _on_result(self, _key: str, _res: Any) -> None:
-        self._relabel = True
+        if not self.lockstep:  # lockstep re-observes from the server's own hook, in order
+            self._relabel = True
 
     @property
     def busy(self) -> bool:
         return self.server._current is not None  # noqa: SLF001 - the server's own goal slot
 
     def step(self) -> SceneGraph | None:
-        """One cycle: publish state; if no goal runs, fold a new frame into the scene graph and publish it."""
+        """One cycle: publish state; if no goal runs, fold a new frame into the scene graph and publish it.
+        In lockstep, first run the goal the cloud sent, if any, then observe once if an observation is due."""
+        if self.lockstep:
+            return self._step_lockstep()
         now = time.monotonic()
         busy = self.busy
         st = self.robot.state()
@@ -161,19 +206,54 @@ class EdgeNode:
                 self.counters["stale_frames"] += 1
                 frame = None
             if frame is not None and (frame.seq != self._last_frame_seq or self._was_busy or self._relabel):
-                self._last_frame_seq, self._relabel = frame.seq, False
-                graph = canonical_categories(self.pipeline.update(frame, self.robot.state()))
-                scene = self.pub_scene.put(graph)
-                self.server.safety.scenes.update(scene)
-                self.latest_scene = scene
-                self.counters["scenes"] += 1
-                if now - self._t_preview >= self.preview_period:
-                    self.pub_preview.put(jpeg_preview(frame.rgb, "wrist", frame.stamp_ns))
-                    self._t_preview = now
+                self._relabel = False
+                scene = self._fold(frame)
         self._was_busy = busy
         if now - self._t_stats >= 1.0:
             self._publish_stats()
             self._t_stats = now
+        return scene
+
+    def _step_lockstep(self) -> SceneGraph | None:
+        scene = self._observe_due()  # a refusal's observation comes before the next goal runs
+        if self.server.run_pending():
+            scene = self._observe_due() or scene
+        now = time.monotonic()
+        if now - self._t_stats >= 1.0:
+            self._publish_stats()
+            self._t_stats = now
+        return scene
+
+    def _observe_due(self) -> SceneGraph | None:
+        if not (self._observe or self._relabel):
+            return None
+        self._state_at(self.robot.state())
+        try:
+            frame = self.camera.read_latest(self.max_frame_age_ms)
+        except StaleFrameError:  # a dropped tick: the next read lets the sim run to the next one
+            self.counters["stale_frames"] += 1
+            return None
+        self._observe = self._relabel = False
+        return self._fold(frame)
+
+    def _fold(self, frame: RGBDFrame) -> SceneGraph:
+        """Fold ``frame`` into the scene graph and publish it (and, at most at ``preview_hz``, a preview)."""
+        self._last_frame_seq, self.latest_frame = frame.seq, frame
+        if self._pending_focus is not None:
+            self.pipeline.set_focus_object(self._pending_focus)
+            self._pending_focus = None
+        t0 = time.perf_counter()
+        graph = canonical_categories(self.pipeline.update(frame, self.robot.state()))
+        self.timings["perception_s"] += time.perf_counter() - t0
+        if self.lockstep or time.monotonic() - self._t_preview >= self.preview_period:
+            # lockstep: one preview per observation, sent before its scene, so the image a cloud attaches
+            # to a prompt is the view that scene came from
+            self.pub_preview.put(jpeg_preview(frame.rgb, "wrist", frame.stamp_ns))
+            self._t_preview = time.monotonic()
+        scene = self.pub_scene.put(graph)
+        self.server.safety.scenes.update(scene)
+        self.latest_scene = scene
+        self.counters["scenes"] += 1
         return scene
 
     def _publish_stats(self) -> None:
@@ -209,6 +289,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="sim backend: seed (shorthand for --robot-arg seed=...)")
     p.add_argument("--name", default="fr3", help="robot name in the key expressions (default fr3)")
     p.add_argument("--instruction", default="", help="task instruction for the labeler (default: from the cloud's memory)")
+    p.add_argument("--clock", choices=("auto", "lockstep", "wall"), default="auto",
+                   help="lockstep: goals and observations on one loop, for a simulator whose time advances only "
+                        "inside commands; wall: as on hardware; auto (default): lockstep when the robot backend "
+                        "says so (the sim backend does)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many wall seconds (0: until signalled)")
     p.add_argument("--log-level", default="INFO")
     add_session_args(p)
@@ -240,13 +324,18 @@ def main(argv: list[str] | None = None) -> int:
     robot = ROBOTS.resolve(args.robot)(**_backend_kwargs(args))
     camera = CAMERAS.resolve(args.camera or args.robot)(**_options(args.camera_arg))
     instruction = args.instruction or str(getattr(robot, "instruction", "") or "")
+    lockstep = args.clock == "lockstep" or (args.clock == "auto" and robot.time_in_commands_only)
+    if lockstep and not robot.time_in_commands_only:
+        raise ProgvlmError(f"--clock lockstep needs a robot whose time advances only inside commands; "
+                           f"{args.robot!r} runs on the wall clock")
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
     with robot, camera, Bus(session_settings(args), clock=camera.now_ns) as bus:
         node = EdgeNode(bus, args.name, robot, camera, SpatialPipeline(instruction=instruction), Executor(robot),
-                        instruction=instruction).start()
-        log.info("edge up: robot=%s camera=%s keys=%s", args.robot, args.camera or args.robot, node.keys.all)
+                        instruction=instruction, lockstep=lockstep).start()
+        log.info("edge up: robot=%s camera=%s clock=%s keys=%s", args.robot, args.camera or args.robot,
+                 "lockstep" if lockstep else "wall", node.keys.all)
         try:
             node.run(stop, until=(lambda _n: time.monotonic() > deadline) if deadline else None)
         except KeyboardInterrupt:

@@ -5,6 +5,12 @@ robot: it sees only ``Camera`` frames and ``Robot`` state. Ground truth is read
 (from :mod:`progvlm.sim.scoring`) only after the episode, to score it, and once at
 the first scene, to score SLPC; neither result is published to the edge or cloud.
 
+By default the edge runs in **lockstep** with the simulator (:class:`EdgeNode` with
+``lockstep=True``): goals run on this process's main loop and perception folds one frame
+per observation, so sim time advances only inside the robot commands of goals, and stands
+still while the cloud thinks. A seed's physics and outcome then do not depend on machine
+load or on the cloud's latency. ``lockstep=False`` is the wall-clock mode a real robot runs.
+
 Ends when the cloud's task memory says done, when the cloud's liveliness goes after
 it was seen, or at the wall-time limit. Writes ``episode.json`` and keyframes
 (scene and wrist camera PNGs when a subtask finishes) into the episode folder.
@@ -48,6 +54,7 @@ class EpisodeSpec:
     robot_name: str = "fr3"
     keyframes: bool = True
     gif: bool = True
+    lockstep: bool = True
 
 
 def _slpc(world: Any, scene: Any, tol_m: float = 0.01) -> dict[str, Any]:
@@ -113,7 +120,7 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None
 
     with robot, camera, Bus(SessionSettings(connect=[endpoint]), clock=camera.now_ns) as bus:
         node = EdgeNode(bus, spec.robot_name, robot, camera, SpatialPipeline(instruction=instruction),
-                        Executor(robot), instruction=instruction).start()
+                        Executor(robot), instruction=instruction, lockstep=spec.lockstep).start()
         bus.subscribe(node.keys.memory, lambda _k, m: memory.append(m), TaskMemorySnapshot)
         bus.watch_liveliness(K.CLOUD_ALIVE_ANY, on_cloud)
         frames = _Frames(world, out / "keyframes", spec.gif) if spec.keyframes else None
@@ -132,7 +139,9 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None
                     for st in snap.subtasks:
                         if st.status in ("done", "failed") and st.id not in done_seen:
                             done_seen.add(st.id)
-                            wrist = camera.read_latest(1e9).rgb if node.latest_scene is not None else None
+                            # the frame perception last saw: reading the camera here would render (and
+                            # number) frames on the harness's own timing
+                            wrist = node.latest_frame.rgb if node.latest_frame is not None else None
                             frames.keyframe(f"{len(done_seen):03d}_{st.id}_{st.status}", wrist)
                 if snap is not None and snap.done and not node.busy:
                     reason = "done"

@@ -129,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fault-rate", type=float, default=0.0, help="fraction of VLM answers corrupted")
     for a in ABLATIONS:
         p.add_argument(f"--{a}", action="store_true", help=f"ablation: {a.replace('-', ' ')}")
+    p.add_argument("--wall-clock", action="store_true",
+                   help="run the edge on the wall clock as on hardware (default: lockstep with the sim, so a "
+                        "seed's outcome does not depend on machine load)")
     p.add_argument("--no-keyframes", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true", help="print summary.json as the last line")
@@ -140,7 +143,8 @@ def episode_specs(args: argparse.Namespace) -> list[EpisodeSpec]:
               "drop_frame_prob": args.drop_frame_prob, "nudge_mm": args.nudge_mm}
     knobs = {k: float(v) for k, _, v in (s.partition("=") for s in args.knob)}
     return [EpisodeSpec(args.task, args.seed + k, faults=faults, knobs=knobs, timeout_s=args.timeout,
-                        keyframes=not args.no_keyframes, gif=not args.no_keyframes) for k in range(args.episodes)]
+                        keyframes=not args.no_keyframes, gif=not args.no_keyframes, lockstep=not args.wall_clock)
+            for k in range(args.episodes)]
 
 
 def cloud_argv(args: argparse.Namespace) -> list[str]:

@@ -60,6 +60,7 @@ _GRIPPER_TIMEOUT_S = 3.0
 
 class SimRobot(Robot):
     name = "sim"
+    time_in_commands_only = True
 
     def __init__(
         self,

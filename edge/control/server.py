@@ -17,7 +17,10 @@ A goal is checked by :class:`~progvlm.edge.control.safety.Safety` inside the que
 callback and answered accept/reject at once; an accepted goal runs on the worker. A
 refusal is also published as an ``action_result`` with status ``refused`` (except a
 duplicate, whose id belongs to the original goal's result).
-One goal runs at a time (another is refused with ``busy``). A cancel stops the motion
+One goal runs at a time (another is refused with ``busy``). With ``inline=True`` no worker
+thread starts: the owner runs accepted goals on its own thread with :meth:`run_pending`
+(the sim's lockstep mode, where sim time advances only when the edge steps it).
+``on_result`` is called after every published result, refusals included. A cancel stops the motion
 within one control cycle. When every cloud liveliness token is gone (after one was
 seen), the server finishes the current primitive, then holds: it starts no new
 primitive and refuses new goals with ``holding`` until a cloud is back.
@@ -30,6 +33,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable
 from types import TracebackType
 from typing import Self
@@ -58,7 +62,8 @@ _STATUS = {"succeeded": "succeeded", "failed": "failed", "canceled": "canceled"}
 class ActionServer:
     """Serves one robot's action keys on ``bus`` with ``executor``; ``safety`` defaults to one built from its config."""
 
-    def __init__(self, bus: Bus, keys: K.RobotKeys, executor: Executor, safety: Safety | None = None) -> None:
+    def __init__(self, bus: Bus, keys: K.RobotKeys, executor: Executor, safety: Safety | None = None,
+                 inline: bool = False) -> None:
         self.bus, self.keys, self.executor = bus, keys, executor
         self.safety = safety or Safety(executor.config, executor.kin)
         self._lock = threading.Lock()
@@ -67,8 +72,13 @@ class ActionServer:
         self._clouds: set[str] = set()
         self._seen_cloud = False
         self._worker: threading.Thread | None = None
+        self.inline = inline
         self.on_accept: Callable[[ActionGoal], None] | None = None
         """Called with each accepted goal, before it runs (the edge node points perception at its object)."""
+        self.on_result: Callable[[ActionResult], None] | None = None
+        """Called after each result is published (refusals too), on the thread that published it."""
+        self.execute_s = 0.0
+        """Wall seconds spent executing goals (control and physics, plus feedback puts)."""
         executor.on_progress = self._on_progress
 
     # --- lifecycle ------------------------------------------------------------------------
@@ -79,8 +89,9 @@ class ActionServer:
         self.bus.watch_liveliness(K.CLOUD_ALIVE_ANY, self._on_cloud)
         self.bus.queryable(self.keys.action_goal, ActionGoal, self._on_goal)
         self.bus.queryable(self.keys.action_cancel, CancelRequest, self._on_cancel)
-        self._worker = threading.Thread(target=self._work, name="edge-action-worker", daemon=True)
-        self._worker.start()
+        if not self.inline:
+            self._worker = threading.Thread(target=self._work, name="edge-action-worker", daemon=True)
+            self._worker.start()
         return self
 
     def close(self) -> None:
@@ -156,26 +167,43 @@ class ActionServer:
             item = self._queue.get()
             if item is None:
                 return
-            goal, calls = item
-            try:
-                report = self.executor.run(calls, self.safety.scenes.latest, between=lambda _i: not self.holding)
-                status = "aborted" if report.error_code == "holding" else _STATUS[report.status]
-                measured = {k[:64]: v for k, v in list(report.measured.items())[:64]}
-                result = ActionResult(goal_id=goal.goal_id, status=status, calls_completed=report.calls_completed,
-                                      measured=measured, error_code=report.error_code[:64], error=report.error[:4096])
-            except Exception as exc:  # noqa: BLE001 - a result must always be published
-                log.exception("goal %s crashed", goal.goal_id)
-                result = ActionResult(goal_id=goal.goal_id, status="aborted", error_code=type(exc).__name__[:64],
-                                      error=str(exc)[:4096])
-            with self._lock:
-                self._current = None
-            self._publish_result(result)
+            self._run(*item)
+
+    def run_pending(self) -> bool:
+        """Inline mode: run the next accepted goal, if any, on the calling thread; True if one ran."""
+        try:
+            item = self._queue.get_nowait()
+        except queue.Empty:
+            return False
+        if item is None:
+            return False
+        self._run(*item)
+        return True
+
+    def _run(self, goal: ActionGoal, calls: list[ValidatedCall]) -> None:
+        t0 = time.perf_counter()
+        try:
+            report = self.executor.run(calls, self.safety.scenes.latest, between=lambda _i: not self.holding)
+            status = "aborted" if report.error_code == "holding" else _STATUS[report.status]
+            measured = {k[:64]: v for k, v in list(report.measured.items())[:64]}
+            result = ActionResult(goal_id=goal.goal_id, status=status, calls_completed=report.calls_completed,
+                                  measured=measured, error_code=report.error_code[:64], error=report.error[:4096])
+        except Exception as exc:  # noqa: BLE001 - a result must always be published
+            log.exception("goal %s crashed", goal.goal_id)
+            result = ActionResult(goal_id=goal.goal_id, status="aborted", error_code=type(exc).__name__[:64],
+                                  error=str(exc)[:4096])
+        self.execute_s += time.perf_counter() - t0
+        with self._lock:
+            self._current = None
+        self._publish_result(result)
 
     def _publish_result(self, result: ActionResult) -> None:
         try:
             self._result.put(result)
         except Exception:  # noqa: BLE001 - transport trouble must not kill the worker
             log.exception("could not publish result for %s", result.goal_id)
+        if self.on_result is not None:
+            self.on_result(result)
 
     def _on_progress(self, p: Progress) -> None:
         with self._lock:

@@ -1,0 +1,112 @@
+"""The edge node in lockstep with the simulator: sim time advances only inside goals, and each
+observation folds exactly one frame. Real MuJoCo, real perception, real Zenoh on loopback."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from progvlm.common import keys as K
+from progvlm.common.bus import Bus
+from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalReply, SceneGraph
+from progvlm.common.settings import SessionSettings
+from progvlm.edge.control.executor import Executor
+from progvlm.edge.node import EdgeNode
+from progvlm.edge.spatial.pipeline import SpatialPipeline
+
+sim_devices = pytest.importorskip("progvlm.sim.devices", reason="needs the simulator")
+KEYS = K.RobotKeys("fr3")
+
+
+class Listener:
+    def __init__(self, bus: Bus) -> None:
+        self.scenes: list[SceneGraph] = []
+        self.results: list[ActionResult] = []
+        self.cond = threading.Condition()
+        bus.subscribe(KEYS.scene, self._on, SceneGraph)
+        bus.subscribe(KEYS.action_result, self._on, ActionResult)
+
+    def _on(self, _k: str, msg: object) -> None:
+        with self.cond:
+            (self.scenes if isinstance(msg, SceneGraph) else self.results).append(msg)  # type: ignore[arg-type]
+            self.cond.notify_all()
+
+    def wait(self, pred, timeout_s: float = 20.0) -> None:  # type: ignore[no-untyped-def]
+        with self.cond:
+            assert self.cond.wait_for(pred, timeout=timeout_s), "expected message did not arrive"
+
+
+@pytest.fixture
+def lockstep_rig(port: int) -> Iterator[tuple[EdgeNode, Listener, Bus]]:
+    robot, camera = sim_devices.make_sim("connector-docking", seed=1)
+    instruction = robot.world.scene.instruction
+    with robot, camera, Bus(SessionSettings(listen=[f"tcp/127.0.0.1:{port}"]), clock=camera.now_ns) as edge_bus, \
+            Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as cloud_bus:
+        node = EdgeNode(edge_bus, "fr3", robot, camera, SpatialPipeline(instruction=instruction), Executor(robot),
+                        instruction=instruction, lockstep=True).start()
+        try:
+            yield node, Listener(cloud_bus), cloud_bus
+        finally:
+            node.close()
+
+
+def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observed_once(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
+    node, cloud, bus = lockstep_rig
+    robot = node.robot
+    time.sleep(0.3)  # let the cloud session join
+    for _ in range(30):
+        node.step()
+    assert node.counters["scenes"] == 1 and robot.sim_time_ns() == 0  # one observation, no time passed
+    cloud.wait(lambda: len(cloud.scenes) == 1)
+
+    goal = ActionGoal(goal_id="g1", scene_seq=cloud.scenes[0].seq,
+                      calls=[ActionCall(name="move_to", args={"x": 0.45, "y": 0.05, "z": 0.3, "speed": 0.5})])
+    reply = bus.query(KEYS.action_goal, goal, GoalReply, timeout_s=5.0)
+    assert reply.accepted, reply
+    time.sleep(0.2)
+    assert robot.sim_time_ns() == 0, "an accepted goal must not run before the edge steps"
+    node.step()  # runs the goal on this thread, then observes once
+    t_after = robot.sim_time_ns()
+    assert t_after > 0
+    np.testing.assert_allclose(robot.state().T_base_ee[:3, 3], [0.45, 0.05, 0.3], atol=1e-3)
+    for _ in range(30):
+        node.step()
+    assert robot.sim_time_ns() == t_after and node.counters["scenes"] == 2
+    cloud.wait(lambda: len(cloud.scenes) == 2 and len(cloud.results) == 1)
+    assert cloud.results[0].status == "succeeded"
+    assert cloud.scenes[1].stamp_ns == cloud.results[0].stamp_ns == t_after  # the scene is the re-observation
+
+
+def test_lockstep_refusal_is_followed_by_exactly_one_observation(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
+    node, cloud, bus = lockstep_rig
+    time.sleep(0.3)
+    node.step()
+    cloud.wait(lambda: len(cloud.scenes) == 1)
+    far = ActionGoal(goal_id="far", scene_seq=cloud.scenes[0].seq,
+                     calls=[ActionCall(name="move_to", args={"x": 0.95, "y": 0.0, "z": 0.3})])
+    assert not bus.query(KEYS.action_goal, far, GoalReply, timeout_s=5.0).accepted
+    for _ in range(10):
+        node.step()
+    assert node.counters["scenes"] == 2 and node.robot.sim_time_ns() == 0
+    cloud.wait(lambda: len(cloud.scenes) == 2 and len(cloud.results) == 1)
+    assert cloud.results[0].status == "refused"
+
+
+def test_the_same_frame_folds_into_the_same_scene_graph_in_fresh_pipelines() -> None:
+    """Perception is a function of its frames: Open3D's RANSAC is seeded, nothing else draws at random."""
+    graphs = []
+    for _ in range(3):
+        robot, camera = sim_devices.make_sim("connector-docking", seed=4)
+        with robot, camera:
+            frame = camera.read_latest(100.0)
+            graphs.append(SpatialPipeline(instruction=robot.world.scene.instruction).update(frame, robot.state()))
+    a = graphs[0]
+    assert a.objects
+    for b in graphs[1:]:
+        assert [o.id for o in a.objects] == [o.id for o in b.objects]
+        for oa, ob in zip(a.objects, b.objects, strict=True):
+            np.testing.assert_array_equal(oa.mean, ob.mean)
+            np.testing.assert_array_equal(oa.cov, ob.cov)
