@@ -15,7 +15,7 @@ import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.config import SegmentConfig
 from progvlm.edge.spatial.projection import RayCache
-from progvlm.edge.spatial.support import RANSAC_SEED
+from progvlm.edge.spatial.support import ransac_plane_model
 from scipy import ndimage
 
 IntArray = npt.NDArray[np.intp]
@@ -118,13 +118,11 @@ def mask_from_depth(
 ) -> npt.NDArray[np.int32]:
     """Depth-clustering fallback for cameras without instance masks.
 
-    The dominant plane (the support) is fit by RANSAC (Open3D's ``segment_plane``) on a
+    The dominant plane (the support) is fit by seeded RANSAC (:func:`~progvlm.edge.spatial.support.ransac_plane_model`) on a
     sparse sample; pixels more than ``fallback_plane_m`` in front of it are split
     into connected components wherever neighbouring depths jump by more than
     ``fallback_edge_rel`` of the depth. The plane itself becomes one background segment.
     """
-    import open3d as o3d
-
     h, w = depth_m.shape
     depth = np.where(np.isfinite(depth_m), depth_m, 0.0).astype(np.float64)
     valid = depth > 0
@@ -135,10 +133,10 @@ def mask_from_depth(
     mask = np.zeros((h, w), dtype=np.int32)
     if len(sub_idx) < 50:
         return mask
-    o3d.utility.random.seed(RANSAC_SEED)  # deterministic: the same frame gives the same segments
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p_cam[sub_idx]))
-    (a, b, c, d), _ = pcd.segment_plane(distance_threshold=config.fallback_plane_m, ransac_n=3, num_iterations=200)
-    normal = np.array([a, b, c])
+    model = ransac_plane_model(p_cam[sub_idx], config.fallback_plane_m, iterations=200)
+    if model is None:
+        return mask
+    normal, d, _ = model
     dist = p_cam @ normal + d
     # The camera is on the positive side of a plane it looks at: flip so that +dist is towards it.
     if d < 0:

@@ -2,8 +2,9 @@
 
 Source pixels: the background segment when the segmenter labels one, else the
 pixels no instance claims (a sim or a real segmenter leaves the table and the
-robot at 0). A sparse grid of them is back-projected; RANSAC (Open3D's
-``segment_plane``) finds the dominant plane despite robot links and clutter, and a
+robot at 0). A sparse grid of them is back-projected; RANSAC (:func:`ransac_plane_model`,
+seeded: the same points give the same plane in every run, which Open3D's multi-threaded
+``segment_plane`` did not, even re-seeded) finds the dominant plane despite robot links and clutter, and a
 least-squares (SVD) refit on its inliers, trimmed once, refines it. The normal is
 oriented towards the camera, so "height above the support" is positive for
 anything the camera can see resting on it. The table does not move in the base
@@ -18,21 +19,37 @@ from progvlm.edge.spatial.envelopes import SupportPlane
 
 FloatArray = npt.NDArray[np.float64]
 RANSAC_SEED = 0
-"""Open3D's RANSAC draws from a process-global generator; it is re-seeded before each fit."""
+"""Every RANSAC call draws its samples from a generator seeded with this: a frame folds the same way every run."""
+
+
+def ransac_plane_model(points: FloatArray, threshold_m: float, iterations: int = 100,
+                       seed: int = RANSAC_SEED) -> tuple[FloatArray, float, npt.NDArray[np.bool_]] | None:
+    """The plane ``n . p + d = 0`` through three of ``points`` (N, 3) with the most inliers within
+    ``threshold_m``, out of ``iterations`` seeded draws: ``(n, d, inlier mask)``, or None if degenerate."""
+    if len(points) < 3:
+        return None
+    idx = np.random.default_rng(seed).integers(0, len(points), size=(iterations, 3))
+    a, b, c = points[idx[:, 0]], points[idx[:, 1]], points[idx[:, 2]]
+    n = np.cross(b - a, c - a)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-12
+    if not ok.any():
+        return None
+    n, a = n[ok] / norm[ok, None], a[ok]
+    d = -np.einsum("ij,ij->i", n, a)
+    counts = (np.abs(points @ n.T + d) <= threshold_m).sum(axis=0)
+    best = int(np.argmax(counts))  # the first of equal counts: no dependence on evaluation order
+    return n[best], float(d[best]), np.abs(points @ n[best] + d[best]) <= threshold_m
 
 
 def ransac_plane(points: FloatArray, camera_origin: FloatArray, threshold_m: float = 0.01) -> SupportPlane | None:
     """Dominant plane by RANSAC, refined by :func:`fit_plane` on its inliers."""
     if len(points) < 50:
         return None
-    import open3d as o3d
-
-    o3d.utility.random.seed(RANSAC_SEED)  # same points, same plane: a frame folds the same way every run
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    _, inliers = pcd.segment_plane(distance_threshold=threshold_m, ransac_n=3, num_iterations=100)
-    if len(inliers) < 0.2 * len(points):
+    model = ransac_plane_model(points, threshold_m)
+    if model is None or model[2].sum() < 0.2 * len(points):
         return None
-    return fit_plane(points[np.asarray(inliers)], camera_origin)
+    return fit_plane(points[model[2]], camera_origin)
 
 
 def fit_plane(points: FloatArray, camera_origin: FloatArray, trim_m: float = 0.003) -> SupportPlane | None:
