@@ -111,6 +111,8 @@ class EdgeNode:
         self.server.on_accept = self._focus_on_goal
         self.latest_frame: RGBDFrame | None = None
         """The frame the latest scene was folded from."""
+        self.on_scene: Callable[[SceneGraph], None] | None = None
+        """Called with each scene right after it is published, on the thread that folded it."""
         self.timings: dict[str, float] = {"perception_s": 0.0}
         """Wall seconds this node spent in perception (pipeline update and vocabulary mapping)."""
         self._observe = True  # lockstep: an observation is due (at start, and after every result)
@@ -254,6 +256,8 @@ class EdgeNode:
         self.server.safety.scenes.update(scene)
         self.latest_scene = scene
         self.counters["scenes"] += 1
+        if self.on_scene is not None:
+            self.on_scene(scene)
         return scene
 
     def _publish_stats(self) -> None:

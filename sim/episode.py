@@ -2,8 +2,10 @@
 
 The edge node here is the same :class:`~progvlm.edge.node.EdgeNode` that runs on a
 robot: it sees only ``Camera`` frames and ``Robot`` state. Ground truth is read
-(from :mod:`progvlm.sim.scoring`) only after the episode, to score it, and once at
-the first scene, to score SLPC; neither result is published to the edge or cloud.
+(from :mod:`progvlm.sim.scoring`) by this harness only: after the episode, to score it,
+and at each scene the edge publishes, to score SLPC on the scenes the planner used
+(those a goal names as its ``scene_seq``) against where the objects were in that view.
+Nothing read from it is published to the edge or cloud.
 
 By default the edge runs in **lockstep** with the simulator (:class:`EdgeNode` with
 ``lockstep=True``): goals run on this process's main loop and perception folds one frame
@@ -57,11 +59,29 @@ class EpisodeSpec:
     lockstep: bool = True
 
 
-def _slpc(world: Any, scene: Any, tol_m: float = 0.01) -> dict[str, Any]:
-    truth = scoring.slpc_ground_truth(world)
-    predicted = [(o.label or o.category, o.mean) for o in scene.objects if o.task_relevant]
-    return {"slpc": scoring.score_slpc(predicted, truth, tol_m=tol_m), "pairs": len(truth),
-            "correct": round(scoring.score_slpc(predicted, truth, tol_m=tol_m) * len(truth))}
+class _SlpcRecorder:
+    """SLPC on the scenes the planner used: each published scene is paired with the ground truth at
+    the moment it was folded (the objects move during a task), and scored if a goal was planned on it."""
+
+    def __init__(self, world: Any, tol_m: float = 0.01) -> None:
+        self.world, self.tol_m = world, tol_m
+        self.by_seq: dict[int, tuple[int, int]] = {}
+        self.planned_on: set[int] = set()
+
+    def on_scene(self, scene: Any) -> None:
+        truth = scoring.slpc_ground_truth(self.world)
+        predicted = [(o.label or o.category, o.mean) for o in scene.objects if o.task_relevant]
+        self.by_seq[scene.seq] = (scoring.count_slpc(predicted, truth, self.tol_m), len(truth))
+
+    def on_goal(self, goal: Any) -> None:
+        self.planned_on.add(int(goal.scene_seq))
+
+    def result(self) -> dict[str, Any]:
+        seqs = sorted(s for s in self.planned_on if s in self.by_seq) or sorted(self.by_seq)[:1]
+        correct = sum(self.by_seq[s][0] for s in seqs)
+        pairs = sum(self.by_seq[s][1] for s in seqs)
+        return {"slpc": correct / pairs if pairs else 0.0, "pairs": pairs, "correct": correct,
+                "slpc_scenes": [[s, *self.by_seq[s]] for s in seqs]}
 
 
 class _Frames:
@@ -121,19 +141,26 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None
     with robot, camera, Bus(SessionSettings(connect=[endpoint]), clock=camera.now_ns) as bus:
         node = EdgeNode(bus, spec.robot_name, robot, camera, SpatialPipeline(instruction=instruction),
                         Executor(robot), instruction=instruction, lockstep=spec.lockstep).start()
+        slpc = _SlpcRecorder(world)
+        node.on_scene = slpc.on_scene
+        on_accept = node.server.on_accept
+
+        def accepted(goal: Any) -> None:
+            slpc.on_goal(goal)
+            if on_accept is not None:
+                on_accept(goal)
+
+        node.server.on_accept = accepted
         bus.subscribe(node.keys.memory, lambda _k, m: memory.append(m), TaskMemorySnapshot)
         bus.watch_liveliness(K.CLOUD_ALIVE_ANY, on_cloud)
         frames = _Frames(world, out / "keyframes", spec.gif) if spec.keyframes else None
         done_seen: set[str] = set()
-        first_scene = None
         reason = "timeout"
         try:
             if frames:
                 frames.keyframe("000_start", None)
             while time.monotonic() - t0 < spec.timeout_s:
-                scene = node.step()
-                if first_scene is None and scene is not None:
-                    first_scene = scene
+                node.step()
                 snap = memory[-1] if memory else None
                 if snap is not None and frames is not None and not node.busy:
                     for st in snap.subtasks:
@@ -172,7 +199,7 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None
         "wall_time_s": time.monotonic() - t0,
         "edge_counters": dict(node.counters),
         "perception_s": {k: float(v) for k, v in node.pipeline.timings.items()},
-        **(_slpc(world, first_scene) if first_scene is not None else {"slpc": 0.0, "pairs": 0, "correct": 0}),
+        **slpc.result(),
     })
     out.mkdir(parents=True, exist_ok=True)
     (out / "episode.json").write_text(json.dumps(result, indent=1, default=float))

@@ -1,7 +1,9 @@
 """The paper's metrics over episodes (Section "Evaluation Matrix").
 
-* **SLPC** = correct semantic-location pairs / ground-truth pairs, on the first scene graph
-  the edge published (label phrase matches, centre within 1 cm).
+* **SLPC** = correct semantic-location pairs / ground-truth pairs, summed over the scene
+  graphs the planner used (those a goal was planned on), each against where the task
+  objects were when that view was taken: same canonical category, centre within 1 cm
+  (:func:`progvlm.sim.scoring.count_slpc`; perception's survey scores the same way).
 * **TPSR** = successful task plans / planning attempts: a plan is successful when the VLM's
   answer parsed, validated and the edge accepted it (the cloud counts ``plan_attempts``
   and the valid ones; an edge refusal counts against it).

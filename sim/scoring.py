@@ -10,7 +10,11 @@ semantic labels straight from the simulator, which a real robot cannot.
   keyway (yaw within 5 deg), gripper released, plug at rest; truss: both target bars in
   their slots within 2 mm and 3 deg, released, at rest.
 * :func:`slpc_ground_truth` / :func:`score_slpc` -- semantic-location pairs of the
-  task-relevant objects, and the paper's SLPC: correct pairs / ground-truth pairs.
+  task-relevant objects, and the paper's SLPC: correct pairs / ground-truth pairs. A pair
+  is correct when a predicted object of the same canonical category
+  (:mod:`progvlm.common.vocabulary`) lies within ``tol_m`` (1 cm) of the object's centre
+  *at the time of the view*; where two task objects share a category (the two truss bars,
+  the two slots), the predicted phrase must also carry the object's distinguishing words.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 import numpy.typing as npt
+from progvlm.common.vocabulary import canonical_category
 from progvlm.sim.camera import instance_id_lut
 from progvlm.sim.grasp import finger_contacts
 from progvlm.sim.tasks.base import Goal, Role
@@ -73,6 +78,11 @@ class SemanticLocationPair:
     label: str
     keywords: tuple[str, ...]
     p_base: FloatArray
+
+    @property
+    def category(self) -> str:
+        """The canonical category of the label (the vocabulary edge and cloud share)."""
+        return canonical_category(self.label)
 
 
 def object_poses(world: World) -> dict[str, ObjectPose]:
@@ -150,27 +160,37 @@ def _words(label: str) -> set[str]:
     return set(re.findall(r"[a-z]+", label.lower()))
 
 
-def score_slpc(
-    predicted: Sequence[tuple[str, npt.ArrayLike]], truth: Sequence[SemanticLocationPair], tol_m: float = 0.02
-) -> float:
-    """SLPC = correct pairs / ground-truth pairs. A ground-truth pair is correct when one
-    unused predicted pair's label contains all its keywords and lies within ``tol_m``."""
-    if not truth:
-        return 1.0
+def count_slpc(
+    predicted: Sequence[tuple[str, npt.ArrayLike]], truth: Sequence[SemanticLocationPair], tol_m: float = 0.01
+) -> int:
+    """Correct semantic-location pairs. ``predicted`` holds (label phrase or canonical category, centre)
+    pairs. A ground-truth pair is correct when one unused predicted pair has its canonical category,
+    lies within ``tol_m`` and -- only if another ground-truth pair shares that category -- carries
+    all the object's keywords (which bar, which slot)."""
+    shared = {c for c in (gt.category for gt in truth) if sum(g.category == c for g in truth) > 1}
     used: set[int] = set()
     correct = 0
     for gt in truth:
         for i, (label, p) in enumerate(predicted):
-            if i in used or not set(gt.keywords) <= _words(label):
+            if i in used or canonical_category(label) != gt.category:
+                continue
+            if gt.category in shared and not set(gt.keywords) <= _words(label):
                 continue
             if float(np.linalg.norm(np.asarray(p, dtype=float) - gt.p_base)) <= tol_m:
                 used.add(i)
                 correct += 1
                 break
-    return correct / len(truth)
+    return correct
+
+
+def score_slpc(
+    predicted: Sequence[tuple[str, npt.ArrayLike]], truth: Sequence[SemanticLocationPair], tol_m: float = 0.01
+) -> float:
+    """SLPC = correct pairs / ground-truth pairs (see :func:`count_slpc`); 1.0 with no ground truth."""
+    return count_slpc(predicted, truth, tol_m) / len(truth) if truth else 1.0
 
 
 __all__ = [
-    "ObjectPose", "SeatedState", "SemanticLocationPair", "SuccessReport", "check_success", "instance_labels",
-    "object_poses", "score_slpc", "seated_state", "seated_states", "slpc_ground_truth",
+    "ObjectPose", "SeatedState", "SemanticLocationPair", "SuccessReport", "check_success", "count_slpc",
+    "instance_labels", "object_poses", "score_slpc", "seated_state", "seated_states", "slpc_ground_truth",
 ]

@@ -43,6 +43,21 @@ def test_score_slpc_counts_label_and_location_matches() -> None:
     assert scoring.score_slpc([], truth) == 0.0
 
 
+def test_slpc_matches_canonical_categories_and_needs_distinguishing_words_only_when_shared() -> None:
+    dock = scoring.slpc_ground_truth(World("connector-docking", 2))
+    plug, rec = (next(p for p in dock if p.category == c) for c in ("plug", "receptacle"))
+    # Any phrase (or the wire's canonical category) naming the right category counts, at the right place.
+    assert scoring.count_slpc([("receptacle", rec.p_base), ("connector", plug.p_base)], dock) == 2
+    assert scoring.count_slpc([("socket", rec.p_base + 0.009 / np.sqrt(3))], dock) == 1
+    assert scoring.count_slpc([("plug", rec.p_base), ("receptacle", plug.p_base)], dock) == 0
+    assert scoring.count_slpc([("receptacle", rec.p_base + [0.0, 0.0, 0.011])], dock) == 0
+    assert scoring.count_slpc([("receptacle", rec.p_base), ("receptacle", rec.p_base)], dock) == 1  # each once
+    truss = scoring.slpc_ground_truth(World("truss-assembly", 1))
+    left = next(p for p in truss if p.label == "left slot")
+    assert scoring.count_slpc([("slot", left.p_base)], truss) == 0  # which slot? the category is shared
+    assert scoring.count_slpc([("left slot", left.p_base)], truss) == 1
+
+
 def test_instance_labels_cover_the_mask_ids_in_view() -> None:
     world = World("truss-assembly", 0, config=WorldConfig(camera=CameraConfig(width=160, height=120)))
     with SimCamera(world=world) as cam:
