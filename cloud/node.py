@@ -21,6 +21,9 @@ progvlm/<robot>/action/cancel       query      cancel_request ->    when a resul
                                                cancel_reply         --result-timeout
 progvlm/<robot>/action/result       read       action_result        subscriber; matched by goal_id
 progvlm/<robot>/memory              write      task_memory          put on every change, reliable
+progvlm/<robot>/stats/cloud         write      stats                1 Hz and once at the end (gauge
+                                                                    ``final`` = 1): planner counters,
+                                                                    ``t_planning_s``, ``t_transport_s``
 progvlm/cloud/alive/<cloud-id>      token      (liveliness)         held while the process runs
 ==================================  =========  ===================  =======================================
 
@@ -60,6 +63,7 @@ from progvlm.common.messages import (
     GoalReply,
     RobotStateMsg,
     SceneGraph,
+    Stats,
     TaskMemorySnapshot,
 )
 
@@ -154,6 +158,43 @@ class ZenohEdgeLink:
         return self._image
 
 
+class StatsReporter:
+    """Publishes the planner's counters and wall-time accumulators on ``stats/cloud`` at 1 Hz, and once at the end."""
+
+    def __init__(self, bus: Bus, robot: str, planner: Planner) -> None:
+        self.bus, self.planner = bus, planner
+        self._pub = bus.publisher(keys.RobotKeys(robot).stats("cloud"), Stats, drop=True)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="cloud-stats", daemon=True)
+
+    def __enter__(self) -> StatsReporter:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self.publish(final=True)
+
+    def _loop(self) -> None:
+        while not self._stop.wait(1.0):
+            self.publish()
+
+    def publish(self, final: bool = False) -> None:
+        try:
+            counters = {k[:128]: int(v) for k, v in self.planner.memory.counters().items() if int(v) >= 0}
+        except Exception:  # noqa: BLE001 - no task yet, or the store is busy on another thread
+            counters = {}
+        for mode in ("coarse", "fine"):
+            counters[f"prompt_tokens.{mode}"] = sum(int(n) for m, n in list(self.planner.tokens) if m == mode)
+        gauges = {"t_planning_s": self.planner.planning_s, "t_transport_s": self.bus.transport_s,
+                  "final": 1.0 if final else 0.0}
+        try:
+            self._pub.put(Stats(process="cloud", counters=counters, gauges=gauges))
+        except Exception:  # noqa: BLE001 - statistics must never stop the task
+            log.debug("stats publish failed", exc_info=True)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="progvlm cloud", description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -213,14 +254,16 @@ def main(argv: list[str] | None = None) -> int:
             bus.declare_token(keys.cloud_alive(args.cloud_id))
             decomposer = VLMDecomposer(vlm) if args.vlm_decompose else RuleDecomposer()
             planner = Planner(vlm, TaskMemory(store), link, config, decomposer)
-            report = planner.run(args.instruction, args.task_id)
-            time.sleep(0.1)  # let the last memory snapshot leave
+            with StatsReporter(bus, args.robot, planner):
+                report = planner.run(args.instruction, args.task_id)
+            time.sleep(0.1)  # let the last memory snapshot and statistics leave
     except ProgvlmError as exc:
         print(f"progvlm cloud: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     summary = {"status": report.status, "tpsr": round(report.tpsr, 4), "msr": round(report.msr, 4),
                "duration_s": round(report.duration_s, 3), "counters": report.counters, "subtasks": report.subtasks,
-               "tokens": report.tokens}
+               "tokens": report.tokens, "planning_s": round(planner.planning_s, 4),
+               "transport_s": round(bus.transport_s, 4)}
     print(json.dumps(summary), flush=True)
     if args.report is not None:
         args.report.write_text(json.dumps(summary, indent=1))

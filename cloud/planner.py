@@ -105,6 +105,8 @@ class Planner:
         self.last_seen: dict[int, tuple[SceneObject, int]] = {}
         """Where each object was last seen: the spatio-temporal memory for objects that drop out of view."""
         self.goals = GoalRunner(memory, link, self.config, self._take)
+        self.planning_s = 0.0
+        """Wall seconds planning: prompt sections and text, the VLM call(s), parsing and validation."""
         self._acted: ActionResult | None = None
         """The result of a goal run since the last observation: the next step must see a scene after it."""
 
@@ -281,6 +283,13 @@ class Planner:
         return {**common, "S_local": sec.s_local(self.scene, sub, self.view), "D_t": dt}
 
     def plan(self, sub: SubtaskRow, mode: str) -> Plan | None:
+        t0 = time.perf_counter()
+        try:
+            return self._plan(sub, mode)
+        finally:
+            self.planning_s += time.perf_counter() - t0
+
+    def _plan(self, sub: SubtaskRow, mode: str) -> Plan | None:
         assert self.scene is not None
         raw = self.link.latest_image() if self.config.attach_image and self.vlm.accepts_images else None
         image = crop_jpeg(raw, mode) if raw else None

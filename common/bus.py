@@ -69,7 +69,11 @@ class TypedPublisher(Generic[M]):
         with self._lock:
             self._seq += 1
             msg = msg.model_copy(update={"seq": self._seq, "stamp_ns": msg.stamp_ns or self._clock()})
-            self._handle.put(codec.encode(msg), encoding=ENCODING)
+            t0 = time.perf_counter()
+            raw = codec.encode(msg)
+            t1 = time.perf_counter()
+            self._handle.put(raw, encoding=ENCODING)
+            self._bus.add_time(encode_s=t1 - t0, zenoh_s=time.perf_counter() - t1)
         self._bus.counters[f"pub:{self.key}"] += 1
         return msg
 
@@ -91,8 +95,23 @@ class Bus:
         self.max_payload = max_payload
         self.counters: Counter[str] = Counter()
         self.decode_errors: Counter[str] = Counter()
+        self.timings: dict[str, float] = {"encode_s": 0.0, "decode_s": 0.0, "zenoh_s": 0.0}
+        """Wall seconds in the codec (encode, decode) and in Zenoh calls (put; a query from send to its
+        reply, which includes the replier's handler), summed over every thread of this bus."""
+        self._timing_lock = threading.Lock()
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
+
+    def add_time(self, **seconds: float) -> None:
+        with self._timing_lock:
+            for k, v in seconds.items():
+                self.timings[k] += v
+
+    @property
+    def transport_s(self) -> float:
+        """All transport time of this bus: codec plus Zenoh."""
+        with self._timing_lock:
+            return sum(self.timings.values())
 
     # --- lifecycle -----------------------------------------------------------
     def __enter__(self) -> Self:
@@ -154,12 +173,15 @@ class Bus:
         return TypedPublisher(self, key, cls, handle, self.clock)
 
     def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None) -> Message | None:
+        t0 = time.perf_counter()
         try:
             msg = codec.decode(payload, cls, self.max_payload)
         except DecodeError as exc:
+            self.add_time(decode_s=time.perf_counter() - t0)
             self.decode_errors[type(exc).__name__] += 1
             log.warning("dropped bad payload on %s: %s: %s", key, type(exc).__name__, exc)
             return None
+        self.add_time(decode_s=time.perf_counter() - t0)
         self.counters[f"sub:{key}"] += 1
         return msg
 
@@ -206,9 +228,13 @@ class Bus:
         """Send ``request`` as a query payload and return the first valid reply."""
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {timeout_s}")
+        t0 = time.perf_counter()
+        raw = codec.encode(request)
+        t1 = time.perf_counter()
+        self.add_time(encode_s=t1 - t0)
         replies = self.session.get(
             key,
-            payload=codec.encode(request),
+            payload=raw,
             encoding=ENCODING,
             timeout=timeout_s,
             priority=zenoh.Priority.INTERACTIVE_HIGH,
@@ -216,12 +242,14 @@ class Bus:
         )
         errors: list[str] = []
         for reply in replies:
+            self.add_time(zenoh_s=time.perf_counter() - t1)
             if reply.ok is None:
                 errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "error")
                 continue
             msg = self._decode_sample(key, reply.ok.payload.to_bytes(), reply_cls)
             if isinstance(msg, reply_cls):
                 return msg
+            t1 = time.perf_counter()
         detail = f": {'; '.join(errors)}" if errors else ""
         raise QueryTimeoutError(f"no valid reply on {key} within {timeout_s:.3f} s{detail}")
 
@@ -236,8 +264,10 @@ class Bus:
         def on_query(query: zenoh.Query) -> None:
             k = str(query.key_expr)
             payload = query.payload.to_bytes() if query.payload is not None else b""
+            t0 = time.perf_counter()
             try:
                 request = codec.decode_as(payload, request_cls, self.max_payload)
+                self.add_time(decode_s=time.perf_counter() - t0)
             except DecodeError as exc:
                 self.decode_errors[type(exc).__name__] += 1
                 query.reply_err(f"{type(exc).__name__}: {exc}".encode())
@@ -252,7 +282,11 @@ class Bus:
             with reply_lock:
                 reply_seq[0] += 1
                 reply = reply.model_copy(update={"seq": reply_seq[0], "stamp_ns": reply.stamp_ns or self.clock()})
-            query.reply(k, codec.encode(reply), encoding=ENCODING)
+            t0 = time.perf_counter()
+            raw = codec.encode(reply)
+            t1 = time.perf_counter()
+            query.reply(k, raw, encoding=ENCODING)
+            self.add_time(encode_s=t1 - t0, zenoh_s=time.perf_counter() - t1)
 
         return self._keep(self.session.declare_queryable(key, on_query, complete=complete))
 

@@ -17,6 +17,8 @@ def add_session_args(p: argparse.ArgumentParser, default_config: Path | None = N
     g.add_argument("--connect", action="append", default=[], metavar="EP", help="endpoint to connect to (repeatable)")
     g.add_argument("--listen", action="append", default=[], metavar="EP", help="endpoint to listen on (repeatable)")
     g.add_argument("--multicast", action="store_true", help="enable multicast scouting (off by default)")
+    g.add_argument("--lease-ms", type=int, default=None, metavar="MS",
+                   help="link lease: a silent peer is gone after this long (default 1000)")
 
 
 def session_settings(args: argparse.Namespace) -> SessionSettings:
@@ -27,6 +29,7 @@ def session_settings(args: argparse.Namespace) -> SessionSettings:
             connect=args.connect,
             listen=args.listen,
             multicast_scouting=args.multicast,
+            **({"lease_ms": args.lease_ms} if getattr(args, "lease_ms", None) is not None else {}),
         )
     except ValidationError as exc:
         raise ConfigError(str(exc)) from None

@@ -21,6 +21,8 @@ next camera tick first, so an idle edge never waits on a frozen clock.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import numpy.typing as npt
 from progvlm.common.errors import NotConnectedError, StaleFrameError
@@ -70,6 +72,8 @@ class SimCamera(Camera):
         self._frame: RGBDFrame | None = None
         self._seq = 0
         self._connected = False
+        self.render_s = 0.0
+        """Wall seconds spent making wrist frames (rendering RGB, depth and mask; the depth-noise model)."""
 
     def connect(self) -> None:
         if self._renderer is None:
@@ -117,6 +121,7 @@ class SimCamera(Camera):
         if self._renderer is None:
             raise NotConnectedError("SimCamera is not connected; call connect() or use 'with camera:'")
         w = self.world
+        t0 = time.perf_counter()
         with w.lock:
             self._renderer.update(w.data)
             rgb = self._renderer.render_rgb()
@@ -124,7 +129,9 @@ class SimCamera(Camera):
             stamp, T_base_ee = w.sim_time_ns, w.T_base_ee()
         self._seq += 1
         rng = np.random.default_rng([w.seed, 0xDE, self._seq])
-        return RGBDFrame(
+        frame = RGBDFrame(
             rgb=rgb, depth_m=apply_depth_noise(depth, self.noise, rng), K=self.K.copy(), T_ee_cam=self.T_ee_cam.copy(),
             stamp_ns=stamp, seq=self._seq, mask=self._lut[geoms], T_base_ee=T_base_ee,
         )
+        self.render_s += time.perf_counter() - t0
+        return frame

@@ -32,7 +32,7 @@ import numpy as np
 from PIL import Image
 from progvlm.common import keys as K
 from progvlm.common.bus import Bus
-from progvlm.common.messages import TaskMemorySnapshot
+from progvlm.common.messages import Stats, TaskMemorySnapshot
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.node import EdgeNode
@@ -57,6 +57,9 @@ class EpisodeSpec:
     keyframes: bool = True
     gif: bool = True
     lockstep: bool = True
+    lease_ms: int = 10_000
+    """Zenoh link lease of every session of the episode. A loaded host can starve a process past the
+    1 s default, which drops its link and the messages in flight; one host needs no fast loss detection."""
 
 
 class _SlpcRecorder:
@@ -91,11 +94,15 @@ class _Frames:
         self.world, self.out, self.gif = world, out, gif
         self.renderer = CameraRenderer(world.model, "scene_cam", 480, 360)
         self.frames: list[np.ndarray] = []
+        self.render_s = 0.0
 
     def grab(self) -> np.ndarray:
+        t0 = time.perf_counter()
         with self.world.lock:
             self.renderer.update(self.world.data)
-            return self.renderer.render_rgb()
+            img = self.renderer.render_rgb()
+        self.render_s += time.perf_counter() - t0
+        return img
 
     def keyframe(self, name: str, wrist_rgb: np.ndarray | None) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -113,8 +120,39 @@ class _Frames:
         self.renderer.close()
 
 
-def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None:
-    """Spawned-process target: build the world, run the edge on it, score, write episode.json."""
+def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, cloud: Stats | None,
+                 startup_s: float) -> dict[str, Any]:
+    """Wall seconds per stage, each from the process that owns it, and their shares of the episode's wall time.
+
+    rendering: wrist frames (render + depth-noise model) and keyframes, sim+edge process; perception: the
+    spatial pipeline, edge; planning: prompts, VLM calls, parsing (cloud ``t_planning_s``); transport: codec
+    and Zenoh calls of both processes' buses (a query counts until its reply); control_physics: executing
+    goals on the edge (IK, trajectories, the robot's commands; ``physics_s`` of it is ``mj_step``) less the
+    transport meanwhile; startup: until the cloud's liveliness first appears (the cloud process starting).
+    ``other`` is the rest: waiting, Python between stages, the harness. Stages of different processes may
+    overlap in wall time; in lockstep they hardly do.
+    """
+    gauges = cloud.gauges if cloud is not None else {}
+    stage_s = {
+        "rendering": render_s,
+        "perception": node.timings["perception_s"],
+        "planning": float(gauges.get("t_planning_s", 0.0)),
+        "transport": node.bus.transport_s + float(gauges.get("t_transport_s", 0.0)),
+        "control_physics": node.server.execute_s,
+        "startup": startup_s,
+    }
+    shares = {k: v / wall_s for k, v in stage_s.items()} if wall_s > 0 else {}
+    if shares:
+        shares["other"] = 1.0 - sum(shares.values())
+    counters = dict(cloud.counters) if cloud is not None else {}
+    tokens = [[m, counters.pop(f"prompt_tokens.{m}", 0)] for m in ("coarse", "fine")]
+    return {"stage_wall_s": {**stage_s, "physics": robot.physics_s}, "wall_share": shares,
+            "cloud_stats": {"counters": counters, "tokens": tokens, "gauges": dict(gauges)}}
+
+
+def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen: bool = False) -> None:
+    """Spawned-process target: build the world, run the edge on it, score, write episode.json.
+    The session connects to ``endpoint`` (listens on it with ``listen=True``)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s sim+edge %(levelname)s %(message)s")
     spec = EpisodeSpec(**spec_dict)
     out = Path(out_dir)
@@ -127,10 +165,13 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None
     result: dict[str, Any] = {"task": spec.task, "seed": spec.seed, "instruction": instruction}
 
     gone_since: list[float] = []
+    seen_at: list[float] = []
 
     def on_cloud(_key: str, alive: bool) -> None:
         # A loaded host can miss the 1 s lease; only a cloud that stays away ends the episode.
         if alive:
+            if not cloud_seen.is_set():
+                seen_at.append(time.monotonic())
             cloud_seen.set()
             cloud_gone.clear()
             gone_since.clear()
@@ -138,7 +179,8 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None
             gone_since[:] = [time.monotonic()]
             cloud_gone.set()
 
-    with robot, camera, Bus(SessionSettings(connect=[endpoint]), clock=camera.now_ns) as bus:
+    settings = SessionSettings(**{"listen" if listen else "connect": [endpoint]}, lease_ms=spec.lease_ms)
+    with robot, camera, Bus(settings, clock=camera.now_ns) as bus:
         node = EdgeNode(bus, spec.robot_name, robot, camera, SpatialPipeline(instruction=instruction),
                         Executor(robot), instruction=instruction, lockstep=spec.lockstep).start()
         slpc = _SlpcRecorder(world)
@@ -152,6 +194,8 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None
 
         node.server.on_accept = accepted
         bus.subscribe(node.keys.memory, lambda _k, m: memory.append(m), TaskMemorySnapshot)
+        cloud_stats: list[Stats] = []
+        bus.subscribe(node.keys.stats("cloud"), lambda _k, m: cloud_stats.append(m), Stats)
         bus.watch_liveliness(K.CLOUD_ALIVE_ANY, on_cloud)
         frames = _Frames(world, out / "keyframes", spec.gif) if spec.keyframes else None
         done_seen: set[str] = set()
@@ -182,6 +226,11 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None
             report = scoring.check_success(world)
             if frames:
                 frames.keyframe("999_end", camera.capture().rgb)
+            wall_s = time.monotonic() - t0
+            deadline = time.monotonic() + 3.0  # the cloud's final statistics follow its last memory snapshot
+            while cloud_seen.is_set() and not (cloud_stats and cloud_stats[-1].gauges.get("final")) \
+                    and time.monotonic() < deadline:
+                time.sleep(0.05)
         finally:
             node.close()
             if frames:
@@ -196,7 +245,9 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str) -> None
         "depth_err_mm": [s.depth_err_m * 1e3 for s in report.seated],
         "yaw_err_deg": [s.yaw_err_deg for s in report.seated],
         "sim_time_s": world.sim_time_ns / 1e9,
-        "wall_time_s": time.monotonic() - t0,
+        "wall_time_s": wall_s,
+        **_stage_times(wall_s, camera.render_s + (frames.render_s if frames else 0.0), node, robot,
+                       cloud_stats[-1] if cloud_stats else None, (seen_at[0] - t0) if seen_at else 0.0),
         "edge_counters": dict(node.counters),
         "perception_s": {k: float(v) for k, v in node.pipeline.timings.items()},
         **slpc.result(),

@@ -19,6 +19,7 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -77,21 +78,24 @@ class Progress:
 
 
 def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], quiet: bool = False,
-                label: str = "") -> dict[str, Any]:
+                label: str = "", edge_target: Callable[[dict[str, Any], str, str], None] = run_sim_edge,
+                cloud_target: Callable[[list[str]], None] | None = None) -> dict[str, Any]:
+    """One episode: ``edge_target(spec, endpoint, out)`` (the sim+edge process) and ``cloud_target(argv)``
+    (default: ``progvlm cloud``), each spawned."""
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = K.RobotKeys(spec.robot_name)
     ctx = mp.get_context("spawn")  # never fork a process that may hold a Zenoh session
     progress = Progress(label or f"{spec.task} seed {spec.seed}", quiet)
     t0 = time.monotonic()
-    with Bus(SessionSettings(listen=[endpoint])) as hub, MessageRecorder(hub, keys.all, out / "messages.jsonl"):
+    with Bus(SessionSettings(listen=[endpoint], lease_ms=spec.lease_ms)) as hub, MessageRecorder(hub, keys.all, out / "messages.jsonl"):
         hub.subscribe(keys.memory, progress.on_memory, TaskMemorySnapshot)
         hub.subscribe(keys.action_result, progress.on_result, ActionResult)
-        edge = ctx.Process(target=run_sim_edge, args=(asdict(spec), endpoint, str(out)), name="sim+edge")
+        edge = ctx.Process(target=edge_target, args=(asdict(spec), endpoint, str(out)), name="sim+edge")
         edge.start()
         argv = ["--robot", spec.robot_name, "--vlm", vlm, "--state-dir", str(out / "cloud-state"), "--connect",
-                endpoint, "--report", str(out / "cloud.json"), *cloud_args]
-        cloud = ctx.Process(target=_cloud_main, args=(argv,), name="cloud")
+                endpoint, "--lease-ms", str(spec.lease_ms), "--report", str(out / "cloud.json"), *cloud_args]
+        cloud = ctx.Process(target=cloud_target or _cloud_main, args=(argv,), name="cloud")
         hub.wait_alive(keys.edge_alive, timeout_s=120.0)
         cloud.start()
         try:
@@ -132,6 +136,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wall-clock", action="store_true",
                    help="run the edge on the wall clock as on hardware (default: lockstep with the sim, so a "
                         "seed's outcome does not depend on machine load)")
+    p.add_argument("--edge-only", action="store_true",
+                   help="run only the sim+edge process of one episode, here, on --connect/--listen; start the cloud "
+                        "yourself (progvlm cloud ... --lease-ms 10000); the summary takes the cloud's counters "
+                        "from its stats message")
+    p.add_argument("--connect", default=None, metavar="EP", help="with --edge-only: endpoint to connect to")
+    p.add_argument("--listen", default=None, metavar="EP", help="with --edge-only: endpoint to listen on")
     p.add_argument("--no-keyframes", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true", help="print summary.json as the last line")
@@ -143,7 +153,8 @@ def episode_specs(args: argparse.Namespace) -> list[EpisodeSpec]:
               "drop_frame_prob": args.drop_frame_prob, "nudge_mm": args.nudge_mm}
     knobs = {k: float(v) for k, _, v in (s.partition("=") for s in args.knob)}
     return [EpisodeSpec(args.task, args.seed + k, faults=faults, knobs=knobs, timeout_s=args.timeout,
-                        keyframes=not args.no_keyframes, gif=not args.no_keyframes, lockstep=not args.wall_clock)
+                        keyframes=not args.no_keyframes, gif=not args.no_keyframes, lockstep=not args.wall_clock,
+                        lease_ms=1000 if args.wall_clock else 10_000)
             for k in range(args.episodes)]
 
 
@@ -154,12 +165,39 @@ def cloud_argv(args: argparse.Namespace) -> list[str]:
     return out
 
 
+def _edge_only(args: argparse.Namespace, specs: list[EpisodeSpec], out: Path) -> int:
+    if len(specs) != 1 or (args.connect is None) == (args.listen is None):
+        print("progvlm sim --edge-only: one episode, and exactly one of --connect / --listen", file=sys.stderr)
+        return 2
+    spec = specs[0]
+    ep_dir = out / f"ep000-seed{spec.seed}"
+    run_sim_edge(asdict(spec), args.connect or args.listen, str(ep_dir), listen=args.listen is not None)
+    ep = json.loads((ep_dir / "episode.json").read_text())
+    return _report(args, [ep], out, 1)
+
+
+def _report(args: argparse.Namespace, episodes: list[dict[str, Any]], out: Path, n_specs: int) -> int:
+    summary = summarize(episodes, task=args.task, vlm=args.vlm)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"{args.task}: TSR {summary['TSR']:.1%}  MSR {summary['MSR']:.1%}  TPSR {summary['TPSR']:.1%}  "
+          f"SLPC {summary['SLPC']:.1%}  over {summary['episodes']} episode(s); wrote {out / 'summary.json'}")
+    if summary["wall_share"]:
+        print("wall time: " + "  ".join(f"{k} {v:.1%}" for k, v in summary["wall_share"].items() if k != "physics")
+              + f"  (physics {summary['wall_share']['physics']:.1%} of it in mj_step)")
+    if args.json:
+        print(json.dumps(summary))
+    return 0 if summary["episodes"] == n_specs else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     out = args.out or Path("runs") / f"{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     episodes: list[dict[str, Any]] = []
     specs = episode_specs(args)
+    if args.edge_only:
+        return _edge_only(args, specs, out)
     try:
         for k, spec in enumerate(specs):
             ep = run_episode(spec, out / f"ep{k:03d}-seed{spec.seed}", args.vlm, cloud_argv(args), args.quiet,
@@ -170,14 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"slpc={ep.get('slpc')} wall={ep.get('wall_time_s', 0):.1f}s sim={ep.get('sim_time_s', 0):.1f}s")
     except KeyboardInterrupt:
         print("\ninterrupted; summarising finished episodes", file=sys.stderr)
-    summary = summarize(episodes, task=args.task, vlm=args.vlm)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    print(f"{args.task}: TSR {summary['TSR']:.1%}  MSR {summary['MSR']:.1%}  TPSR {summary['TPSR']:.1%}  "
-          f"SLPC {summary['SLPC']:.1%}  over {summary['episodes']} episode(s); wrote {out / 'summary.json'}")
-    if args.json:
-        print(json.dumps(summary))
-    return 0 if summary["episodes"] == len(specs) else 1
+    return _report(args, episodes, out, len(specs))
 
 
 if __name__ == "__main__":

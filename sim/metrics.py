@@ -9,6 +9,10 @@
   and the valid ones; an edge refusal counts against it).
 * **MSR** = successful subtask executions / execution attempts (action results).
 * **TSR** = successful tasks / task attempts, by the simulator's ground-truth check.
+
+``wall_share`` is each stage's wall seconds summed over episodes over the summed episode wall
+time (stages and their owners: :func:`progvlm.sim.episode._stage_times`); ``other`` is the rest.
+The cloud's counters come from its report file, or else from its ``stats/cloud`` message.
 """
 
 from __future__ import annotations
@@ -21,18 +25,34 @@ def _ratio(num: float, den: float) -> float:
     return num / den if den else 0.0
 
 
+def _cloud(e: dict[str, Any]) -> dict[str, Any]:
+    c = e.get("cloud") or {}
+    return c if c.get("counters") else e.get("cloud_stats") or {}
+
+
+def wall_shares(episodes: list[dict[str, Any]]) -> dict[str, float]:
+    wall = sum(e.get("wall_time_s", 0.0) for e in episodes)
+    if wall <= 0:
+        return {}
+    stages = ("rendering", "perception", "planning", "transport", "control_physics", "startup")
+    out = {k: sum(e.get("stage_wall_s", {}).get(k, 0.0) for e in episodes) / wall for k in stages}
+    out["other"] = 1.0 - sum(out.values())
+    out["physics"] = sum(e.get("stage_wall_s", {}).get("physics", 0.0) for e in episodes) / wall
+    return out
+
+
 def summarize(episodes: list[dict[str, Any]], **extra: Any) -> dict[str, Any]:
     n = len(episodes)
-    plans = sum(e.get("cloud", {}).get("counters", {}).get("plan_attempts", 0) for e in episodes)
-    valid = sum(e.get("cloud", {}).get("counters", {}).get("plan_valid", 0) - e.get("cloud", {}).get("counters", {})
-                .get("goals_refused", 0) for e in episodes)
-    ok = sum(e.get("cloud", {}).get("counters", {}).get("motions_ok", 0) for e in episodes)
-    bad = sum(e.get("cloud", {}).get("counters", {}).get("motions_failed", 0) for e in episodes)
+    counters = [_cloud(e).get("counters", {}) for e in episodes]
+    plans = sum(c.get("plan_attempts", 0) for c in counters)
+    valid = sum(c.get("plan_valid", 0) - c.get("goals_refused", 0) for c in counters)
+    ok = sum(c.get("motions_ok", 0) for c in counters)
+    bad = sum(c.get("motions_failed", 0) for c in counters)
     pairs = sum(e.get("pairs", 0) for e in episodes)
     correct = sum(e.get("correct", 0) for e in episodes)
     lateral = [x for e in episodes for x in e.get("lateral_err_mm", [])]
     yaw = [x for e in episodes for x in e.get("yaw_err_deg", [])]
-    tokens = [e.get("cloud", {}).get("tokens", {}) for e in episodes]
+    tokens = [_cloud(e).get("tokens", []) for e in episodes]
     wall = [e.get("wall_time_s", 0.0) for e in episodes]
     sim = [e.get("sim_time_s", 0.0) for e in episodes]
 
@@ -56,6 +76,7 @@ def summarize(episodes: list[dict[str, Any]], **extra: Any) -> dict[str, Any]:
         "prompt_tokens_by_mode": {m: sum(int(n) for t in tokens for mode, n in t if mode == m) for m in ("coarse", "fine")},
         "wall_time_s": dist(wall),
         "sim_time_s": dist(sim),
+        "wall_share": wall_shares(episodes),
         "successes": [bool(e.get("success")) for e in episodes],
         "seeds": [e.get("seed") for e in episodes],
     }

@@ -21,6 +21,7 @@ raise ``NotConnectedError``).
 from __future__ import annotations
 
 import functools
+import time
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
@@ -90,6 +91,8 @@ class SimRobot(Robot):
         self._grasp = GraspAssist(world, world.faults, enabled=grasp_assist)
         self._goal_of = {g.obj: g for g in world.scene.goals}
         self._nudge_on = world.faults.nudge_mm != 0.0
+        self.physics_s = 0.0
+        """Wall seconds inside ``mj_step`` (the physics of every control period)."""
         self._init_command_state()
 
     def _init_command_state(self) -> None:
@@ -197,7 +200,9 @@ class SimRobot(Robot):
             if self._nudge_on:
                 self._apply_nudge()
             self._grasp.step()
+            t0 = time.perf_counter()
             mujoco.mj_step(w.model, d)
+            self.physics_s += time.perf_counter() - t0
             self._ticks += 1
 
     def _apply_nudge(self) -> None:

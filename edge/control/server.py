@@ -78,7 +78,8 @@ class ActionServer:
         self.on_result: Callable[[ActionResult], None] | None = None
         """Called after each result is published (refusals too), on the thread that published it."""
         self.execute_s = 0.0
-        """Wall seconds spent executing goals (control and physics, plus feedback puts)."""
+        """Wall seconds spent executing goals (IK, trajectories, the robot's commands), less the transport
+        time (feedback and state puts) this bus accrued meanwhile."""
         executor.on_progress = self._on_progress
 
     # --- lifecycle ------------------------------------------------------------------------
@@ -181,7 +182,7 @@ class ActionServer:
         return True
 
     def _run(self, goal: ActionGoal, calls: list[ValidatedCall]) -> None:
-        t0 = time.perf_counter()
+        t0, tx0 = time.perf_counter(), self.bus.transport_s
         try:
             report = self.executor.run(calls, self.safety.scenes.latest, between=lambda _i: not self.holding)
             status = "aborted" if report.error_code == "holding" else _STATUS[report.status]
@@ -192,7 +193,7 @@ class ActionServer:
             log.exception("goal %s crashed", goal.goal_id)
             result = ActionResult(goal_id=goal.goal_id, status="aborted", error_code=type(exc).__name__[:64],
                                   error=str(exc)[:4096])
-        self.execute_s += time.perf_counter() - t0
+        self.execute_s += time.perf_counter() - t0 - (self.bus.transport_s - tx0)
         with self._lock:
             self._current = None
         self._publish_result(result)
