@@ -16,6 +16,7 @@ import argparse
 import json
 import multiprocessing as mp
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -37,10 +38,8 @@ from progvlm.sim.tasks import task_names
 ABLATIONS = ("no-memory", "no-dual-layer", "no-interaction")
 
 
-def _cloud_main(argv: list[str]) -> None:
-    from progvlm.cloud.node import main
-
-    raise SystemExit(main(argv))
+CLOUD_CMD = (sys.executable, "-m", "progvlm.common.cli", "cloud")
+"""The cloud process is ``progvlm cloud`` itself: a plain subprocess, so it imports nothing of the simulator."""
 
 
 class Progress:
@@ -79,9 +78,9 @@ class Progress:
 
 def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], quiet: bool = False,
                 label: str = "", edge_target: Callable[[dict[str, Any], str, str], None] = run_sim_edge,
-                cloud_target: Callable[[list[str]], None] | None = None) -> dict[str, Any]:
-    """One episode: ``edge_target(spec, endpoint, out)`` (the sim+edge process) and ``cloud_target(argv)``
-    (default: ``progvlm cloud``), each spawned."""
+                cloud_cmd: tuple[str, ...] = CLOUD_CMD) -> dict[str, Any]:
+    """One episode: ``edge_target(spec, endpoint, out)`` (the sim+edge process, spawned) and the cloud
+    (``cloud_cmd`` plus its options, a subprocess)."""
     out.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = K.RobotKeys(spec.robot_name)
@@ -95,24 +94,31 @@ def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], q
         edge.start()
         argv = ["--robot", spec.robot_name, "--vlm", vlm, "--state-dir", str(out / "cloud-state"), "--connect",
                 endpoint, "--lease-ms", str(spec.lease_ms), "--report", str(out / "cloud.json"), *cloud_args]
-        cloud = ctx.Process(target=cloud_target or _cloud_main, args=(argv,), name="cloud")
         hub.wait_alive(keys.edge_alive, timeout_s=120.0)
-        cloud.start()
+        cloud = subprocess.Popen([*cloud_cmd, *argv])
         try:
             while edge.is_alive():
                 progress.show()
                 edge.join(0.5)
         finally:
-            for p in (cloud, edge):
-                p.join(10 if p is cloud else 0.1)
-                if p.is_alive():
-                    p.terminate()
-                    p.join(5)
+            try:
+                cloud.wait(10)
+            except subprocess.TimeoutExpired:
+                cloud.terminate()
+                try:
+                    cloud.wait(5)
+                except subprocess.TimeoutExpired:
+                    cloud.kill()
+                    cloud.wait(5)
+            edge.join(0.1)
+            if edge.is_alive():
+                edge.terminate()
+                edge.join(5)
         progress.show(end=True)
     ep = json.loads((out / "episode.json").read_text()) if (out / "episode.json").exists() else {"success": False}
     cl = json.loads((out / "cloud.json").read_text()) if (out / "cloud.json").exists() else {}
     ep.update({"cloud": cl, "wall_time_total_s": time.monotonic() - t0, "edge_exit": edge.exitcode,
-               "cloud_exit": cloud.exitcode})
+               "cloud_exit": cloud.returncode})
     (out / "episode.json").write_text(json.dumps(ep, indent=1))
     return ep
 

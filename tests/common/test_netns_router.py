@@ -11,66 +11,19 @@ bringing it back reconnects by itself.
 from __future__ import annotations
 
 import json
-import os
 import queue
-import shutil
 import subprocess
 import sys
 import threading
 import time
-import uuid
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from netns_util import ip as _ip
+from netns_util import namespaces  # noqa: F401 - the fixture
 
 HERE = Path(__file__).resolve().parent
 pytestmark = pytest.mark.netns
-
-
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
-
-
-def _can_make_namespaces() -> str | None:
-    if shutil.which("ip") is None:
-        return "iproute2 ('ip') is not installed"
-    if os.geteuid() != 0:
-        return "creating network namespaces needs root"
-    name = f"pvprobe{uuid.uuid4().hex[:6]}"
-    try:
-        _ip("netns", "add", name)
-        _ip("netns", "del", name)
-    except (subprocess.CalledProcessError, OSError) as exc:
-        return f"'ip netns add' failed here: {getattr(exc, 'stderr', exc)!r}"
-    return None
-
-
-@pytest.fixture
-def namespaces() -> Iterator[tuple[str, str, str]]:
-    reason = _can_make_namespaces()
-    if reason:
-        pytest.skip(reason)
-    tag = uuid.uuid4().hex[:6]
-    edge, cloud, veth_e, veth_c = f"pv-e-{tag}", f"pv-c-{tag}", f"pve{tag}", f"pvc{tag}"
-    _ip("netns", "add", edge)
-    _ip("netns", "add", cloud)
-    try:
-        _ip("link", "add", veth_e, "type", "veth", "peer", "name", veth_c)
-        _ip("link", "set", veth_e, "netns", edge)
-        _ip("link", "set", veth_c, "netns", cloud)
-        for ns, dev, addr in [(edge, veth_e, "192.0.2.1/24"), (cloud, veth_c, "192.0.2.2/24")]:
-            _ip("-n", ns, "addr", "add", addr, "dev", dev)
-            _ip("-n", ns, "link", "set", dev, "up")
-            _ip("-n", ns, "link", "set", "lo", "up")
-        yield edge, cloud, veth_e
-    finally:
-        for ns in (edge, cloud):
-            subprocess.run(["ip", "netns", "pids", ns], capture_output=True)
-            pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split()
-            for pid in pids:
-                subprocess.run(["kill", "-9", pid], capture_output=True)
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
 
 
 class Lines:

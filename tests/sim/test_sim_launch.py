@@ -1,49 +1,137 @@
-"""One short seeded episode per task, edge and cloud as separate processes over Zenoh loopback.
+"""Whole seeded episodes, edge and cloud as separate processes over Zenoh.
 
-Asserts the episode succeeds by the simulator's ground-truth check, that summary.json
-agrees with that check, and that the message log decodes with the documented contract.
+One loopback run of connector docking seed 3 (module-scoped) is the reference: it must succeed
+by the simulator's ground-truth check, its summary.json must agree with that check, and its
+message log must decode with the documented contract. In lockstep an episode is a function of
+its seed, so two more runs must reproduce its outcome exactly:
+
+* with every ground-truth accessor of ``progvlm.sim.scoring`` returning garbage for the whole
+  episode (no ground truth reaches the edge or cloud), and
+* with the edge and the cloud in two network namespaces, linked through ``progvlm router``.
 """
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
+import gt_corrupting_edge
 import pytest
-
-from progvlm.common.messages import ActionGoal, SceneGraph
+from netns_util import CLOUD_ADDR
+from netns_util import namespaces  # noqa: F401 - the fixture
+from progvlm.common.messages import SceneGraph
 from progvlm.common.recorder import read_log
-from progvlm.sim.launch import main
+from progvlm.sim.episode import EpisodeSpec
+from progvlm.sim.launch import main, run_episode
 
-TASKS = [
-    ("connector-docking", 3),
-    pytest.param("truss-assembly", 3, marks=pytest.mark.skip(
-        reason="truss fine phase still fails (no_entry): the held bar occludes the slot in the near zone and "
-               "drags its envelope; see issue 7")),
-]
+HERE = Path(__file__).resolve().parent
+SEED = 3
+FAULTS = {"slip_mm": 2.0, "depth_noise_scale": 1.0, "drop_frame_prob": 0.0, "nudge_mm": 0.0}
+SAME = ("TSR", "MSR", "TPSR", "SLPC", "lateral_err_mm", "yaw_err_deg", "vlm_calls", "prompt_tokens", "sim_time_s")
 
 
-@pytest.mark.parametrize(("task", "seed"), TASKS)
-def test_episode_succeeds_and_logs_decode(task: str, seed: int, tmp_path: Path) -> None:
-    out = tmp_path / task
-    rc = main(["--task", task, "--episodes", "1", "--seed", str(seed), "--out", str(out), "--quiet",
+@pytest.fixture(scope="module")
+def loopback(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], dict[str, Any], Path]:
+    out = tmp_path_factory.mktemp("loopback")
+    rc = main(["--task", "connector-docking", "--episodes", "1", "--seed", str(SEED), "--out", str(out), "--quiet",
                "--timeout", "400"])
     assert rc == 0
-    summary = json.loads((out / "summary.json").read_text())
     ep_dir = next(out.glob("ep000-*"))
-    episode = json.loads((ep_dir / "episode.json").read_text())
+    return json.loads((out / "summary.json").read_text()), json.loads((ep_dir / "episode.json").read_text()), ep_dir
+
+
+def test_connector_episode_succeeds_and_logs_decode(loopback) -> None:  # type: ignore[no-untyped-def]
+    summary, episode, ep_dir = loopback
     assert episode["success"], f"episode failed: {episode.get('end_reason')} seated={episode.get('seated')}"
     assert summary["TSR"] == 1.0 and summary["successes"] == [episode["success"]]
-    assert summary["SLPC"] >= 0.5
+    assert summary["SLPC"] >= 0.5 and episode["slpc_scenes"]
+    assert set(summary["wall_share"]) >= {"rendering", "perception", "planning", "transport", "control_physics"}
+    assert all(v > 0 for k, v in episode["stage_wall_s"].items() if k != "startup"), episode["stage_wall_s"]
     schemas = set()
-    goals = 0
     for entry, msg in read_log(ep_dir / "messages.jsonl"):
         if msg is not None:
             schemas.add(msg.SCHEMA)
-            goals += isinstance(msg, ActionGoal)
             if isinstance(msg, SceneGraph):
                 assert all(o.category for o in msg.objects)
         else:
             assert entry["kind"] == "liveliness" or "error" not in entry, entry
-    assert {"scene_graph", "robot_state", "action_result", "task_memory"} <= schemas
+    assert {"scene_graph", "robot_state", "action_result", "task_memory", "stats"} <= schemas
     assert (ep_dir / "keyframes").is_dir() and any((ep_dir / "keyframes").glob("*_scene.png"))
+
+
+@pytest.mark.skip(reason="truss fine phase still fails (no_entry): the held bar occludes the slot in the near zone "
+                         "and drags its envelope; see issue 7")
+def test_truss_episode_succeeds(tmp_path: Path) -> None:
+    rc = main(["--task", "truss-assembly", "--episodes", "1", "--seed", "3", "--out", str(tmp_path), "--quiet"])
+    assert rc == 0 and json.loads((tmp_path / "summary.json").read_text())["TSR"] == 1.0
+
+
+def test_corrupted_ground_truth_changes_nothing_the_edge_or_cloud_do(loopback, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    _summary, reference, _ = loopback
+    spec = EpisodeSpec("connector-docking", SEED, faults=FAULTS, timeout_s=400.0, gif=False)
+    ep = run_episode(spec, tmp_path, "offline", [], quiet=True, edge_target=gt_corrupting_edge.run,
+                     cloud_cmd=(sys.executable, str(HERE / "cloud_probe.py")))
+    assert ep["success"], ep.get("seated")  # judged on MuJoCo's state after the accessors were restored
+    assert ep["lateral_err_mm"] == reference["lateral_err_mm"] and ep["yaw_err_deg"] == reference["yaw_err_deg"]
+    assert ep["sim_time_s"] == reference["sim_time_s"]
+    # The corruption was live during the episode: the harness's SLPC read the garbage ...
+    assert ep["slpc"] == 0.0 < reference["slpc"]
+    # ... and only the harness ever asked for ground truth (scoring calls itself too); the cloud process
+    # never loaded any of the sim.
+    assert set(json.loads((tmp_path / "callers.json").read_text())) - {"progvlm.sim.scoring"} == {"progvlm.sim.episode"}
+    assert json.loads((tmp_path / "cloud_modules.json").read_text()) == []
+
+
+def test_a_sim_edge_process_never_loads_the_scoring_module(port: int) -> None:
+    """``progvlm edge --robot sim`` runs perception and the action server on the simulator for a while;
+    the simulator's devices load, its ground truth never does."""
+    code = ("import sys; from progvlm.edge.node import main; "
+            "main(['--robot', 'sim', '--task', 'connector-docking', '--seed', '1', '--duration', '3', "
+            f"'--listen', 'tcp/127.0.0.1:{port}']); "
+            "print(sorted(m for m in sys.modules if m.startswith('progvlm.sim')))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    loaded = eval(proc.stdout.strip().splitlines()[-1])  # noqa: S307 - our own printed list
+    assert "progvlm.sim.robot" in loaded and "progvlm.sim.camera" in loaded
+    assert "progvlm.sim.scoring" not in loaded and "progvlm.sim.episode" not in loaded
+
+
+@pytest.mark.netns
+def test_two_namespace_episode_matches_the_loopback_run(loopback, namespaces, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]  # noqa: F811
+    """The sim+edge process in one namespace, the cloud and ``progvlm router`` in the other."""
+    summary_lo, _, _ = loopback
+    edge_ns, cloud_ns, _veth = namespaces
+    endpoint = f"tcp/{CLOUD_ADDR}:7447"
+    procs: list[subprocess.Popen[str]] = []
+
+    def run(ns: str, *args: str) -> subprocess.Popen[str]:
+        p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "progvlm.common.cli", *args],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        procs.append(p)
+        return p
+
+    try:
+        router = run(cloud_ns, "router", "--listen", endpoint, "--lease-ms", "10000", "--duration", "400")
+        assert router.stdout is not None and "listening" in router.stdout.readline()
+        edge = run(edge_ns, "sim", "--task", "connector-docking", "--seed", str(SEED), "--edge-only", "--connect",
+                   endpoint, "--out", str(tmp_path / "edge"), "--quiet", "--no-keyframes", "--timeout", "300")
+        cloud = run(cloud_ns, "cloud", "--vlm", "offline", "--state-dir", str(tmp_path / "cloud-state"), "--connect",
+                    endpoint, "--lease-ms", "10000", "--report", str(tmp_path / "cloud.json"))
+        out, _ = edge.communicate(timeout=360)
+        assert edge.returncode == 0, out[-3000:]
+        cloud.wait(30)
+        assert cloud.returncode == 0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+            p.wait(5)
+    summary_ns = json.loads((tmp_path / "edge" / "summary.json").read_text())
+    assert summary_ns["TSR"] == 1.0
+    assert {k: summary_ns[k] for k in SAME} == {k: summary_lo[k] for k in SAME}
+    assert json.loads((tmp_path / "cloud.json").read_text())["counters"] == \
+        json.loads(next((tmp_path / "edge").glob("ep000-*/episode.json")).read_text())["cloud_stats"]["counters"]
+

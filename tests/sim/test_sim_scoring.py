@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import re
 from pathlib import Path
 
@@ -69,12 +70,44 @@ def test_instance_labels_cover_the_mask_ids_in_view() -> None:
     assert set(labels) == set(instance_id_lut(world)[instance_id_lut(world) > 0].tolist())
 
 
+def _is_sim(name: str) -> bool:
+    return name == "progvlm.sim" or name.startswith("progvlm.sim.")
+
+
+def _sim_references(source: str, module: str) -> list[str]:
+    """Every way ``module`` (dotted name) could reach the simulator: absolute and relative imports of it
+    (``from progvlm import sim``, ``from ..sim import scoring``) and any string naming it
+    (``importlib.import_module("progvlm.sim.scoring")``, ``__import__``, entry-point strings)."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            found += [a.name for a in node.names if _is_sim(a.name)]
+        elif isinstance(node, ast.ImportFrom):
+            parts = module.split(".")[: len(module.split(".")) - node.level] if node.level else []
+            base = ".".join([*parts, *([node.module] if node.module else [])])
+            if _is_sim(base) or any(_is_sim(f"{base}.{a.name}") for a in node.names):
+                found.append(ast.unparse(node))
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and re.search(
+                r"progvlm[./:]sim\b|\bsim\.scoring\b", node.value):
+            found.append(repr(node.value))
+    return found
+
+
+def test_reference_finder_sees_every_way_in() -> None:
+    bad = ["import progvlm.sim.scoring", "from progvlm.sim import scoring", "from progvlm import sim",
+           "from ..sim import scoring", "from ..sim.scoring import object_poses",
+           "importlib.import_module('progvlm.sim.scoring')", "__import__('progvlm.sim')"]
+    where = "progvlm.edge.node"
+    assert [b for b in bad if not _sim_references(b, where)] == []
+    assert _sim_references("from .spatial import sim\nimport progvlm.edge.sim_like\nx = 'simulated'", where) == []
+
+
 def test_edge_and_cloud_never_import_the_simulator() -> None:
-    pattern = re.compile(r"^\s*(from|import)\s+progvlm\.sim\b|progvlm\.sim\.scoring", re.MULTILINE)
-    offenders = [
-        str(path.relative_to(REPO))
+    offenders = {
+        str(path.relative_to(REPO)): refs
         for folder in ("edge", "cloud")
         for path in (REPO / folder).rglob("*.py")
-        if pattern.search(path.read_text(encoding="utf-8"))
-    ]
-    assert offenders == []
+        if (refs := _sim_references(path.read_text(encoding="utf-8"),
+                                    ".".join(["progvlm", *path.relative_to(REPO).with_suffix("").parts])))
+    }
+    assert offenders == {}
