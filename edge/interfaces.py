@@ -19,7 +19,6 @@ from typing import Self
 
 import numpy as np
 import numpy.typing as npt
-
 from progvlm.common.registry import Registry
 
 FloatArray = npt.NDArray[np.float64]

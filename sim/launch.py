@@ -21,6 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -87,7 +88,8 @@ def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], q
     ctx = mp.get_context("spawn")  # never fork a process that may hold a Zenoh session
     progress = Progress(label or f"{spec.task} seed {spec.seed}", quiet)
     t0 = time.monotonic()
-    with Bus(SessionSettings(listen=[endpoint], lease_ms=spec.lease_ms)) as hub, MessageRecorder(hub, keys.all, out / "messages.jsonl"):
+    hub_settings = SessionSettings(listen=[endpoint], lease_ms=spec.lease_ms)
+    with Bus(hub_settings) as hub, MessageRecorder(hub, keys.all, out / "messages.jsonl"):
         hub.subscribe(keys.memory, progress.on_memory, TaskMemorySnapshot)
         hub.subscribe(keys.action_result, progress.on_result, ActionResult)
         edge = ctx.Process(target=edge_target, args=(asdict(spec), endpoint, str(out)), name="sim+edge")
@@ -127,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="progvlm sim", description=__doc__.split("\n\n")[0])
     p.add_argument("--task", required=True, choices=task_names())
     p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--jobs", type=int, default=1,
+                   help="episodes run at once (lockstep outcomes do not depend on load, so this only saves time)")
     p.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k")
     p.add_argument("--vlm", default="offline", help="offline (default) or litellm:MODEL")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<task>-<time>)")
@@ -204,14 +208,24 @@ def main(argv: list[str] | None = None) -> int:
     specs = episode_specs(args)
     if args.edge_only:
         return _edge_only(args, specs, out)
+
+    def one(k: int, spec: EpisodeSpec, quiet: bool) -> dict[str, Any]:
+        ep = run_episode(spec, out / f"ep{k:03d}-seed{spec.seed}", args.vlm, cloud_argv(args), quiet,
+                         f"[{k + 1}/{len(specs)}] {spec.task} seed {spec.seed}")
+        if not args.quiet:
+            print(f"    seed {spec.seed}: success={ep.get('success')} "
+                  f"lateral_mm={[round(x, 3) for x in ep.get('lateral_err_mm', [])]} slpc={ep.get('slpc')} "
+                  f"wall={ep.get('wall_time_s', 0):.1f}s sim={ep.get('sim_time_s', 0):.1f}s", flush=True)
+        return ep
+
     try:
-        for k, spec in enumerate(specs):
-            ep = run_episode(spec, out / f"ep{k:03d}-seed{spec.seed}", args.vlm, cloud_argv(args), args.quiet,
-                             f"[{k + 1}/{len(specs)}] {spec.task} seed {spec.seed}")
-            episodes.append(ep)
-            if not args.quiet:
-                print(f"    success={ep.get('success')} lateral_mm={[round(x, 3) for x in ep.get('lateral_err_mm', [])]} "
-                      f"slpc={ep.get('slpc')} wall={ep.get('wall_time_s', 0):.1f}s sim={ep.get('sim_time_s', 0):.1f}s")
+        if args.jobs > 1:
+            with ThreadPoolExecutor(args.jobs) as pool:  # each episode is its own hub and processes
+                futures = [pool.submit(one, k, spec, True) for k, spec in enumerate(specs)]
+                episodes.extend(f.result() for f in futures)
+        else:
+            for k, spec in enumerate(specs):
+                episodes.append(one(k, spec, args.quiet))
     except KeyboardInterrupt:
         print("\ninterrupted; summarising finished episodes", file=sys.stderr)
     return _report(args, episodes, out, len(specs))

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from netns_util import namespaces  # noqa: F401 - the network-namespace fixture, for tests/common and tests/sim
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")

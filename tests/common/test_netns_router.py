@@ -20,7 +20,6 @@ from pathlib import Path
 
 import pytest
 from netns_util import ip as _ip
-from netns_util import namespaces  # noqa: F401 - the fixture
 
 HERE = Path(__file__).resolve().parent
 pytestmark = pytest.mark.netns

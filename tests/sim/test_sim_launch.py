@@ -21,7 +21,6 @@ from typing import Any
 import gt_corrupting_edge
 import pytest
 from netns_util import CLOUD_ADDR
-from netns_util import namespaces  # noqa: F401 - the fixture
 from progvlm.common.messages import SceneGraph
 from progvlm.common.recorder import read_log
 from progvlm.sim.episode import EpisodeSpec
@@ -100,7 +99,7 @@ def test_a_sim_edge_process_never_loads_the_scoring_module(port: int) -> None:
 
 
 @pytest.mark.netns
-def test_two_namespace_episode_matches_the_loopback_run(loopback, namespaces, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]  # noqa: F811
+def test_two_namespace_episode_matches_the_loopback_run(loopback, namespaces, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     """The sim+edge process in one namespace, the cloud and ``progvlm router`` in the other."""
     summary_lo, _, _ = loopback
     edge_ns, cloud_ns, _veth = namespaces
