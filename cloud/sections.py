@@ -75,6 +75,8 @@ def object_json(o: SceneObject, components: bool = False) -> dict[str, Any]:
         out["sigma_z_m"] = r(math.sqrt(max(float(o.cov[2, 2]), 0.0)))
     if components:
         out["components"] = [component_json(c) for c in o.components]
+    elif o.components:  # S_global: which near-zone parts the edge has measured (details are in S_local)
+        out["components_seen"] = [c.kind for c in o.components]
     return out
 
 
@@ -141,7 +143,8 @@ def ttp_motion(sub: SubtaskRow, rows: list[SubtaskRow], instruction: str) -> dic
                                                              "goal": sub.params.get("goal", ""), "object_id": held}}
     if target is not None:
         out["subtask"]["target_id"] = target
-    out["then"] = [{"id": s.id, "goal": s.params.get("goal", "")} for s in later[:3]]
+    out["then"] = [{"id": s.id, "kind": s.kind, "goal": s.params.get("goal", ""),
+                    **({"target_id": t} if (t := subtask_ids(s)[1]) is not None else {})} for s in later[:3]]
     return out
 
 

@@ -16,7 +16,7 @@ from typing import Any, Literal
 from progvlm.common.errors import ArgumentError, UnknownFunctionError
 from progvlm.common.messages import ActionCall, ArgValue
 
-CATALOG_VERSION = "1.0"
+CATALOG_VERSION = "1.1"
 
 ArgType = Literal["float", "int", "bool", "str", "object_id"]
 
@@ -150,6 +150,13 @@ FUNCTIONS: tuple[FunctionSpec, ...] = (
          _f("yaw_deg", "extra yaw about the approach axis", "deg", -180.0, 180.0, 0.0), _SPEED),
     ),
     FunctionSpec(
+        "look_at",
+        "hover the wrist camera over a target to measure it up close (its bore, keyway or slot) before it is needed",
+        (_TARGET, _f("standoff", "height above the target's top", "m", 0.05, 0.3, 0.2),
+         _f("yaw_deg", "extra yaw about the vertical", "deg", -180.0, 180.0, 0.0), _SPEED),
+        modes=frozenset({"coarse"}),
+    ),
+    FunctionSpec(
         "grasp",
         "descend onto an object, close the gripper with a force, verify by finger width and force, lift",
         (_OBJ, _f("width", "expected object width at the grasp", "m", 0.0, 0.08, 0.0),
@@ -172,7 +179,7 @@ FUNCTIONS: tuple[FunctionSpec, ...] = (
         "force-guarded insertion: approach until contact, search for the entry, insert compliantly, back off on jam",
         (_TARGET, _f("depth", "insertion depth past the entry", "m", 0.001, 0.05),
          _f("max_force", "axial force limit", "N", 1.0, 40.0, 15.0),
-         ArgSpec("search", "str", "entry search pattern", choices=("none", "spiral", "lateral"), default="spiral"),
+         ArgSpec("search", "str", "entry search pattern", choices=("none", "spiral", "lateral", "slot"), default="spiral"),
          _f("search_radius", "largest search offset", "m", 0.0, 0.006, 0.002),
          _f("offset_x", "lateral correction x", "m", -0.01, 0.01, 0.0),
          _f("offset_y", "lateral correction y", "m", -0.01, 0.01, 0.0),

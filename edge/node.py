@@ -162,6 +162,8 @@ class EdgeNode:
                 frame = None
             if frame is not None and (frame.seq != self._last_frame_seq or self._was_busy or self._relabel):
                 self._last_frame_seq, self._relabel = frame.seq, False
+                held = self.executor.held
+                self.pipeline.set_held(held.object_id if held else None, held.T_base_tcp_grasp if held else None)
                 graph = canonical_categories(self.pipeline.update(frame, self.robot.state()))
                 scene = self.pub_scene.put(graph)
                 self.server.safety.scenes.update(scene)

@@ -40,7 +40,7 @@ from progvlm.cloud.sections import flat_measured
 from progvlm.cloud.vlm.base import VLM, Messages, ToolCall, VLMResponse
 from progvlm.common.errors import DecompositionError
 
-DEPTH_M = {"receptacle": 0.012, "slot": 0.025}
+DEPTH_M = {"receptacle": 0.012, "slot": 0.014}
 SAFE_CLEARANCE_M = 0.15
 
 
@@ -67,6 +67,11 @@ LOOK_AROUND_YAW_DEG = (55.0, 110.0, 165.0, -140.0, -85.0)
 grasp yaw nearest the current one (modulo a half turn), so 55 deg steps walk the wrist camera
 round six sides (with four, seed 4's rib was sometimes never in view)."""
 LOOK_STANDOFF_M = 0.08
+SURVEY_STANDOFF_M = 0.22
+"""Height over a slot from which the wrist camera sees it whole (its long axis across the image)."""
+SURVEY_CATEGORIES = frozenset({"slot"})
+"""Targets to look at closely *before* the pick: a held bar hides the slot it is carried over, so its
+throat must be measured (near zone, unoccluded) while the gripper is still empty."""
 """Height above a keyed part's top while looking around it (the pick stays in fine mode)."""
 YAW_SWEEP_DEG = (0.0, 12.0, -12.0, 24.0, -24.0, 30.0, -30.0)
 """Key yaw corrections tried in turn when the part rests on the rim and the edge reports no yaw error."""
@@ -169,9 +174,38 @@ class OfflineVLM(VLM):
         return [{"i": ids[0], "j": ids[1], "type": rel, "constraints": {"task": "insert_into"}}]
 
     # --- coarse -------------------------------------------------------------------------------
+    @staticmethod
+    def _survey(p: dict[str, Any], sub: dict[str, Any], objs: dict[Any, dict[str, Any]]) -> list[dict[str, Any]]:
+        """Before picking a part for a slot the edge has not measured yet, look at that slot up close."""
+        if sub.get("kind") != "pick":
+            return []
+        then = (p.get("TTP_motion") or {}).get("then") or []
+        nxt = next((t for t in then if isinstance(t, dict) and t.get("kind") == "insert"), None)
+        target = objs.get(nxt.get("target_id")) if nxt else None
+        if (not target or target.get("category") not in SURVEY_CATEGORIES or target.get("components_seen")
+                or "pixel_uv" in target):  # the 2D-only view has no near-zone parts to survey for
+            return []
+        for m in p.get("MSH_similar") or []:  # this subtask's own motions are in the history
+            done = _args_of(m.get("calls") or [], "look_at") if m.get("subtask") == sub.get("id") else None
+            if done is not None and done.get("target_id") == target.get("id"):
+                return []  # looked once and measured nothing: go on with the pick
+        if target.get("yaw_deg") is None and "p_base" in target:
+            # Seen only from afar (no extent, so no long axis to turn the camera across): get a
+            # mid-zone view from above it first.
+            x, y, z = target["p_base"]
+            return [{"name": "move_to", "args": {"x": round(_clamp(x, -0.9, 0.9), 4), "y": round(_clamp(y, -0.9, 0.9), 4),
+                                                 "z": round(_clamp(z + 0.3, -0.1, 1.2), 4), "speed": 0.6}},
+                    {"name": "observe", "args": {"hold_s": 0.3}}]
+        return [{"name": "look_at", "args": {"target_id": target["id"], "standoff": SURVEY_STANDOFF_M,
+                                             "yaw_deg": 90.0, "speed": 0.5}},
+                {"name": "observe", "args": {"hold_s": 0.5}}]
+
     def _coarse(self, p: dict[str, Any], sub: dict[str, Any]) -> list[dict[str, Any]]:
         sg = p.get("S_global") or {}
         objs = {o.get("id"): o for o in sg.get("objects", []) if isinstance(o, dict)}
+        survey = self._survey(p, sub, objs)
+        if survey:
+            return survey
         goal_id = sub.get("target_id") if sub.get("kind") == "insert" else sub.get("object_id")
         o = objs.get(goal_id) or {}
         robot = sg.get("robot") or {}
@@ -203,6 +237,8 @@ class OfflineVLM(VLM):
         standoff = 0.06 if sub.get("kind") == "insert" else 0.05
         calls.append({"name": "approach", "args": {"object_id": goal_id, "standoff": standoff,
                                                    "speed": min(0.4, speed)}})
+        if sub.get("kind") == "pick":  # let the near-zone envelope settle on still frames before the grasp
+            calls.append({"name": "observe", "args": {"hold_s": 0.3}})
         return calls
 
     # --- fine pick -----------------------------------------------------------------------------
@@ -264,7 +300,13 @@ class OfflineVLM(VLM):
         st: dict[str, Any] = {"depth": DEPTH_M.get(category, 0.015), "max_force": 15.0, "search": "spiral",
                               "search_radius": 0.002, "offset_x": 0.0, "offset_y": 0.0, "yaw_offset_deg": 0.0}
         if category == "slot":
-            st["search"] = "lateral"
+            # The V-guides centre a bar across the slot; along it only the end walls' clearance is
+            # left, so the search sweeps the slot's length. The depth is rim to pocket floor when
+            # both were measured (slot component at the rim, throat component on the floor).
+            st["search"], st["search_radius"] = "slot", 0.006
+            comps = {c.get("kind"): c for c in target.get("components") or [] if isinstance(c, dict)}
+            if "slot" in comps and "throat" in comps:
+                st["depth"] = float(comps["slot"]["center"][2]) - float(comps["throat"]["center"][2])
         for m in p.get("MSH_similar") or []:  # start from the newest similar success
             a = _args_of(m.get("calls") or [], "insert")
             if a and m.get("status") == "succeeded" and m.get("subtask") != sub.get("id"):

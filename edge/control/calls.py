@@ -79,6 +79,12 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigm
     if name in ("release", "observe"):
         held = None if name == "release" else pred.held
         return CallPlan(name, [], Predicted(T0, held))
+    if name == "look_at":  # over the target's centre, fingers across its narrow side, held part or not
+        geo = _geometry(scene, int(a["target_id"]), sigma, floor_z)
+        yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(float(a["yaw_deg"])))
+        tip = pred.held.tip_below_tcp_m if pred.held is not None else 0.0
+        T = tcp_down(np.array([geo.center[0], geo.center[1], geo.top_z + float(a["standoff"]) + tip]), yaw)
+        return CallPlan(name, [T], Predicted(T, pred.held), geo)
     if name == "approach":
         geo = _geometry(scene, int(a["object_id"]), sigma, floor_z)
         if pred.held is not None:  # carrying a part: over the target's entry (its envelope top if none is seen)

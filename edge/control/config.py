@@ -103,6 +103,8 @@ class FineGains(_Config):
     insert_speed_mps: float = _r(0.0005, 0.05, 0.008)
     jam_time_s: float = _r(0.02, 5.0, 0.4, "no depth progress for this long at the force limit = jam")
     jam_backoff_m: float = _r(0.0, 0.02, 0.002)
+    bottom_tol_m: float = _r(0.0, 0.01, 0.0025, "a stall this close to the goal depth is the bottom, not a jam "
+                             "(in-hand slip moves the tip along the tool axis by up to a few mm)")
     max_jams: int = Field(3, ge=0, le=20)
     max_fine_s: float = _r(0.5, 60.0, 20.0, "time budget of one fine primitive")
 

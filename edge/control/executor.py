@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import replace
 import threading
 from collections.abc import Callable
 
@@ -89,7 +90,7 @@ class Executor:
         a = call.args
         plan = resolve(call, scene, self.predicted(), self.config.envelope_sigma, self.config.support_z_m)
         speed = float(a.get("speed", 0.5))
-        if call.name in ("move_to", "approach"):
+        if call.name in ("move_to", "approach", "look_at"):
             return self._reach(self.move_coarse(plan.poses[0], speed, scene, exclude=plan.geometry), plan.poses[0])
         if call.name in ("move_linear", "retreat", "align"):
             return self._reach(self.move_line(plan.poses[0], speed), plan.poses[0])
@@ -233,7 +234,7 @@ class Executor:
             raise ContactError(f"grasp not verified: fingers at {g.width_m * 1e3:.1f} mm (expected "
                                f"{width * 1e3:.1f} mm), force {g.force_n:.1f} N", "grasp_failed", dict(meas))
         assert after is not None and after.held is not None
-        self.held = Held(after.held.object_id, after.held.tip_below_tcp_m, after.held.heading_tcp, g.width_m)
+        self.held = replace(after.held, width_m=g.width_m, T_base_tcp_grasp=self.robot.state().T_base_ee.copy())
         self.move_line(T_lift, 0.5)
         return meas
 
@@ -257,6 +258,7 @@ class Executor:
                 servo, self.config, st.T_base_ee[:3, 3], into, depth=float(a["depth"]),
                 max_force=float(a["max_force"]), search=str(a["search"]), search_radius=float(a["search_radius"]),
                 expected_entry_tcp=expected_entry_tcp, dt=self._dt,
+                line_dir=np.asarray(geo.entry.axis, dtype=float) if geo.entry is not None else None,
             ))
         except ContactError as exc:
             if exc.code not in ("over_force", "collision"):

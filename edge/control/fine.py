@@ -106,9 +106,21 @@ def _basis(a: FloatArray) -> tuple[FloatArray, FloatArray]:
     return u, np.cross(a, u)
 
 
-def search_offsets(kind: str, radius: float, pitch: float, ds: float) -> list[tuple[float, float]]:
-    """Lateral offsets of the search pattern, ``ds`` apart along the path (first at 0, 0)."""
+def search_offsets(kind: str, radius: float, pitch: float, ds: float,
+                   line_uv: tuple[float, float] = (1.0, 0.0)) -> list[tuple[float, float]]:
+    """Lateral offsets of the search pattern, ``ds`` apart along the path (first at 0, 0).
+
+    ``slot``: a slot's V-guides centre the part across it, but its straight end walls leave
+    only the clearance along it, so the search sweeps the line ``line_uv`` (the slot's length
+    direction in the pattern's basis) out to ``±radius``, nearest offsets first."""
     pts: list[tuple[float, float]] = [(0.0, 0.0)]
+    if kind == "slot":
+        lu, lv = line_uv
+        step = max(ds, 1e-6)
+        ts = np.concatenate([np.arange(step, radius, step), np.arange(radius, -radius, -step),
+                             np.arange(-radius, step / 2, step)])  # 0 -> +r -> -r -> 0
+        pts.extend((float(t * lu), float(t * lv)) for t in ts)
+        return pts
     if kind == "spiral":  # Archimedean r = b theta, b = pitch / 2 pi, constant path speed
         b, theta = pitch / (2 * math.pi), 0.0
         while b * theta <= radius:
@@ -126,8 +138,9 @@ def search_offsets(kind: str, radius: float, pitch: float, ds: float) -> list[tu
 
 def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray, a: FloatArray, *,
            depth: float, max_force: float, search: str, search_radius: float, expected_entry_tcp: FloatArray,
-           dt: float) -> dict[str, float | bool]:
-    """Run the four phases from the current pose (TCP at ``p_tcp_start``); return measured data or raise."""
+           dt: float, line_dir: FloatArray | None = None) -> dict[str, float | bool]:
+    """Run the four phases from the current pose (TCP at ``p_tcp_start``); return measured data or raise.
+    ``line_dir``: the slot's length direction (base frame), for the ``slot`` search."""
     g = config.fine
     a = np.asarray(a, dtype=float) / np.linalg.norm(a)
     u, v = _basis(a)
@@ -175,7 +188,9 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
         meas["entry_found"] = True
         p_ref = expected_entry_tcp
     else:
-        pattern = search_offsets(search, search_radius, g.spiral_pitch_m, g.search_speed_mps * dt)
+        ld = np.asarray(line_dir, dtype=float) if line_dir is not None else u
+        pattern = search_offsets(search, search_radius, g.spiral_pitch_m, g.search_speed_mps * dt,
+                                 (float(ld @ u), float(ld @ v)))
         k = 0
         t_search = paused = 0
         pause_max = int(0.3 / dt)
@@ -220,8 +235,8 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
         else:
             since_best += 1
         if since_best > jam_cycles:
-            if achieved >= depth - 0.001:
-                break  # bottomed out within a millimetre of the goal: seated
+            if achieved >= depth - g.bottom_tol_m:
+                break  # bottomed out close to the goal depth: seated
             if direct and achieved < first_stop + 0.0005:
                 # Went in without touching the rim and stopped where it first touched: the bottom.
                 # Depth is then only as good as the perceived entry height, so say so.

@@ -117,6 +117,8 @@ class Held:
     width_m: float = 0.0
     heading_period: float = 2 * math.pi
     """2 pi for a key; pi for a long axis (a bar is the same turned half a turn)."""
+    T_base_tcp_grasp: FloatArray | None = field(default=None, compare=False)
+    """Where the TCP was when the fingers closed (perception moves the part's envelope from there)."""
 
 
 @dataclass(frozen=True)
@@ -143,7 +145,9 @@ def entry_point(geo: ObjectGeometry) -> tuple[FloatArray, FloatArray]:
         return np.array([geo.center[0], geo.center[1], geo.top_z]), np.array([0.0, 0.0, -1.0])
     axis = np.asarray(geo.entry.axis, dtype=float)
     axis = axis / max(float(np.linalg.norm(axis)), 1e-9)
-    if geo.entry.kind in ("slot", "throat"):  # their axis runs along the length; insertion is down into it
+    if geo.entry.kind == "slot":  # its axis runs along the length; insertion is down into it at its rim
+        return np.asarray(geo.entry.center, dtype=float).copy(), np.array([0.0, 0.0, -1.0])
+    if geo.entry.kind == "throat":  # a throat alone: its centre is on the pocket floor, the rim unknown
         return np.array([geo.entry.center[0], geo.entry.center[1], geo.top_z]), np.array([0.0, 0.0, -1.0])
     into = -axis if axis[2] > 0 else axis
     c = np.asarray(geo.entry.center, dtype=float)

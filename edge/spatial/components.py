@@ -15,8 +15,10 @@ For a near-zone object (the paper's ``V_i = {Voxelize(P_j, 1 mm)}``):
    the axis (see :func:`_key_angle`); ``key_dir`` points from the axis towards it.
 4. An elongated opening is a **slot**: centre, length direction (``axis`` of the
    slot component is then its length direction, as the message documents) and the
-   opening width; the **throat** width is twice the distance from the slot's centre
-   line to the nearest visible inner wall below the rim.
+   opening width; the **throat** component sits on the pocket floor (its centre is where the
+   inserted part's bottom ends up, so ``slot.center - throat.center`` is the insertion depth)
+   and its width is twice the distance from the slot's centre line to the nearest inner wall
+   in the lower half of the pocket.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ def analyze(
     if len(rim) < 30:
         return []
     c_rim = rim.mean(axis=0)
+    h_center = float(h[h >= top - rim_band_m].mean())  # height of c_rim, where opening centres are placed
     _, _, vt = np.linalg.svd(rim - c_rim, full_matrices=False)
     axis = vt[2] if vt[2] @ up >= 0 else -vt[2]
     e1, e2 = _plane_basis(axis)
@@ -82,7 +85,7 @@ def analyze(
         if len(cells) < min_opening_voxels:
             continue
         cuv = (cells + lo + 0.5) * VOXEL_M
-        comp = _opening(cuv, labels == k, lo, c_rim, e1, e2, axis, points, h, top, len(out), uv)
+        comp = _opening(cuv, labels == k, lo, c_rim, e1, e2, axis, points, h, top, len(out), uv, h_center)
         out.extend(comp)
     return out[:16]
 
@@ -135,6 +138,7 @@ def _opening(
     top: float,
     index: int,
     uv_rim: FloatArray,
+    h_center: float,
 ) -> list[Component]:
     centre = cuv.mean(axis=0)
     evals, evecs = np.linalg.eigh(np.cov((cuv - centre).T))
@@ -165,20 +169,27 @@ def _opening(
     width = float(np.ptp((cuv - centre) @ minor)) + VOXEL_M
     center3 = _to_base(centre, c_rim, e1, e2)
     comps = [Component(name=f"slot{index}", kind="slot", center=center3, axis=length_dir, width_m=width, n_voxels=len(cuv))]
-    # Throat: inner wall points below the rim, inside the opening's footprint.
+    # Throat: the pocket floor is the lowest surface seen down the middle of the opening
+    # (the table around the fixture is lower still, so it is not taken from all points); the
+    # throat width is twice the distance from the centre line to the nearest inner wall
+    # between the floor and half way up to the rim.
     lateral_dir = minor[0] * e1 + minor[1] * e2
     rel = points - center3
     along = rel @ length_dir
+    across = np.abs(rel @ lateral_dir)
     half_len = 0.5 * float(np.ptp((cuv - centre) @ major))
-    floor = float(np.percentile(h, 1.0))
-    band = (h > floor + 0.002) & (h < top - 0.5 * (top - floor)) & (np.abs(along) < 0.8 * half_len)
-    lateral = np.abs(rel[band] @ lateral_dir)
+    inside = (np.abs(along) < 0.8 * half_len) & (across < 0.25 * width) & (h < top - 0.003)
+    if int(inside.sum()) < 10:
+        return comps
+    floor = float(np.median(h[inside]))  # depth noise spreads a flat floor by about a millimetre
+    band = (h > floor + 0.003) & (h < top - 0.5 * (top - floor)) & (np.abs(along) < 0.8 * half_len)
+    lateral = across[band]
     lateral = lateral[lateral < 0.5 * width]
     if len(lateral) >= 10:
-        throat_half = float(np.percentile(lateral, 5.0))
+        throat_half = float(np.percentile(lateral, 20.0))
         comps.append(
             Component(
-                name=f"throat{index}", kind="throat", center=center3 - axis * (top - floor) * 0.5,
+                name=f"throat{index}", kind="throat", center=center3 - axis * (h_center - floor),
                 axis=length_dir, width_m=2.0 * throat_half, n_voxels=int(len(lateral)),
             )
         )

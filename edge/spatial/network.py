@@ -14,8 +14,8 @@ category is the majority of its labels.
 Unmatched detections open new tracks (ids count up and are never reused).
 Unmatched tracks keep their last envelope; confidence decays as
 ``exp(−Δt/τ)``, faster (``in_view_miss_tau_s``) when the track's centre projects
-into the current image and is not hidden behind nearer depth. A track below
-``min_confidence`` is dropped. A grasped track rides with the end-effector:
+into the current image and is not hidden behind nearer depth. A track that falls below
+``min_confidence`` while in view is dropped; one out of view is kept, however stale. A grasped track rides with the end-effector:
 each frame its envelope is moved by ``T_base_ee(t) · T_base_ee(t−1)⁻¹``.
 """
 
@@ -53,6 +53,10 @@ class Track:
     seen_this_frame: bool = False
     complete: bool = False
     """The envelope comes from a view with the whole object inside the image."""
+    components_at: FloatArray | None = None
+    """Envelope centre when ``components`` were last measured: they hold while the object stays there."""
+    surveyed: bool = False
+    """``components`` come from a near-zone view taken while the gripper held nothing (whole, unoccluded)."""
 
     def age_s(self, now_ns: int) -> float:
         return max(0, now_ns - self.last_seen_ns) * 1e-9
@@ -82,15 +86,26 @@ class SpatialNetwork:
 
     # --- per-frame steps, called in this order by the pipeline ---------------------
 
-    def predict(self, T_base_ee: FloatArray, is_grasped: bool) -> None:
-        """Move grasped tracks with the end-effector; start or end a grasp."""
+    def predict(self, T_base_ee: FloatArray, is_grasped: bool, held: tuple[int, FloatArray] | None = None) -> None:
+        """Move grasped tracks with the end-effector; start or end a grasp.
+
+        ``held``: the controller's word on what it grasped (track id) and where the end-effector was
+        when the fingers closed. Perception may not have seen the grasp (frames are not folded while
+        a goal runs), so the part is moved from that pose, not from the last frame's."""
         if self._T_base_ee_prev is not None:
             T_delta = T_base_ee @ np.linalg.inv(self._T_base_ee_prev)
             for t in self.tracks.values():
                 if t.grasped:
                     t.envelope = transform_envelope(t.envelope, T_delta)
         self._T_base_ee_prev = np.array(T_base_ee, dtype=np.float64)
-        if is_grasped and not self._was_grasped:
+        attach = self.tracks.get(held[0]) if held is not None and is_grasped else None
+        if attach is not None and not attach.grasped:
+            assert held is not None
+            for t in self.tracks.values():
+                t.grasped = False
+            attach.grasped = True
+            attach.envelope = transform_envelope(attach.envelope, T_base_ee @ np.linalg.inv(held[1]))
+        elif is_grasped and not self._was_grasped and attach is None:
             tcp = T_base_ee[:3, 3]
             near = [
                 (float(np.linalg.norm(t.envelope.mean - tcp)), t)
@@ -163,9 +178,12 @@ class SpatialNetwork:
             t = self.tracks[tid]
             if t.seen_this_frame:
                 continue
-            tau = self.config.in_view_miss_tau_s if (in_view(t.envelope.mean) and not t.grasped) else self.config.confidence_tau_s
+            looked = in_view(t.envelope.mean) and not t.grasped
+            tau = self.config.in_view_miss_tau_s if looked else self.config.confidence_tau_s
             t.confidence *= float(np.exp(-dt_s / tau))
-            if t.confidence < self.config.min_confidence:
+            if looked and t.confidence < self.config.min_confidence:
+                # Only a part missing where the camera looks is gone; one out of view keeps its last
+                # envelope (a fixture seen at the start is still there minutes later), growing stale.
                 del self.tracks[tid]
 
     def state_of(self, track: Track, now_ns: int) -> str:

@@ -28,7 +28,7 @@ from progvlm.common.messages import SceneGraph
 from progvlm.edge.interfaces import RGBDFrame, RobotState
 from progvlm.edge.spatial import components as comp
 from progvlm.edge.spatial.config import SpatialConfig
-from progvlm.edge.spatial.envelopes import SupportPlane, fit
+from progvlm.edge.spatial.envelopes import Envelope, SupportPlane, fit
 from progvlm.edge.spatial.frames import check_frame
 from progvlm.edge.spatial.labeling import LABELERS, Labeler, SegmentFeatures, describe
 from progvlm.edge.spatial.network import Candidate, SpatialNetwork
@@ -85,6 +85,8 @@ NEAR_VIEWS_STILL_M = 0.005
 """A near-zone object whose centroid moved less than this between views is taken as still."""
 NEAR_VIEWS_MAX_POINTS = 20_000
 """Points kept from successive near-zone views of one object (the newest)."""
+COMPONENTS_STILL_M = 0.01
+"""A tracked object whose coarser envelope moved less than this keeps its near-zone components."""
 STAGES = ("check", "segments", "support", "register", "label", "envelopes", "components", "network", "graph")
 
 
@@ -113,6 +115,7 @@ class SpatialPipeline:
         self.timings: dict[str, float] = dict.fromkeys(STAGES, 0.0)
         self.counters: Counter[str] = Counter()
         self.focus_object: int | None = None
+        self.held: tuple[int, FloatArray] | None = None
         self.plane: SupportPlane | None = None
         self.last_component_points: dict[int, FloatArray] = {}
         """The near-zone points each track's components were last computed from (for inspection)."""
@@ -136,6 +139,12 @@ class SpatialPipeline:
             points = np.concatenate([prev[1], points])[-NEAR_VIEWS_MAX_POINTS:]
         self._near_views[tid] = (np.asarray(centroid, dtype=float), points)
         return points, still
+
+    def set_held(self, object_id: int | None, T_base_ee_grasp: FloatArray | None = None) -> None:
+        """What the controller grasped (a tracked id) and the end-effector pose when it closed; None when
+        it holds nothing it knows of (the network then guesses from the gripper state)."""
+        self.held = (object_id, np.asarray(T_base_ee_grasp, dtype=np.float64)) if (
+            object_id is not None and T_base_ee_grasp is not None) else None
 
     def set_focus_object(self, object_id: int | None) -> None:
         """Centre the zones on a tracked object (the cloud's current target) instead of the tool."""
@@ -161,7 +170,7 @@ class SpatialPipeline:
         dt_s = 0.0 if self._last_stamp < 0 else (frame.stamp_ns - self._last_stamp) * 1e-9
         self._last_seq, self._last_stamp = frame.seq, frame.stamp_ns
         self.counters["frames"] += 1
-        self.network.predict(T_base_ee, state.gripper.is_grasped)
+        self.network.predict(T_base_ee, state.gripper.is_grasped, self.held)
         self._fuse(dets, frame, T_base_cam, dt_s)
         t = time.process_time()
         self._seq += 1
@@ -255,10 +264,25 @@ class SpatialPipeline:
         owners = self.network.associate(cands)
         edge_by_zone = edges(cfg.zones)
         fitted: list[tuple[int, _Detection]] = []
-        for d, lab, owner in zip(dets, labels, owners, strict=True):
+        holding = any(t.grasped for t in self.network.tracks.values())
+        in_hand = next((t for t in self.network.tracks.values() if t.grasped), None)
+        for d, lab, owner, cand in zip(dets, labels, owners, cands, strict=True):
+            if in_hand is not None and owner in (None, in_hand.id) and _inside(in_hand.envelope, cand,
+                                                                               cfg.network.assoc_gamma):
+                # The held part, seen past the fingers that hide much of it: what shows is a piece
+                # (and may read as another, shorter part), so it neither opens a track nor refits
+                # the held envelope, which rides with the end-effector.
+                self.network.observe(in_hand.id, in_hand.category, in_hand.task_relevant, in_hand.envelope,
+                                     frame.stamp_ns, weight=0.0)
+                self.counters["in_hand_views"] += 1
+                continue
             known = self.network.tracks.get(owner) if owner is not None else None
-            if known is not None and ((d.truncated and known.complete) or (d.occluded and not known.grasped)):
-                # A partial view would drag a whole-object envelope towards the visible part.
+            if known is not None and ((d.truncated and known.complete) or (d.occluded and not known.grasped)
+                                      or (holding and known.surveyed and not known.grasped)):
+                # A partial view would drag a whole-object envelope towards the visible part. While the
+                # gripper holds a part, a target under it is seen only around the part (its outline is
+                # not always cut where the occluder test looks), so a target surveyed in the near zone
+                # keeps that survey.
                 self.network.observe(owner, lab.category, lab.task_relevant, known.envelope, frame.stamp_ns,
                                      weight=TRUNCATED_VOTE)
                 self.counters["truncated_views"] += 1
@@ -293,6 +317,10 @@ class SpatialPipeline:
                 self.last_component_points[tid] = d.reg.points
                 if not track.grasped:
                     gathered, still = self._gather_views(tid, track.envelope.mean, d.reg.points)
+                    if not found and still and not holding:
+                        # One noisy frame may leave gaps in a rim 20 cm away, so the opening is not
+                        # enclosed; the views gathered while the part stays put fill them.
+                        found = comp.analyze(gathered, self.plane)
                     if not found:
                         rib = comp.rib(gathered, self.plane)
                         found = [rib] if rib is not None else []
@@ -301,8 +329,13 @@ class SpatialPipeline:
                         # hides its rim): what the earlier views found still holds.
                         found = track.components
                 track.components = found
-            elif d.zone != Zone.NEAR:
-                track.components = []
+                track.components_at = track.envelope.mean.copy() if found else None
+                track.surveyed = bool(found) and (track.surveyed or not holding)
+            elif d.zone != Zone.NEAR and (track.components_at is None or float(np.linalg.norm(
+                    track.envelope.mean[:2] - track.components_at[:2])) > COMPONENTS_STILL_M):
+                # A mid- or far-zone view cannot refine near-zone components, but while the object
+                # stays where they were measured they still hold (a slot surveyed before the pick).
+                track.components, track.components_at, track.surveyed = [], None, False
         self._tick("components", t)
         t = time.process_time()
         h, w = frame.height, frame.width
@@ -329,6 +362,13 @@ class SpatialPipeline:
     def _empty(self, state: RobotState) -> SceneGraph:
         return SceneGraph(focus=state.T_base_ee[:3, 3], T_base_ee=state.T_base_ee, instruction=self.instruction,
                           gripper_width_m=max(0.0, state.gripper.width_m), stamp_ns=max(0, state.stamp_ns))
+
+
+def _inside(env: Envelope, cand: Candidate, gamma: float) -> bool:
+    """The candidate's centre lies within the envelope's association gate."""
+    diff = cand.center - env.mean
+    S = env.cov + cand.spread + np.eye(3) * 1e-8
+    return float(diff @ np.linalg.solve(S, diff)) <= gamma
 
 
 def _spread(points: FloatArray) -> FloatArray:

@@ -137,7 +137,7 @@ def test_request_carries_scene_tools_and_image(server: FakeOpenAI, only_loopback
     assert scene_json["mode"] == "coarse" and scene_json["S_global"]["objects"][1]["category"] == "receptacle"
     assert user[1]["type"] == "image_url" and user[1]["image_url"]["url"].startswith("data:image/jpeg;base64,/9j/")
     names = {t["function"]["name"] for t in body["tools"]}
-    assert names == {"move_to", "move_linear", "approach", "grasp", "release", "retreat", "observe"}
+    assert names == {"move_to", "move_linear", "approach", "look_at", "grasp", "release", "retreat", "observe"}
     assert body["tools"][0]["function"]["parameters"]["properties"]["x"]["maximum"] == 0.9
     assert all(a[0] == "127.0.0.1" for a in only_loopback if isinstance(a, tuple))
 

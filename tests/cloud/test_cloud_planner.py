@@ -186,7 +186,7 @@ def test_a_target_out_of_view_is_looked_for_where_it_was_last_seen(tmp_path: Pat
         planner = Planner(OfflineVLM(), TaskMemory(store), link, PlannerConfig())
         report = planner.run()
     assert report.status == "done" and report.tpsr == 1.0
-    looked = [g for g in link.goals if g.calls[-1].name == "observe"]
+    looked = [g for g in link.goals if [c.name for c in g.calls] == ["move_to", "observe"]]
     assert len(looked) == 1 and looked[0].calls[0].name == "move_to"
     assert looked[0].calls[0].args["x"] == pytest.approx(0.60, abs=1e-3)  # the slot's last seen position
 

@@ -84,5 +84,6 @@ def test_spiral_pattern_has_the_configured_pitch_and_radius() -> None:
 def test_direct_entry_that_stops_at_first_touch_has_bottomed() -> None:
     """No rim contact (the bore is right under the part); the perceived entry is off, so the
     depth falls short of the request, but the part stopped where it first touched: the bottom."""
-    m = _run((0.0, 0.0), hole_depth=0.012, depth=0.0145, stiffness=1e5)  # a stiff bottom, as a real one is
+    # (short by more than bottom_tol_m, or the stall would count as the goal depth reached)
+    m = _run((0.0, 0.0), hole_depth=0.012, depth=0.0165, stiffness=1e5)  # a stiff bottom, as a real one is
     assert m["bottomed"] is True and m["contact_below_entry_m"] > 0.01 and m["jams"] == 0
