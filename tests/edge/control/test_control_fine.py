@@ -87,3 +87,14 @@ def test_direct_entry_that_stops_at_first_touch_has_bottomed() -> None:
     # (short by more than bottom_tol_m, or the stall would count as the goal depth reached)
     m = _run((0.0, 0.0), hole_depth=0.012, depth=0.0165, stiffness=1e5)  # a stiff bottom, as a real one is
     assert m["bottomed"] is True and m["contact_below_entry_m"] > 0.01 and m["jams"] == 0
+
+
+def test_slot_search_sweeps_the_slot_length_only() -> None:
+    ds = 0.006 * 0.001
+    pts = np.array(fine.search_offsets("slot", 0.006, 0.0005, ds, (0.6, 0.8)))
+    assert np.allclose(pts[0], 0.0)
+    along = pts @ np.array([0.6, 0.8])
+    across = pts @ np.array([-0.8, 0.6])
+    assert np.abs(across).max() < 1e-12 and along.max() == pytest.approx(0.006) and along.min() == pytest.approx(-0.006)
+    assert np.abs(np.diff(along)).max() <= ds + 1e-12  # one control step apart, so no opening is jumped over
+    assert abs(along[len(along) // 4]) > 0.004  # out to one end first, then the other

@@ -114,3 +114,50 @@ def test_grasped_object_moves_with_the_end_effector() -> None:
     assert moved.state == "grasped"
     assert np.allclose(moved.mean - held.mean, [0.0, 0.10, 0.17], atol=1e-9)
     assert 0.9 < moved.confidence < 1.0  # out of view: decaying slowly
+
+
+def test_a_grasp_perception_did_not_see_moves_the_part_from_the_grasp_pose() -> None:
+    """Frames are not folded while a goal runs: the controller names what it grasped and where."""
+    pipe = SpatialPipeline(SpatialConfig(), "attributes", "Pick up the aviation connector plug.")
+    objs: list[Box | Cylinder] = [Cylinder((0.45, 0.0), 0.008, 0.0, 0.045)]
+    T_ee_cam = np.eye(4)
+    T_ee_cam[2, 3] = -0.10
+    f, s = frame_and_state(objs, ee_looking_down(0.45, 0.0, 0.15), T_ee_cam, 160, 120, seq=1, stamp_ns=33_000_000)
+    plug = pipe.update(f, s).objects[0]
+    T_grasp = ee_looking_down(0.45, 0.0, 0.03)  # where the fingers closed, unseen by perception
+    T_lift = ee_looking_down(0.45, 0.0, 0.09)
+    pipe.set_held(plug.id, T_grasp)
+    f, s = frame_and_state([Box((0.6, 0.3, 0.01), (0.01, 0.01, 0.01))], T_lift, T_ee_cam, 160, 120, seq=2,
+                           stamp_ns=66_000_000, grasped=True)
+    held = next(o for o in pipe.update(f, s).objects if o.id == plug.id)
+    assert held.state == "grasped"
+    assert np.allclose(held.mean - plug.mean, [0.0, 0.0, 0.06], atol=1e-9)  # lifted with the tool since the grasp
+    # Without the controller's word, the nearest part to the tool (15 cm away here) is not taken as held.
+    other = SpatialPipeline(SpatialConfig(), "attributes", "Pick up the aviation connector plug.")
+    f, s = frame_and_state(objs, ee_looking_down(0.45, 0.0, 0.15), T_ee_cam, 160, 120, seq=1, stamp_ns=33_000_000)
+    other.update(f, s)
+    f, s = frame_and_state([Box((0.6, 0.3, 0.01), (0.01, 0.01, 0.01))], ee_looking_down(0.45, 0.0, 0.3), T_ee_cam,
+                           160, 120, seq=2, stamp_ns=66_000_000, grasped=True)
+    assert all(o.state != "grasped" for o in other.update(f, s).objects)
+
+
+def test_out_of_view_parts_are_kept_and_missing_ones_in_view_are_dropped() -> None:
+    pipe = SpatialPipeline(SpatialConfig(), "attributes", TRUSS)
+    T = ee_looking_down(0.48, 0.0, 0.45)
+    g = _run(pipe, 2, T)
+    ids = {o.id for o in g.objects}
+    assert len(ids) == len(OBJECTS)
+    away = ee_looking_down(0.0, 0.45, 0.45)  # looking at an empty corner for a minute
+    for k in range(3, 63):
+        f, s = frame_and_state([Box((0.0, 0.45, 0.01), (0.01, 0.01, 0.01))], away, T_EE_CAM, 320, 240, seq=k,
+                               stamp_ns=k * 1_000_000_000)
+        g = pipe.update(f, s)
+    stale = {o.id: o for o in g.objects if o.id in ids}
+    assert set(stale) == ids and all(o.state in ("unknown", "obstacle") and o.confidence < 0.05 for o in stale.values())
+    # Back over the table with the long red bar gone: it is dropped, the others are seen again.
+    kept = [o for i, o in enumerate(OBJECTS) if i != 0]
+    for k in range(63, 73):
+        f, s = frame_and_state(kept, T, T_EE_CAM, 320, 240, seq=k, stamp_ns=63_000_000_000 + (k - 62) * 100_000_000)
+        g = pipe.update(f, s)
+    now = {o.id for o in g.objects}
+    assert len(now & ids) == len(OBJECTS) - 1

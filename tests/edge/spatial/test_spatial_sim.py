@@ -121,3 +121,30 @@ def test_slpc_over_20_seeds(task: str) -> None:
         seed += 1
     print(f"SLPC {task}: mean {np.mean(scores):.3f} over {len(scores)} seeds: {scores}")
     assert len(scores) == 20 and np.mean(scores) >= 0.95, scores
+
+
+@pytest.mark.parametrize("seed", [0, 2])
+def test_slot_survey_measures_rim_floor_and_axis(seed: int) -> None:
+    """Looked at from 22 cm with an empty gripper (the offline reasoner's ``look_at``), the slot's
+    opening gives its centre, its length direction and, with the throat on the pocket floor, the
+    insertion depth (5 mm plate, 6 mm throat, 8 mm flares: 14 mm from rim to floor)."""
+    robot, camera = make_sim("truss-assembly", seed)
+    with robot, camera:
+        pipe = SpatialPipeline(instruction=robot.world.scene.instruction)
+        graph = survey(robot, camera, pipe)
+        slot = next(o for o in graph.objects if "left slot" in o.category)
+        pipe.set_focus_object(slot.id)
+        T_gt = robot.world.body_pose("slot_left")
+        w, v = np.linalg.eigh(np.asarray(slot.cov)[:2, :2])
+        across = float(np.arctan2(v[1, 0], v[0, 0]))  # the camera's wide axis along the slot
+        move_to(robot, Fr3Kinematics(), tool_down(slot.mean[0], slot.mean[1], 0.245, across))
+        for frame, state in frames_along(robot, camera, 4):
+            graph = pipe.update(frame, state)  # type: ignore[arg-type]
+    seen = next(o for o in graph.objects if o.id == slot.id)
+    comps = {c.kind: c for c in seen.components}
+    assert {"slot", "throat"} <= set(comps)
+    assert np.linalg.norm(np.asarray(comps["slot"].center)[:2] - T_gt[:2, 3]) < 0.001
+    axis_err = np.degrees(np.arctan2(comps["slot"].axis[1], comps["slot"].axis[0]) - np.arctan2(T_gt[1, 0], T_gt[0, 0]))
+    assert abs((axis_err + 90.0) % 180.0 - 90.0) < 1.0
+    assert abs(comps["slot"].center[2] - comps["throat"].center[2] - 0.014) < 0.001
+    assert abs(comps["throat"].width_m - 0.017) < 0.002

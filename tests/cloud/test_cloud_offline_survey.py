@@ -1,0 +1,43 @@
+"""Offline policy for slots: look at the slot up close before picking its bar, once."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from progvlm.cloud.vlm.offline import SURVEY_STANDOFF_M, OfflineVLM
+
+SUB = {"id": "g1.pick", "kind": "pick", "object_id": 0}
+BAR = {"id": 0, "category": "truss_bar", "p_base": [0.45, 0.0, 0.018], "extent_m": [0.034, 0.01, 0.005], "yaw_deg": 10.0}
+SLOT = {"id": 3, "category": "slot", "p_base": [0.6, 0.17, 0.011], "extent_m": [0.036, 0.011, 0.006], "yaw_deg": 12.0}
+
+
+def _coarse(slot: dict[str, Any], history: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
+    p = {"S_global": {"objects": [BAR, slot], "robot": {"p_base_ee": [0.3, 0.0, 0.49]}},
+         "TTP_motion": {"subtask": SUB, "then": [{"id": "g1.insert", "kind": "insert", "target_id": 3}]},
+         "MSH_similar": history or [], "SS_motion": {"current": {"failures": 0}}}
+    return OfflineVLM()._coarse(p, SUB)  # noqa: SLF001
+
+
+def test_an_unmeasured_slot_is_looked_at_before_its_bar_is_picked() -> None:
+    calls = _coarse(SLOT)
+    assert [c["name"] for c in calls] == ["look_at", "observe"]
+    assert calls[0]["args"]["target_id"] == 3 and calls[0]["args"]["standoff"] == SURVEY_STANDOFF_M
+
+
+def test_a_slot_seen_only_from_afar_gets_a_mid_zone_look_first() -> None:
+    calls = _coarse({**SLOT, "extent_m": None, "yaw_deg": None})
+    assert [c["name"] for c in calls] == ["move_to", "observe"]
+    assert calls[0]["args"]["x"] == 0.6 and calls[0]["args"]["z"] > 0.3
+
+
+def test_a_measured_slot_or_one_looked_at_already_goes_straight_to_the_pick() -> None:
+    for calls in (_coarse({**SLOT, "components_seen": ["slot", "throat"]}),
+                  _coarse(SLOT, [{"subtask": "g1.pick", "status": "succeeded",
+                                  "calls": [{"name": "look_at", "args": {"target_id": 3}}]}])):
+        assert [c["name"] for c in calls] == ["move_to", "approach", "observe"]
+        assert calls[1]["args"]["object_id"] == 0
+
+
+def test_the_2d_only_view_has_nothing_to_survey_for() -> None:
+    flat = {"id": 3, "category": "slot", "pixel_uv": [320.0, 200.0], "depth_m": 0.4}
+    assert _coarse(flat)[0]["name"] != "look_at"
