@@ -86,6 +86,10 @@ def canonical_categories(graph: SceneGraph) -> SceneGraph:
     return graph.model_copy(update={"objects": objs})
 
 
+OBSERVE_FRAMES = 4
+"""Frames of the still scene an ``observe`` call waits for (near-zone views gather over them)."""
+
+
 class EdgeNode:
     """Wires a robot, a camera, the spatial pipeline and the action server onto one bus."""
 
@@ -97,6 +101,9 @@ class EdgeNode:
         self.max_frame_age_ms, self.state_period, self.preview_period = max_frame_age_ms, 1 / state_hz, 1 / preview_hz
         self.server = ActionServer(bus, self.keys, executor)
         self.server.on_accept = self._focus_on_goal
+        self._folded = threading.Condition()
+        self._n_folded = 0
+        executor.on_observe = self._wait_for_still_frames
         self.latest_scene: SceneGraph | None = None
         self.latest_memory: TaskMemorySnapshot | None = None
         self.counters: dict[str, int] = {"scenes": 0, "stale_frames": 0, "device_errors": 0}
@@ -138,6 +145,13 @@ class EdgeNode:
                 self.pipeline.set_focus_object(int(ids[0]))
                 return
 
+    def _wait_for_still_frames(self, n: int = OBSERVE_FRAMES, timeout_s: float = 5.0) -> None:
+        """Block an ``observe`` call until ``n`` new frames of the still scene were folded, so what it
+        observes does not depend on how fast this machine happens to be (wall timeout: a dead camera)."""
+        with self._folded:
+            goal = self._n_folded + n
+            self._folded.wait_for(lambda: self._n_folded >= goal, timeout=timeout_s)
+
     def _on_result(self, _key: str, _res: Any) -> None:
         self._relabel = True
 
@@ -154,7 +168,9 @@ class EdgeNode:
             self.pub_state.put(robot_state_msg(st, holding=self.server.holding or not busy))
             self._t_state = now
         scene = None
-        if not busy:
+        # Perception does not run while a goal moves the arm (control owns the CPU and frames taken
+        # in motion blur); it does while an ``observe`` call holds the arm still.
+        if not busy or self.executor.observing.is_set():
             try:
                 frame = self.camera.read_latest(self.max_frame_age_ms)
             except StaleFrameError:
@@ -169,6 +185,9 @@ class EdgeNode:
                 self.server.safety.scenes.update(scene)
                 self.latest_scene = scene
                 self.counters["scenes"] += 1
+                with self._folded:
+                    self._n_folded += 1
+                    self._folded.notify_all()
                 if now - self._t_preview >= self.preview_period:
                     self.pub_preview.put(jpeg_preview(frame.rgb, "wrist", frame.stamp_ns))
                     self._t_preview = now

@@ -17,9 +17,9 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import replace
 import threading
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 from progvlm.common.actions import ValidatedCall
@@ -55,6 +55,10 @@ class Executor:
         self.streaming = bool(getattr(robot, "supports_streaming", True)) if stream is None else stream
         self._fb_every = max(1, int(feedback_period_s / self._dt))
         self._where = (0, "", "")
+        self.observing = threading.Event()
+        """Set while an ``observe`` call holds the arm still: perception may run during the goal."""
+        self.on_observe: Callable[[], None] | None = None
+        """Called after an ``observe`` hold; blocks until perception has seen the still scene (see EdgeNode)."""
 
     # --- public ------------------------------------------------------------------------
     def cancel(self) -> None:
@@ -95,7 +99,13 @@ class Executor:
         if call.name in ("move_linear", "retreat", "align"):
             return self._reach(self.move_line(plan.poses[0], speed), plan.poses[0])
         if call.name == "observe":
-            self.hold(float(a["hold_s"]))
+            self.observing.set()
+            try:
+                self.hold(float(a["hold_s"]))
+                if self.on_observe is not None:
+                    self.on_observe()  # the owner's perception folds frames of the still scene meanwhile
+            finally:
+                self.observing.clear()
             return {}
         if call.name == "release":
             self.robot.gripper_move(float(a["width"]))

@@ -187,3 +187,14 @@ def test_coarse_joint_moves_respect_the_tcp_speed_cap(speed: float) -> None:
         p = np.array([s[1] for s in samples])
         v = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)
         assert v.max() <= speed * ex.config.caps.max_speed_mps * 1.1, v.max()
+
+
+def test_observe_holds_then_waits_for_perception_with_the_flag_up() -> None:
+    seen: list[bool] = []
+    robot, _ = sim_devices.make_sim("connector-docking", seed=0)
+    with robot:
+        ex = Executor(robot)
+        ex.on_observe = lambda: seen.append(ex.observing.is_set())
+        report = ex.run(_calls(("observe", {"hold_s": 0.05})), None)
+        assert report.status == "succeeded" and seen == [True] and not ex.observing.is_set()
+        assert ex.run(_calls(("retreat", {"dz": 0.01})), None).status == "succeeded" and seen == [True]
