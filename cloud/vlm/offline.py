@@ -67,12 +67,17 @@ LOOK_AROUND_YAW_DEG = (55.0, 110.0, 165.0, -140.0, -85.0)
 grasp yaw nearest the current one (modulo a half turn), so 55 deg steps walk the wrist camera
 round six sides (with four, seed 4's rib was sometimes never in view)."""
 LOOK_STANDOFF_M = 0.08
+"""Height above a keyed part's top while looking around it (the pick stays in fine mode)."""
 SURVEY_STANDOFF_M = 0.22
 """Height over a slot from which the wrist camera sees it whole (its long axis across the image)."""
+LONG_PART_SIGMA_M = 0.025
+"""A part whose envelope's largest sigma exceeds this (a 9 cm bar) is long: see LONG_PART_STANDOFF_M."""
+LONG_PART_STANDOFF_M = 0.07
+"""Pick approach height over a long part, so its whole length shows in the near-zone view (and the
+tool stays within the planner's tau_m of the pick point, so the fine grasp follows)."""
 SURVEY_CATEGORIES = frozenset({"slot"})
 """Targets to look at closely *before* the pick: a held bar hides the slot it is carried over, so its
 throat must be measured (near zone, unoccluded) while the gripper is still empty."""
-"""Height above a keyed part's top while looking around it (the pick stays in fine mode)."""
 YAW_SWEEP_DEG = (0.0, 12.0, -12.0, 24.0, -24.0, 30.0, -30.0)
 """Key yaw corrections tried in turn when the part rests on the rim and the edge reports no yaw error."""
 
@@ -235,6 +240,8 @@ class OfflineVLM(VLM):
                                                       "y": round(_clamp(y, -0.9, 0.9), 4), "z": round(zs, 4),
                                                       "yaw_deg": round(_clamp(yaw, -180, 180), 1), "speed": speed}})
         standoff = 0.06 if sub.get("kind") == "insert" else 0.05
+        if sub.get("kind") == "pick" and max(o.get("extent_m") or [0.0]) > LONG_PART_SIGMA_M:
+            standoff = LONG_PART_STANDOFF_M  # a bar seen from close is cut by the image border and the fingers
         calls.append({"name": "approach", "args": {"object_id": goal_id, "standoff": standoff,
                                                    "speed": min(0.4, speed)}})
         if sub.get("kind") == "pick":  # let the near-zone envelope settle on still frames before the grasp

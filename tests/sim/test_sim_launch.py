@@ -17,9 +17,7 @@ from progvlm.sim.launch import main
 
 TASKS = [
     ("connector-docking", 3),
-    pytest.param("truss-assembly", 3, marks=pytest.mark.skip(
-        reason="truss fine phase still fails (no_entry): the held bar occludes the slot in the near zone and "
-               "drags its envelope; see issue 7")),
+    ("truss-assembly", 3),
 ]
 
 
