@@ -1,14 +1,23 @@
-"""msgpack codec for wire messages; numpy arrays travel as a typed extension.
+"""msgpack codec for wire messages.
 
 Envelope (a msgpack map, exactly these keys)::
 
-    {"schema": "scene_graph", "version": 1, "seq": 7, "stamp_ns": 1700000000, "body": {...}}
+    {"schema": "scene_graph", "version": 2, "seq": 7, "stamp_ns": 1700000000, "body": {...}}
 
-An ndarray is msgpack ExtType code 1 whose data is itself msgpack
-``[dtype_str, [dim0, dim1, ...], raw_bytes]`` with ``dtype_str`` a little-endian
-numpy dtype (``"<f8"``, ``"<f4"``, ``"<i4"``, ``"<i8"``, ``"|u1"``, ``"|b1"``) and
-``raw_bytes`` in C order. Nothing is ever pickled. Decoding is strict: every
-failure is a typed :class:`~progvlm.common.errors.DecodeError`.
+The body is the message's fields as plain msgpack values. A body field equal to
+its documented default (docs/wire-schemas.json) is left out, and the decoder
+fills it in. Small fixed-shape arrays (vectors, matrices, covariances) are plain
+float arrays (see :mod:`progvlm.common.arrays`); a message with
+``WIRE_FLOAT32`` packs every float as float32. A big ndarray is msgpack ExtType
+code 1 whose data is itself msgpack ``[dtype_str, [dim0, dim1, ...], raw_bytes]``
+with ``dtype_str`` a little-endian numpy dtype (``"<f8"``, ``"<f4"``, ``"<i4"``,
+``"<i8"``, ``"|u1"``, ``"|b1"``) and ``raw_bytes`` in C order. Nothing is ever
+pickled. Decoding is strict (strict pydantic validation: no string-to-number
+coercion): every failure is a typed :class:`~progvlm.common.errors.DecodeError`.
+
+Both directions run in pydantic-core and msgpack's C code: encoding is the
+model's compiled serializer then one ``packb``; decoding is one ``unpackb``
+then the model's compiled validator. Python code runs once per array.
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ from progvlm.common.errors import (
 )
 from progvlm.common.messages import SCHEMAS, Message
 from pydantic import ValidationError
+from pydantic_core import PydanticSerializationError
 
 M = TypeVar("M", bound=Message)
 
@@ -108,14 +118,26 @@ def _ext_hook(code: int, data: bytes) -> Any:
     return np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
 
 
-def encode(msg: Message) -> bytes:
-    """Serialize ``msg`` to the envelope bytes."""
+_BODY_EXCLUDE = {"seq", "stamp_ns"}
+
+
+def encode(msg: Message, seq: int | None = None, stamp_ns: int | None = None) -> bytes:
+    """Serialize ``msg`` to the envelope bytes; ``seq``/``stamp_ns`` replace the message's own if given."""
     if not msg.SCHEMA:
         raise EncodeError(f"{type(msg).__name__} has no schema name")
-    body = msg.model_dump(mode="python", exclude={"seq", "stamp_ns"})
-    envelope = {"schema": msg.SCHEMA, "version": msg.VERSION, "seq": msg.seq, "stamp_ns": msg.stamp_ns, "body": body}
     try:
-        packed: bytes = msgpack.packb(envelope, default=_default, use_bin_type=True)
+        body = msg.__pydantic_serializer__.to_python(msg, exclude=_BODY_EXCLUDE, exclude_defaults=True)
+    except PydanticSerializationError as exc:
+        raise EncodeError(f"{msg.SCHEMA}: {exc}") from exc
+    envelope = {
+        "schema": msg.SCHEMA,
+        "version": msg.VERSION,
+        "seq": msg.seq if seq is None else seq,
+        "stamp_ns": msg.stamp_ns if stamp_ns is None else stamp_ns,
+        "body": body,
+    }
+    try:
+        packed: bytes = msgpack.packb(envelope, default=_default, use_bin_type=True, use_single_float=msg.WIRE_FLOAT32)
         return packed
     except (TypeError, OverflowError, ValueError) as exc:
         raise EncodeError(str(exc)) from exc
@@ -140,10 +162,10 @@ def unpack_envelope(payload: bytes | bytearray | memoryview, max_bytes: int = DE
         if "incomplete" in str(exc):
             raise TruncatedPayloadError("payload ends before the envelope is complete") from None
         raise MalformedPayloadError(f"not a msgpack envelope: {exc}") from None
-    if not isinstance(env, dict) or set(env) != ENVELOPE_KEYS:
+    if type(env) is not dict or env.keys() != ENVELOPE_KEYS:
         keys = sorted(env) if isinstance(env, dict) else type(env).__name__
         raise MalformedPayloadError(f"envelope must be a map with keys {sorted(ENVELOPE_KEYS)}, got {keys}")
-    if not isinstance(env["body"], dict):
+    if type(env["body"]) is not dict:
         raise MalformedPayloadError("envelope body is not a map")
     return env
 
@@ -161,12 +183,13 @@ def decode(
         raise SchemaVersionError(f"{schema} version {env['version']!r}, this build speaks {cls.VERSION}")
     if expected is not None and cls is not expected:
         raise SchemaMismatchError(f"expected {expected.SCHEMA}, got {schema}")
-    data = dict(env["body"])
+    data = env["body"]  # a fresh dict of this call's unpackb: ours to fill in
     if "seq" in data or "stamp_ns" in data:
         raise MalformedPayloadError("body must not repeat seq or stamp_ns")
     data["seq"], data["stamp_ns"] = env["seq"], env["stamp_ns"]
     try:
-        return cls.model_validate(data, strict=False)
+        msg: Message = cls.__pydantic_validator__.validate_python(data, strict=True)
+        return msg
     except ValidationError as exc:
         kinds = {err["type"] for err in exc.errors()}
         if kinds & {NON_FINITE, "finite_number"}:

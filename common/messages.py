@@ -3,18 +3,25 @@
 Every message carries ``seq`` (per-publisher counter) and ``stamp_ns`` (the
 publisher's clock at creation; sim time in simulation). Frames: every pose and
 point is in the robot base frame unless its name says otherwise.
+
+A message whose ``WIRE_FLOAT32`` is true (the scene graph) travels with every
+float as float32: 1 m is then exact to ~0.1 µm, far below depth noise. Its float
+fields use the ``...32``/``...f`` types, bounded to the float32 range, so a valid
+message never overflows to infinity on the wire.
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Any, ClassVar, Literal
 
-from progvlm.common.arrays import Mat3, Mat4, Vec3, Vec6, Vec7
-from pydantic import BaseModel, ConfigDict, Field
+import numpy as np
+from progvlm.common.arrays import FLOAT32_MAX, Cov3f, Mat4, Mat4f, Vec3, Vec3f, Vec6, Vec7
+from pydantic import BaseModel, ConfigDict, Field, SerializationInfo, model_serializer
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
 NonNeg = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+NonNeg32 = Annotated[float, Field(ge=0.0, le=FLOAT32_MAX, allow_inf_nan=False)]
 Name = Annotated[str, Field(min_length=1, max_length=128)]
 Text = Annotated[str, Field(max_length=4096)]
 # Action arguments are scalars, strings or short float vectors; the action
@@ -35,6 +42,8 @@ class Message(_Model):
 
     SCHEMA: ClassVar[str] = ""
     VERSION: ClassVar[int] = 1
+    WIRE_FLOAT32: ClassVar[bool] = False
+    """True: the codec packs every float of this message as float32 (its float fields must fit)."""
 
     seq: Annotated[int, Field(ge=0, lt=2**63)] = 0
     stamp_ns: Annotated[int, Field(ge=0, lt=2**63)] = 0
@@ -48,14 +57,27 @@ class Component(_Model):
 
     name: Name
     kind: Literal["bore", "keyway", "slot", "throat", "rib", "body", "other"]
-    center: Vec3
-    axis: Vec3
+    center: Vec3f
+    axis: Vec3f
     """Unit vector: the bore's insertion axis or the slot's length direction."""
-    radius_m: NonNeg = 0.0
-    width_m: NonNeg = 0.0
-    key_dir: Vec3 | None = None
+    radius_m: NonNeg32 = 0.0
+    width_m: NonNeg32 = 0.0
+    key_dir: Vec3f | None = None
     """Unit vector from the axis towards the keyway, when there is one."""
     n_voxels: Annotated[int, Field(ge=0)] = 0
+
+    @model_serializer(mode="plain")
+    def _serialize(self, info: SerializationInfo) -> dict[str, Any]:
+        # Written here because pydantic-core's own exclude_defaults (the codec leaves defaults out)
+        # compares the key_dir array with its default None, and an array's truth value is ambiguous.
+        out: dict[str, Any] = {}
+        for name, field in type(self).model_fields.items():
+            value = getattr(self, name)
+            if type(value) is np.ndarray:
+                out[name] = value.tolist()
+            elif not (info.exclude_defaults and not field.is_required() and value == field.default):
+                out[name] = value
+        return out
 
 
 class SceneObject(_Model):
@@ -64,8 +86,9 @@ class SceneObject(_Model):
     """Canonical category (common/vocabulary.py): plug, receptacle, truss_bar, slot, distractor, unknown."""
     label: Annotated[str, Field(max_length=128)] = ""
     """The labeler's phrase for this object ("red truss bar", "left slot"), empty if none."""
-    mean: Vec3
-    cov: Mat3
+    mean: Vec3f
+    cov: Cov3f
+    """Symmetric 3×3 in m²; on the wire its upper triangle ``[xx, xy, xz, yy, yz, zz]``."""
     zone: Zone
     state: Literal["free", "grasped", "seated", "obstacle", "unknown"] = "free"
     confidence: Unit = 1.0
@@ -80,21 +103,24 @@ class Relation(_Model):
     i: Annotated[int, Field(ge=0)]
     j: Annotated[int, Field(ge=0)]
     type: RelationType
-    d_ij: NonNeg
+    d_ij: NonNeg32
     """``|mu_i - mu_j| / sqrt(lambda_max(Sigma_i + Sigma_j))``."""
 
 
 class SceneGraph(Message):
     SCHEMA: ClassVar[str] = "scene_graph"
+    VERSION: ClassVar[int] = 2
+    WIRE_FLOAT32: ClassVar[bool] = True
     frame_seq: Annotated[int, Field(ge=0)] = 0
     """Sequence number of the camera frame this graph was last updated from."""
-    focus: Vec3
+    focus: Vec3f
     """The interaction focus the zones are centred on (end-effector or named target)."""
     focus_object: Annotated[int, Field(ge=0)] | None = None
-    T_base_ee: Mat4
-    gripper_width_m: NonNeg = 0.0
+    T_base_ee: Mat4f
+    gripper_width_m: NonNeg32 = 0.0
     objects: Annotated[list[SceneObject], Field(max_length=256)] = []
     relations: Annotated[list[Relation], Field(max_length=4096)] = []
+    """Every pair closer than ``separate`` (d_ij <= 6) is listed; a pair that is not listed is separate."""
     instruction: Text = ""
 
 
@@ -103,6 +129,7 @@ class SceneGraph(Message):
 
 class RobotStateMsg(Message):
     SCHEMA: ClassVar[str] = "robot_state"
+    VERSION: ClassVar[int] = 2
     q: Vec7
     dq: Vec7
     T_base_ee: Mat4
@@ -157,6 +184,7 @@ class CancelReply(Message):
 
 class ActionFeedback(Message):
     SCHEMA: ClassVar[str] = "action_feedback"
+    VERSION: ClassVar[int] = 2
     goal_id: Annotated[str, Field(min_length=1, max_length=64)]
     call_index: Annotated[int, Field(ge=0)]
     call_name: Annotated[str, Field(max_length=64)]

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from progvlm.common import codec
+from progvlm.common import codec, wire_docs
 from progvlm.common import messages as m
+from progvlm.common.arrays import FLOAT32_MAX
 from progvlm.common.errors import (
     DecodeError,
     InvalidPayloadError,
@@ -22,6 +23,7 @@ from progvlm.common.errors import (
     TruncatedPayloadError,
     UnknownSchemaError,
 )
+from pydantic import ValidationError
 
 fin = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 unit = st.floats(0, 1)
@@ -39,6 +41,10 @@ def mat(r: int, c: int) -> st.SearchStrategy[np.ndarray]:
     return st.lists(fin, min_size=r * c, max_size=r * c).map(lambda v: np.array(v).reshape(r, c))
 
 
+def sym3() -> st.SearchStrategy[np.ndarray]:
+    return mat(3, 3).map(lambda a: (a + a.T) / 2)  # exactly symmetric: float addition commutes
+
+
 arg_value = st.one_of(st.booleans(), st.integers(-(2**31), 2**31), fin, st.text(max_size=30), st.lists(fin, max_size=6))
 measured = arg_value
 call = st.builds(m.ActionCall, name=name, args=st.dictionaries(name, arg_value, max_size=5))
@@ -48,7 +54,7 @@ component = st.builds(
     n_voxels=st.integers(0, 10_000),
 )
 obj = st.builds(
-    m.SceneObject, id=st.integers(0, 1000), category=ident, mean=vec(3), cov=mat(3, 3),
+    m.SceneObject, id=st.integers(0, 1000), category=ident, mean=vec(3), cov=sym3(),
     zone=st.sampled_from(["near", "mid", "far"]), state=st.sampled_from(["free", "grasped", "seated", "obstacle", "unknown"]),
     confidence=unit, last_seen_ns=u63, task_relevant=st.booleans(), n_points=st.integers(0, 10**6),
     color_rgb=st.none() | st.lists(st.integers(0, 255), min_size=3, max_size=3),
@@ -97,6 +103,17 @@ def test_every_message_type_has_a_strategy() -> None:
     assert set(STRATEGIES) == set(m.MESSAGE_TYPES)
 
 
+def _as_float32(obj: object) -> object:
+    """``obj`` with every float rounded to float32, as a WIRE_FLOAT32 message travels."""
+    if isinstance(obj, float):
+        return float(np.float32(obj))
+    if isinstance(obj, dict):
+        return {k: _as_float32(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_as_float32(v) for v in obj]
+    return obj
+
+
 def _equal(a: object, b: object) -> bool:
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.dtype == b.dtype and np.array_equal(a, b)
@@ -114,7 +131,9 @@ def test_round_trip(cls: type[m.Message], data: st.DataObject) -> None:
     msg = data.draw(STRATEGIES[cls])
     out = codec.decode(codec.encode(msg))
     assert type(out) is cls
-    assert _equal(out.model_dump(), msg.model_dump())
+    want = _as_float32(msg.model_dump()) if cls.WIRE_FLOAT32 else msg.model_dump()
+    assert _equal(out.model_dump(), want)
+    assert _equal(codec.decode(codec.encode(out)).model_dump(), out.model_dump())  # a second trip changes nothing
 
 
 def _scene() -> m.SceneGraph:
@@ -147,8 +166,9 @@ def test_typed_errors() -> None:
         codec.decode(codec.encode(_scene()), max_bytes=64)
     with pytest.raises(UnknownSchemaError):
         codec.decode(_envelope(schema="launch_missiles"))
-    with pytest.raises(SchemaVersionError):
-        codec.decode(_envelope(version=2))
+    for version in (1, m.SceneGraph.VERSION + 1):  # 1: the ExtType-array scene graph before float32
+        with pytest.raises(SchemaVersionError):
+            codec.decode(_envelope(version=version))
     with pytest.raises(MalformedPayloadError):
         codec.decode(msgpack.packb([1, 2, 3]))
     with pytest.raises(MalformedPayloadError):
@@ -176,26 +196,95 @@ def test_non_finite(bad: float) -> None:
 
 def test_array_extension_is_checked() -> None:
     scene = _scene()
-    env = msgpack.unpackb(codec.encode(scene), raw=False, ext_hook=codec._ext_hook)
-    good = msgpack.packb(["<f8", [3], np.zeros(3).tobytes()])
+    env = msgpack.unpackb(codec.encode(scene), raw=False)
+    good = msgpack.packb(["<f8", [2, 3], np.arange(6.0).tobytes()])
     short = msgpack.packb(["<f8", [3], np.zeros(2).tobytes()])
     pickled = msgpack.packb(["|O", [1], b"\x80\x04"])
     for data, err in [(short, TruncatedPayloadError), (pickled, MalformedPayloadError)]:
         env["body"]["focus"] = msgpack.ExtType(codec.EXT_NDARRAY, data)
         with pytest.raises(err):
-            codec.decode(msgpack.packb(env, default=codec._default, use_bin_type=True))
+            codec.decode(msgpack.packb(env, use_bin_type=True))
     env["body"]["focus"] = msgpack.ExtType(codec.EXT_NDARRAY, good)
-    assert np.array_equal(codec.decode(msgpack.packb(env, default=codec._default, use_bin_type=True)).focus, np.zeros(3))
+    packed = msgpack.packb(env, use_bin_type=True)
+    assert np.array_equal(codec.unpack_envelope(packed)["body"]["focus"], np.arange(6.0).reshape(2, 3))
+    with pytest.raises(InvalidPayloadError):  # a fixed vector travels as a float array, never as an extension
+        codec.decode(packed)
+    ext = msgpack.packb(np.arange(3, dtype="<i4"), default=codec._default)
+    assert msgpack.unpackb(ext, ext_hook=codec._ext_hook).tolist() == [0, 1, 2]
+
+
+def test_decoding_does_not_coerce() -> None:
+    """Strict: a number sent as a string, or a bool as a number, does not validate."""
+    env = msgpack.unpackb(codec.encode(_scene()), raw=False)
+    for path, value in [(("focus",), ["0.1", 0.2, 0.3]), (("frame_seq",), "3"), (("objects", 0, "id"), True),
+                        (("objects", 0, "confidence"), "0.5")]:
+        bad = msgpack.unpackb(codec.encode(_scene()), raw=False)
+        node = bad["body"]
+        for k in path[:-1]:
+            node = node[k]
+        node[path[-1]] = value
+        with pytest.raises(InvalidPayloadError):
+            codec.decode(msgpack.packb(bad, use_bin_type=True))
+    assert codec.decode(msgpack.packb(env, use_bin_type=True)).objects[0].category == "plug"
+
+
+def test_defaults_are_left_out_and_filled_in() -> None:
+    scene = _scene()
+    body = msgpack.unpackb(codec.encode(scene), raw=False)["body"]
+    obj = body["objects"][0]
+    assert {"label", "state", "confidence", "components", "color_rgb"}.isdisjoint(obj)
+    assert "relations" not in body and "focus_object" not in body
+    out = codec.decode_as(codec.encode(scene), m.SceneGraph)
+    assert out.objects[0].state == "free" and out.objects[0].confidence == 1.0 and out.relations == []
+    comp = m.Component(name="bore", kind="bore", center=[0, 0, 0], axis=[0, 0, 1], key_dir=[1, 0, 0])
+    wire = comp.model_dump(exclude_defaults=True)
+    assert wire == {"name": "bore", "kind": "bore", "center": [0.0, 0.0, 0.0], "axis": [0.0, 0.0, 1.0],
+                    "key_dir": [1.0, 0.0, 0.0]}
+    assert "key_dir" not in comp.model_copy(update={"key_dir": None}).model_dump(exclude_defaults=True)
+    assert set(comp.model_dump()) == set(m.Component.model_fields)
+
+
+def test_scene_graph_floats_are_float32_and_fit() -> None:
+    """The scene graph packs floats as float32 (msgpack 0xca), robot state as float64 (0xcb); every float
+    field of a float32 message is bounded to the float32 range, so encoding never makes an infinity."""
+    assert b"\xcb" not in codec.encode(_scene()) and b"\xca" in codec.encode(_scene())
+    state = m.RobotStateMsg(q=np.full(7, 0.1), dq=np.zeros(7), T_base_ee=np.eye(4), wrench_ee=np.zeros(6), gripper_width_m=0.04)
+    assert b"\xca" not in codec.encode(state)
+
+    def numbers(node: object) -> list[dict[str, object]]:
+        if isinstance(node, dict):
+            here = [node] if node.get("type") == "number" else []
+            return here + [n for v in node.values() for n in numbers(v)]
+        return [n for v in node for n in numbers(v)] if isinstance(node, list) else []
+
+    for cls in (c for c in m.MESSAGE_TYPES if c.WIRE_FLOAT32):
+        found = numbers(cls.model_json_schema())
+        assert found
+        for num in found:
+            lo = num.get("minimum", num.get("exclusiveMinimum", -math.inf))
+            hi = num.get("maximum", num.get("exclusiveMaximum", math.inf))
+            assert -FLOAT32_MAX <= lo and hi <= FLOAT32_MAX, f"{cls.SCHEMA}: a float field may overflow float32: {num}"
+    with pytest.raises(ValidationError):
+        m.SceneObject(id=0, category="x", mean=[1e39, 0, 0], cov=np.eye(3), zone="far")
+
+
+def test_covariance_is_symmetric_and_sent_as_upper_triangle() -> None:
+    cov = np.array([[4.0, 1.0, 2.0], [1.0, 5.0, 3.0], [2.0, 3.0, 6.0]])
+    obj = m.SceneObject(id=0, category="x", mean=[0, 0, 0], cov=cov, zone="near")
+    assert obj.model_dump()["cov"] == [4.0, 1.0, 2.0, 5.0, 3.0, 6.0]
+    assert np.array_equal(m.SceneObject.model_validate(obj.model_dump()).cov, cov)
+    with pytest.raises(ValidationError, match="symmetric"):
+        m.SceneObject(id=0, category="x", mean=[0, 0, 0], cov=[[1, 0.5, 0], [0, 1, 0], [0, 0, 1]], zone="near")
 
 
 def test_plain_msgpack_reader_sees_documented_envelope() -> None:
-    """A program with only msgpack can read every field, as the README promises."""
-    def ext(code: int, data: bytes) -> object:
-        dtype, shape, raw = msgpack.unpackb(data)
-        return np.frombuffer(raw, dtype=dtype).reshape(shape)
-
-    env = msgpack.unpackb(codec.encode(_scene()), ext_hook=ext, raw=False)
+    """A program with only msgpack (and the defaults in docs/wire-schemas.json) reads every field, as the README promises."""
+    env = msgpack.unpackb(codec.encode(_scene()), raw=False)
     assert set(env) == {"schema", "version", "seq", "stamp_ns", "body"}
-    assert env["schema"] == "scene_graph" and env["version"] == 1 and env["seq"] == 4
-    assert env["body"]["objects"][0]["category"] == "plug"
-    assert np.allclose(env["body"]["T_base_ee"], np.eye(4))
+    assert env["schema"] == "scene_graph" and env["version"] == 2 and env["seq"] == 4
+    obj = env["body"]["objects"][0]
+    assert obj["category"] == "plug"
+    assert np.allclose(obj["mean"], [0.5, 0, 0.02]) and np.allclose(obj["cov"], [1e-4, 0, 0, 1e-4, 0, 1e-4])
+    assert np.array_equal(np.array(env["body"]["T_base_ee"]), np.eye(4))
+    defaults = wire_docs.contract()["schemas"]["scene_graph"]["body"]["$defs"]["SceneObject"]["properties"]
+    assert defaults["state"]["default"] == "free" and defaults["confidence"]["default"] == 1.0
