@@ -6,7 +6,10 @@ Two processes on tcp loopback. For each of (a) a ~2 KB scene graph echoed
 publisher -> subscriber -> publisher -> subscriber and (b) an action-goal
 query and its reply, it measures the progvlm path (pydantic + msgpack codec +
 Bus) and a raw Zenoh echo of the same bytes, interleaved run by run so machine
-noise hits both alike, and prints median, p99 and the ratio of medians.
+noise hits both alike, and prints median, p99 and the ratio of medians. For the
+scene it also measures a floor: the same echo where each side only unpacks and
+repacks the msgpack envelope (no validation, no model), the least any codec that
+hands the receiver Python values pays.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import threading
 import time
 from collections.abc import Callable
 
+import msgpack
 import numpy as np
 import zenoh
 from progvlm.common import codec, keys
@@ -30,17 +34,35 @@ from progvlm.common.settings import SessionSettings
 
 K_RAW_PING, K_RAW_PONG, K_RAW_GOAL = keys.bench("raw_ping"), keys.bench("raw_pong"), keys.bench("raw_goal")
 K_PV_PING, K_PV_PONG, K_PV_GOAL = keys.bench("pv_ping"), keys.bench("pv_pong"), keys.bench("pv_goal")
+K_MP_PING, K_MP_PONG = keys.bench("mp_ping"), keys.bench("mp_pong")
 K_READY = keys.bench("ready")
 
 
 def scene_2kb() -> m.SceneGraph:
-    objs = [
-        m.SceneObject(id=i, category=f"object_{i}", mean=np.full(3, 0.1 * i), cov=np.eye(3) * 1e-4, zone="mid",
-                      confidence=0.9, n_points=500 + i)
-        for i in range(6)
-    ]
-    rels = [m.Relation(i=i, j=i + 1, type="nearby", d_ij=4.0) for i in range(5)]
-    return m.SceneGraph(focus=[0.4, 0, 0.2], T_base_ee=np.eye(4), objects=objs, relations=rels, instruction="bench")
+    """A scene graph of about 2 KB on the wire, shaped like the truss scene: 7 objects with labels,
+    colours and full covariances, two with near-zone components, and the pairs that are not separate."""
+    rng = np.random.default_rng(7)
+    objs = []
+    for i in range(7):
+        a = rng.normal(size=(3, 3)) * 0.01
+        comps = [] if i >= 2 else [
+            m.Component(name=f"bore{i}", kind="bore", center=rng.normal(size=3) * 0.1, axis=[0, 0, 1], radius_m=0.008,
+                        key_dir=[1, 0, 0], n_voxels=420),
+            m.Component(name=f"keyway{i}", kind="keyway", center=rng.normal(size=3) * 0.1, axis=[0, 0, 1], width_m=0.003,
+                        n_voxels=35),
+        ]
+        objs.append(m.SceneObject(
+            id=i, category="receptacle" if i < 2 else "distractor", label=f"object {i}", mean=rng.normal(size=3) * 0.2,
+            cov=a @ a.T, zone="near" if i < 2 else "mid", state="free" if i < 4 else "obstacle",
+            confidence=float(rng.uniform(0.5, 1.0)), last_seen_ns=1_765_584_000_000_000_000 + i,
+            task_relevant=i < 4, n_points=int(rng.integers(100, 900)), color_rgb=[int(c) for c in rng.integers(0, 255, 3)],
+            components=comps,
+        ))
+    rels = [m.Relation(i=i, j=i + 1, type="nearby", d_ij=float(rng.uniform(3, 6))) for i in range(6)]
+    T = np.eye(4)
+    T[:3, 3] = [0.45, 0.02, 0.31]
+    return m.SceneGraph(frame_seq=1234, focus=[0.4, 0, 0.2], focus_object=1, T_base_ee=T, gripper_width_m=0.04,
+                        objects=objs, relations=rels, instruction="Insert the long red truss bar into the left slot.")
 
 
 def goal() -> m.ActionGoal:
@@ -53,6 +75,8 @@ def echo_server(endpoint: str, seconds: float) -> None:
         s = bus.session
         raw_pong = s.declare_publisher(K_RAW_PONG, congestion_control=zenoh.CongestionControl.BLOCK)
         bus.subscribe_raw(K_RAW_PING, lambda smp: raw_pong.put(smp.payload.to_bytes()))
+        mp_pong = s.declare_publisher(K_MP_PONG, congestion_control=zenoh.CongestionControl.BLOCK)
+        bus.subscribe_raw(K_MP_PING, lambda smp: mp_pong.put(_repack(smp.payload.to_bytes())))
         reply_bytes = codec.encode(m.GoalReply(goal_id="bench-goal-0001", accepted=True, seq=1, stamp_ns=1))
         q = s.declare_queryable(K_RAW_GOAL, lambda qu: qu.reply(K_RAW_GOAL, reply_bytes))
         pv_pong = bus.publisher(K_PV_PONG, m.SceneGraph)
@@ -62,6 +86,11 @@ def echo_server(endpoint: str, seconds: float) -> None:
         time.sleep(seconds)
         q.undeclare()
         raw_pong.undeclare()
+
+
+def _repack(payload: bytes) -> bytes:
+    packed: bytes = msgpack.packb(msgpack.unpackb(payload), use_single_float=True)
+    return packed
 
 
 def _stats(xs: list[float]) -> dict[str, float]:
@@ -82,15 +111,24 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
             s = bus.session
             got = threading.Event()
             bus.subscribe_raw(K_RAW_PONG, lambda _s: got.set())
+
+            def on_mp_pong(smp: zenoh.Sample) -> None:
+                msgpack.unpackb(smp.payload.to_bytes())
+                got.set()
+
+            bus.subscribe_raw(K_MP_PONG, on_mp_pong)
+            mp_ping = s.declare_publisher(K_MP_PING, congestion_control=zenoh.CongestionControl.BLOCK)
             bus.subscribe(K_PV_PONG, lambda _k, _m: got.set(), m.SceneGraph)
             raw_ping = s.declare_publisher(K_RAW_PING, congestion_control=zenoh.CongestionControl.BLOCK)
             pv_ping = bus.publisher(K_PV_PING, m.SceneGraph)
             scene = scene_2kb()
             scene_bytes = codec.encode(scene)
+            scene_env = msgpack.unpackb(scene_bytes)
             g = goal()
             goal_bytes = codec.encode(g)
             time.sleep(0.5)
-            t: dict[str, list[float]] = {"scene_raw": [], "scene_progvlm": [], "goal_raw": [], "goal_progvlm": []}
+            t: dict[str, list[float]] = {"scene_raw": [], "scene_progvlm": [], "scene_msgpack": [], "goal_raw": [],
+                                         "goal_progvlm": []}
 
             def timed(fn: object) -> float:
                 got.clear()
@@ -116,16 +154,18 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
                 pair: list[tuple[str, Callable[[], float]]] = [
                     ("scene_raw", lambda: timed(lambda: raw_ping.put(scene_bytes))),
                     ("scene_progvlm", lambda: timed(lambda: pv_ping.put(scene))),
+                    ("scene_msgpack", lambda: timed(lambda: mp_ping.put(msgpack.packb(scene_env, use_single_float=True)))),
                     ("goal_raw", raw_query),
                     ("goal_progvlm", pv_query),
                 ]
                 if i % 2:
-                    pair = [pair[1], pair[0], pair[3], pair[2]]
+                    pair = [pair[1], pair[2], pair[0], pair[4], pair[3]]
                 for name, fn in pair:
                     dt = fn()
                     if i >= warmup:
                         t[name].append(dt)
             raw_ping.undeclare()
+            mp_ping.undeclare()
     finally:
         proc.terminate()
         proc.join(5)
@@ -136,6 +176,7 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
         raw = out[f"{what}_raw"]["median_us"]  # type: ignore[index]
         pv = out[f"{what}_progvlm"]["median_us"]  # type: ignore[index]
         out[f"{what}_ratio"] = pv / raw
+    out["scene_msgpack_ratio"] = out["scene_msgpack"]["median_us"] / out["scene_raw"]["median_us"]  # type: ignore[index]
     return out
 
 
@@ -153,6 +194,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"    raw zenoh : median {raw['median_us']:8.1f} us   p99 {raw['p99_us']:8.1f} us")  # type: ignore[index]
         print(f"    progvlm   : median {pv['median_us']:8.1f} us   p99 {pv['p99_us']:8.1f} us")  # type: ignore[index]
         print(f"    ratio (progvlm / raw, medians): {res[f'{what}_ratio']:.2f}  (goal <= 1.3)")
+        if what == "scene":
+            mp_ = res["scene_msgpack"]
+            print(f"    msgpack unpack+repack only (floor): median {mp_['median_us']:8.1f} us   "  # type: ignore[index]
+                  f"ratio {res['scene_msgpack_ratio']:.2f}")
     if args.json:
         print(json.dumps(res))
     return 0

@@ -28,7 +28,8 @@ log = logging.getLogger(__name__)
 M = TypeVar("M", bound=Message)
 R = TypeVar("R", bound=Message)
 
-ENCODING = "application/msgpack"
+ENCODING = zenoh.Encoding("application/msgpack")
+"""Built once: zenoh parses an encoding string on every put otherwise."""
 
 
 def make_config(settings: SessionSettings) -> zenoh.Config:
@@ -62,16 +63,20 @@ class TypedPublisher(Generic[M]):
         self._seq = 0
         self._lock = threading.Lock()
         self._bus = bus
+        self._counter = f"pub:{key}"
 
     def put(self, msg: M) -> M:
+        """Publish ``msg`` with the next ``seq`` (and ``stamp_ns`` if unset); return the stamped copy."""
         if not isinstance(msg, self.cls):
             raise TypeError(f"{self.key} carries {self.cls.SCHEMA}, got {type(msg).__name__}")
         with self._lock:
             self._seq += 1
-            msg = msg.model_copy(update={"seq": self._seq, "stamp_ns": msg.stamp_ns or self._clock()})
-            self._handle.put(codec.encode(msg), encoding=ENCODING)
-        self._bus.counters[f"pub:{self.key}"] += 1
-        return msg
+            seq, stamp_ns = self._seq, msg.stamp_ns or self._clock()
+            self._handle.put(codec.encode(msg, seq, stamp_ns), encoding=ENCODING)
+        self._bus.counters[self._counter] += 1
+        # The stamped copy is made after the sample left, off the latency path.
+        stamped: M = msg.model_copy(update={"seq": seq, "stamp_ns": stamp_ns})
+        return stamped
 
     def undeclare(self) -> None:
         self._handle.undeclare()
@@ -251,8 +256,8 @@ class Bus:
                 return
             with reply_lock:
                 reply_seq[0] += 1
-                reply = reply.model_copy(update={"seq": reply_seq[0], "stamp_ns": reply.stamp_ns or self.clock()})
-            query.reply(k, codec.encode(reply), encoding=ENCODING)
+                seq = reply_seq[0]
+            query.reply(k, codec.encode(reply, seq, reply.stamp_ns or self.clock()), encoding=ENCODING)
 
         return self._keep(self.session.declare_queryable(key, on_query, complete=complete))
 

@@ -1,0 +1,24 @@
+"""``progvlm bench transport`` measures what it says: every path, the message sizes the issue names."""
+
+from __future__ import annotations
+
+from progvlm.common import bench_transport, codec
+from progvlm.common import messages as m
+
+
+def test_bench_scene_is_about_2kb_and_valid() -> None:
+    scene = bench_transport.scene_2kb()
+    raw = codec.encode(scene)
+    assert 1900 <= len(raw) <= 2300
+    out = codec.decode_as(raw, m.SceneGraph)
+    assert len(out.objects) == len(scene.objects) and sum(len(o.components) for o in out.objects) == 4
+
+
+def test_bench_runs_every_path_side_by_side() -> None:
+    res = bench_transport.run(runs=5, warmup=2)
+    for path in ("scene_raw", "scene_progvlm", "scene_msgpack", "goal_raw", "goal_progvlm"):
+        stats = res[path]
+        assert isinstance(stats, dict) and stats["n"] == 5 and 0 < stats["median_us"] <= stats["p99_us"]
+    for ratio in ("scene_ratio", "goal_ratio", "scene_msgpack_ratio"):
+        assert isinstance(res[ratio], float) and res[ratio] > 0
+    assert res["scene_bytes"] == len(codec.encode(bench_transport.scene_2kb()))
