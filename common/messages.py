@@ -29,6 +29,19 @@ Text = Annotated[str, Field(max_length=4096)]
 ArgValue = bool | int | FiniteFloat | Annotated[str, Field(max_length=256)] | Annotated[list[FiniteFloat], Field(max_length=16)]
 Measured = bool | int | FiniteFloat | Annotated[str, Field(max_length=1024)] | Annotated[list[FiniteFloat], Field(max_length=64)]
 
+
+
+def empty_list() -> Any:
+    """Default ``[]``: a factory, because pydantic deep-copies a literal ``[]`` default for every
+    instance it builds (~10x the cost of ``list()``), and decoding builds one per absent field."""
+    return Field(default_factory=list, json_schema_extra={"default": []})
+
+
+def empty_dict() -> Any:
+    """Default ``{}``, as :func:`empty_list`."""
+    return Field(default_factory=dict, json_schema_extra={"default": {}})
+
+
 Zone = Literal["near", "mid", "far"]
 RelationType = Literal["containing", "contact", "nearby", "separate"]
 
@@ -96,7 +109,7 @@ class SceneObject(_Model):
     task_relevant: bool = True
     n_points: Annotated[int, Field(ge=0)] = 0
     color_rgb: Annotated[list[Annotated[int, Field(ge=0, le=255)]], Field(min_length=3, max_length=3)] | None = None
-    components: Annotated[list[Component], Field(max_length=16)] = []
+    components: Annotated[list[Component], Field(max_length=16)] = empty_list()
 
 
 class Relation(_Model):
@@ -118,8 +131,8 @@ class SceneGraph(Message):
     focus_object: Annotated[int, Field(ge=0)] | None = None
     T_base_ee: Mat4f
     gripper_width_m: NonNeg32 = 0.0
-    objects: Annotated[list[SceneObject], Field(max_length=256)] = []
-    relations: Annotated[list[Relation], Field(max_length=4096)] = []
+    objects: Annotated[list[SceneObject], Field(max_length=256)] = empty_list()
+    relations: Annotated[list[Relation], Field(max_length=4096)] = empty_list()
     """Every pair closer than ``separate`` (d_ij <= 6) is listed; a pair that is not listed is separate."""
     instruction: Text = ""
 
@@ -147,7 +160,7 @@ class RobotStateMsg(Message):
 
 class ActionCall(_Model):
     name: Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[a-z][a-z0-9_]*$")]
-    args: Annotated[dict[Annotated[str, Field(max_length=64)], ArgValue], Field(max_length=16)] = {}
+    args: Annotated[dict[Annotated[str, Field(max_length=64)], ArgValue], Field(max_length=16)] = empty_dict()
 
 
 class ActionGoal(Message):
@@ -199,7 +212,7 @@ class ActionResult(Message):
     goal_id: Annotated[str, Field(min_length=1, max_length=64)]
     status: Literal["succeeded", "failed", "refused", "canceled", "aborted"]
     calls_completed: Annotated[int, Field(ge=0)] = 0
-    measured: Annotated[dict[Annotated[str, Field(max_length=64)], Measured], Field(max_length=64)] = {}
+    measured: Annotated[dict[Annotated[str, Field(max_length=64)], Measured], Field(max_length=64)] = empty_dict()
     """Sensor data the cloud adapts from: contact force, achieved depth, search offset..."""
     error_code: Annotated[str, Field(max_length=64)] = ""
     error: Text = ""
@@ -211,8 +224,8 @@ class ActionResult(Message):
 class SubtaskEntry(_Model):
     id: Annotated[str, Field(min_length=1, max_length=64)]
     kind: Name
-    objects: Annotated[list[Annotated[str, Field(max_length=128)]], Field(max_length=8)] = []
-    depends_on: Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=16)] = []
+    objects: Annotated[list[Annotated[str, Field(max_length=128)]], Field(max_length=8)] = empty_list()
+    depends_on: Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=16)] = empty_list()
     status: Literal["pending", "active", "done", "failed"] = "pending"
     attempts: Annotated[int, Field(ge=0)] = 0
 
@@ -223,7 +236,7 @@ class MotionRecord(_Model):
     mode: Literal["coarse", "fine"]
     calls: Annotated[list[ActionCall], Field(max_length=32)]
     status: Annotated[str, Field(max_length=32)]
-    measured: dict[Annotated[str, Field(max_length=64)], Measured] = {}
+    measured: dict[Annotated[str, Field(max_length=64)], Measured] = empty_dict()
 
 
 class TaskMemorySnapshot(Message):
@@ -232,7 +245,7 @@ class TaskMemorySnapshot(Message):
     instruction: Text
     subtasks: Annotated[list[SubtaskEntry], Field(max_length=128)]
     active_subtask: Annotated[str, Field(max_length=64)] = ""
-    history_tail: Annotated[list[MotionRecord], Field(max_length=64)] = []
+    history_tail: Annotated[list[MotionRecord], Field(max_length=64)] = empty_list()
     """The newest records of the motion sequence history (the full stack lives in the store)."""
     done: bool = False
 
@@ -251,8 +264,10 @@ class CameraPreview(Message):
 class Stats(Message):
     SCHEMA: ClassVar[str] = "stats"
     process: Name
-    counters: Annotated[dict[Annotated[str, Field(max_length=128)], Annotated[int, Field(ge=0)]], Field(max_length=256)] = {}
-    gauges: Annotated[dict[Annotated[str, Field(max_length=128)], FiniteFloat], Field(max_length=256)] = {}
+    counters: Annotated[
+        dict[Annotated[str, Field(max_length=128)], Annotated[int, Field(ge=0)]], Field(max_length=256)
+    ] = empty_dict()
+    gauges: Annotated[dict[Annotated[str, Field(max_length=128)], FiniteFloat], Field(max_length=256)] = empty_dict()
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (

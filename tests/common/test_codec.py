@@ -288,3 +288,4 @@ def test_plain_msgpack_reader_sees_documented_envelope() -> None:
     assert np.array_equal(np.array(env["body"]["T_base_ee"]), np.eye(4))
     defaults = wire_docs.contract()["schemas"]["scene_graph"]["body"]["$defs"]["SceneObject"]["properties"]
     assert defaults["state"]["default"] == "free" and defaults["confidence"]["default"] == 1.0
+    assert defaults["components"]["default"] == [] and defaults["label"]["default"] == ""
