@@ -80,15 +80,9 @@ def _json_items(shape: tuple[int, ...], float32: bool) -> dict[str, Any]:
 
 def Fixed(shape: tuple[int, ...], *, float32: bool = False) -> Any:  # noqa: N802
     """A float64 ndarray field of fixed ``shape``; a plain (nested) msgpack float array on the wire."""
-    if len(shape) == 1:
-        convert: Any = np.array
-    else:
-        def convert(value: list[Any]) -> np.ndarray:
-            return np.array(value)
-
     inner = _nested(shape, _float_items(float32))
-    schema = core_schema.no_info_after_validator_function(
-        convert, inner, serialization=core_schema.plain_serializer_function_ser_schema(_tolist)
+    schema = core_schema.no_info_after_validator_function(  # np.array of the checked (nested) list: float64
+        np.array, inner, serialization=core_schema.plain_serializer_function_ser_schema(_tolist)
     )
     return Annotated[np.ndarray, GetPydanticSchema(lambda _tp, _h: schema), WithJsonSchema(_json_items(shape, float32))]
 

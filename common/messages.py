@@ -83,14 +83,21 @@ class Component(_Model):
     def _serialize(self, info: SerializationInfo) -> dict[str, Any]:
         # Written here because pydantic-core's own exclude_defaults (the codec leaves defaults out)
         # compares the key_dir array with its default None, and an array's truth value is ambiguous.
+        values = self.__dict__
         out: dict[str, Any] = {}
-        for name, field in type(self).model_fields.items():
-            value = getattr(self, name)
+        for name, default in _COMPONENT_DEFAULTS.items():
+            value = values[name]
             if type(value) is np.ndarray:
                 out[name] = value.tolist()
-            elif not (info.exclude_defaults and not field.is_required() and value == field.default):
+            elif not (info.exclude_defaults and default is not _REQUIRED and value == default):
                 out[name] = value
         return out
+
+
+_REQUIRED = object()
+_COMPONENT_DEFAULTS: dict[str, Any] = {
+    name: _REQUIRED if field.is_required() else field.default for name, field in Component.model_fields.items()
+}
 
 
 class SceneObject(_Model):
