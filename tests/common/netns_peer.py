@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+import threading
 import time
 
 from progvlm.common import keys
@@ -17,14 +18,20 @@ K = keys.RobotKeys("fr3")
 def main() -> None:
     role, endpoint, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
     mine, other = (K.edge_alive, keys.cloud_alive("c1")) if role == "edge" else (keys.cloud_alive("c1"), K.edge_alive)
+    lock = threading.Lock()  # a liveliness callback (zenoh's thread) and main both print: one line at a time
+
+    def emit(entry: dict[str, object]) -> None:
+        with lock:
+            print(json.dumps(entry), flush=True)
+
     with Bus(SessionSettings(mode="client", connect=[endpoint])) as bus:
         bus.declare_token(mine)
 
         def on_change(key: str, alive: bool) -> None:
-            print(json.dumps({"t": time.monotonic(), "key": key, "alive": alive}), flush=True)
+            emit({"t": time.monotonic(), "key": key, "alive": alive})
 
         bus.watch_liveliness(other, on_change)
-        print(json.dumps({"t": time.monotonic(), "ready": role}), flush=True)
+        emit({"t": time.monotonic(), "ready": role})
         time.sleep(seconds)
 
 
