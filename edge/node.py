@@ -97,6 +97,10 @@ def canonical_categories(graph: SceneGraph) -> SceneGraph:
     return graph.model_copy(update={"objects": objs})
 
 
+OBSERVE_FRAMES = 4
+"""Frames of the still scene an ``observe`` call waits for (near-zone views gather over them)."""
+
+
 class EdgeNode:
     """Wires a robot, a camera, the spatial pipeline and the action server onto one bus."""
 
@@ -118,6 +122,9 @@ class EdgeNode:
         self._observe = True  # lockstep: an observation is due (at start, and after every result)
         self._t_state_ns = -(2**62)
         self._pending_focus: int | None = None
+        self._folded = threading.Condition()
+        self._n_folded = 0
+        executor.on_observe = self._wait_for_still_frames
         self.latest_scene: SceneGraph | None = None
         self.latest_memory: TaskMemorySnapshot | None = None
         self.counters: dict[str, int] = {"scenes": 0, "stale_frames": 0, "device_errors": 0}
@@ -181,6 +188,34 @@ class EdgeNode:
                     self.pipeline.set_focus_object(int(ids[0]))
                 return
 
+    def _wait_for_still_frames(self, n: int = OBSERVE_FRAMES, timeout_s: float = 5.0) -> None:
+        """Block an ``observe`` call until ``n`` new frames of the still scene were folded, so what it
+        observes does not depend on how fast this machine happens to be (wall timeout: a dead camera).
+        In lockstep the call runs on this node's own thread: it folds the ``n`` frames itself, holding the
+        arm still until each next camera frame exists (at most 1 s of robot time per frame)."""
+        if self.lockstep:
+            self._fold_still_frames(n)
+            return
+        with self._folded:
+            goal = self._n_folded + n
+            self._folded.wait_for(lambda: self._n_folded >= goal, timeout=timeout_s)
+
+    def _fold_still_frames(self, n: int, max_wait_s: float = 1.0) -> None:
+        dt = self.robot.control_period_s()
+        for _ in range(n):
+            for _ in range(int(max_wait_s / dt)):
+                try:
+                    frame: RGBDFrame | None = self.camera.read_latest(self.max_frame_age_ms)
+                except StaleFrameError:
+                    frame = None
+                if frame is not None and frame.seq != self._last_frame_seq:
+                    self._fold(frame)
+                    break
+                self.executor.hold(dt)
+            else:
+                self.counters["stale_frames"] += 1
+                return
+
     def _on_result(self, _key: str, _res: Any) -> None:
         if not self.lockstep:  # lockstep re-observes from the server's own hook, in order
             self._relabel = True
@@ -201,7 +236,9 @@ class EdgeNode:
             self.pub_state.put(robot_state_msg(st, holding=self.server.holding or not busy))
             self._t_state = now
         scene = None
-        if not busy:
+        # Perception does not run while a goal moves the arm (control owns the CPU and frames taken
+        # in motion blur); it does while an ``observe`` call holds the arm still.
+        if not busy or self.executor.observing.is_set():
             try:
                 frame = self.camera.read_latest(self.max_frame_age_ms)
             except StaleFrameError:
@@ -244,6 +281,8 @@ class EdgeNode:
         if self._pending_focus is not None:
             self.pipeline.set_focus_object(self._pending_focus)
             self._pending_focus = None
+        held = self.executor.held
+        self.pipeline.set_held(held.object_id if held else None, held.T_base_tcp_grasp if held else None)
         t0 = time.perf_counter()
         graph = canonical_categories(self.pipeline.update(frame, self.robot.state()))
         self.timings["perception_s"] += time.perf_counter() - t0
@@ -256,6 +295,9 @@ class EdgeNode:
         self.server.safety.scenes.update(scene)
         self.latest_scene = scene
         self.counters["scenes"] += 1
+        with self._folded:
+            self._n_folded += 1
+            self._folded.notify_all()
         if self.on_scene is not None:
             self.on_scene(scene)
         return scene

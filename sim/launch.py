@@ -77,6 +77,14 @@ class Progress:
         sys.stdout.flush()
 
 
+def lockstep_cloud_timeouts(episode_timeout_s: float) -> list[str]:
+    """The cloud's wall-clock timeouts for a lockstep episode. A goal's wall time there is only how fast
+    this host simulates it (a fine insert took 60 s at load 7 and the 60 s result timeout canceled it),
+    and nothing moves while the cloud waits: so wait as long as the episode may last."""
+    t = f"{episode_timeout_s:g}"
+    return ["--goal-timeout", "30", "--result-timeout", t, "--scene-timeout", "60"]
+
+
 def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], quiet: bool = False,
                 label: str = "", edge_target: Callable[[dict[str, Any], str, str], None] = run_sim_edge,
                 cloud_cmd: tuple[str, ...] = CLOUD_CMD) -> dict[str, Any]:
@@ -95,7 +103,8 @@ def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], q
         edge = ctx.Process(target=edge_target, args=(asdict(spec), endpoint, str(out)), name="sim+edge")
         edge.start()
         argv = ["--robot", spec.robot_name, "--vlm", vlm, "--state-dir", str(out / "cloud-state"), "--connect",
-                endpoint, "--lease-ms", str(spec.lease_ms), "--report", str(out / "cloud.json"), *cloud_args]
+                endpoint, "--lease-ms", str(spec.lease_ms), "--report", str(out / "cloud.json"),
+                *(lockstep_cloud_timeouts(spec.timeout_s) if spec.lockstep else []), *cloud_args]
         hub.wait_alive(keys.edge_alive, timeout_s=120.0)
         cloud = subprocess.Popen([*cloud_cmd, *argv])
         try:

@@ -14,7 +14,7 @@ from progvlm.common.bus import Bus
 from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalReply, SceneGraph
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
-from progvlm.edge.node import EdgeNode
+from progvlm.edge.node import OBSERVE_FRAMES, EdgeNode
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 
 sim_devices = pytest.importorskip("progvlm.sim.devices", reason="needs the simulator")
@@ -93,6 +93,23 @@ def test_lockstep_refusal_is_followed_by_exactly_one_observation(lockstep_rig) -
     assert node.counters["scenes"] == 2 and node.robot.sim_time_ns() == 0
     cloud.wait(lambda: len(cloud.scenes) == 2 and len(cloud.results) == 1)
     assert cloud.results[0].status == "refused"
+
+
+def test_lockstep_observe_folds_its_still_frames_on_the_stepping_thread(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
+    node, cloud, bus = lockstep_rig
+    time.sleep(0.3)
+    node.step()
+    cloud.wait(lambda: len(cloud.scenes) == 1)
+    goal = ActionGoal(goal_id="look", scene_seq=cloud.scenes[0].seq,
+                      calls=[ActionCall(name="observe", args={"hold_s": 0.2})])
+    assert bus.query(KEYS.action_goal, goal, GoalReply, timeout_s=5.0).accepted
+    node.step()  # no other thread folds: a wait here would time out instead
+    assert node.counters["scenes"] == 1 + OBSERVE_FRAMES + 1  # start, the still frames, the re-observation
+    cloud.wait(lambda: len(cloud.results) == 1 and len(cloud.scenes) == 1 + OBSERVE_FRAMES + 1)
+    assert cloud.results[0].status == "succeeded"
+    stamps = [sc.stamp_ns for sc in cloud.scenes]
+    assert len(set(stamps[1:1 + OBSERVE_FRAMES])) == OBSERVE_FRAMES  # each a new frame of the held-still arm
+    assert node.robot.sim_time_ns() < 0.2e9 + (OBSERVE_FRAMES + 1) * 0.05e9
 
 
 def test_the_same_frame_folds_into_the_same_scene_graph_in_fresh_pipelines() -> None:

@@ -24,7 +24,7 @@ from netns_util import CLOUD_ADDR
 from progvlm.common.messages import SceneGraph
 from progvlm.common.recorder import read_log
 from progvlm.sim.episode import EpisodeSpec
-from progvlm.sim.launch import main, run_episode
+from progvlm.sim.launch import lockstep_cloud_timeouts, main, run_episode
 
 HERE = Path(__file__).resolve().parent
 SEED = 3
@@ -61,10 +61,9 @@ def test_connector_episode_succeeds_and_logs_decode(loopback) -> None:  # type: 
     assert (ep_dir / "keyframes").is_dir() and any((ep_dir / "keyframes").glob("*_scene.png"))
 
 
-@pytest.mark.skip(reason="truss fine phase still fails (no_entry): the held bar occludes the slot in the near zone "
-                         "and drags its envelope; see issue 7")
 def test_truss_episode_succeeds(tmp_path: Path) -> None:
-    rc = main(["--task", "truss-assembly", "--episodes", "1", "--seed", "3", "--out", str(tmp_path), "--quiet"])
+    rc = main(["--task", "truss-assembly", "--episodes", "1", "--seed", "3", "--out", str(tmp_path), "--quiet",
+               "--timeout", "400"])
     assert rc == 0 and json.loads((tmp_path / "summary.json").read_text())["TSR"] == 1.0
 
 
@@ -118,7 +117,8 @@ def test_two_namespace_episode_matches_the_loopback_run(loopback, namespaces, tm
         edge = run(edge_ns, "sim", "--task", "connector-docking", "--seed", str(SEED), "--edge-only", "--connect",
                    endpoint, "--out", str(tmp_path / "edge"), "--quiet", "--no-keyframes", "--timeout", "300")
         cloud = run(cloud_ns, "cloud", "--vlm", "offline", "--state-dir", str(tmp_path / "cloud-state"), "--connect",
-                    endpoint, "--lease-ms", "10000", "--report", str(tmp_path / "cloud.json"))
+                    endpoint, "--lease-ms", "10000", "--report", str(tmp_path / "cloud.json"),
+                    *lockstep_cloud_timeouts(300.0))
         out, _ = edge.communicate(timeout=360)
         assert edge.returncode == 0, out[-3000:]
         cloud.wait(30)
