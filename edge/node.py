@@ -49,6 +49,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from progvlm.common import codec
 from progvlm.common import keys as K
 from progvlm.common.bus import Bus
 from progvlm.common.cliargs import add_session_args, session_settings
@@ -122,6 +123,7 @@ class EdgeNode:
         self._observe = True  # lockstep: an observation is due (at start, and after every result)
         self._t_state_ns = -(2**62)
         self._pending_focus: int | None = None
+        self._last_graph: SceneGraph | None = None
         self._folded = threading.Condition()
         self._n_folded = 0
         executor.on_observe = self._wait_for_still_frames
@@ -272,7 +274,14 @@ class EdgeNode:
         except StaleFrameError:  # a dropped tick: the next read lets the sim run to the next one
             self.counters["stale_frames"] += 1
             return None
-        self._observe = self._relabel = False
+        self._observe = False
+        if (frame.seq == self._last_frame_seq and self._last_graph is not None and self._pending_focus is None
+                and not self._relabel):
+            # No time passed since this frame was folded (an observe call ended the goal, or the goal was
+            # refused): publish the same view again, after the result. Folding it twice would move the
+            # envelopes, and the cloud could plan on either copy, whichever reached it first.
+            return self._publish(self._last_graph)
+        self._relabel = False
         return self._fold(frame)
 
     def _fold(self, frame: RGBDFrame) -> SceneGraph:
@@ -286,18 +295,28 @@ class EdgeNode:
         t0 = time.perf_counter()
         graph = canonical_categories(self.pipeline.update(frame, self.robot.state()))
         self.timings["perception_s"] += time.perf_counter() - t0
+        self._last_graph = graph
         if self.lockstep or time.monotonic() - self._t_preview >= self.preview_period:
-            # lockstep: one preview per observation, sent before its scene, so the image a cloud attaches
+            # lockstep: one preview per fold, sent before its scene, so the image a cloud attaches
             # to a prompt is the view that scene came from
             self.pub_preview.put(jpeg_preview(frame.rgb, "wrist", frame.stamp_ns))
             self._t_preview = time.monotonic()
-        scene = self.pub_scene.put(graph)
-        self.server.safety.scenes.update(scene)
-        self.latest_scene = scene
-        self.counters["scenes"] += 1
+        scene = self._publish(graph)
         with self._folded:
             self._n_folded += 1
             self._folded.notify_all()
+        return scene
+
+    def _publish(self, graph: SceneGraph) -> SceneGraph:
+        scene = self.pub_scene.put(graph)
+        if self.lockstep:
+            # Act on the scene as it crossed the wire (float32 on the wire), which is what the cloud planned
+            # on and what the action server's own subscription stores too: else which copy the executor got
+            # depended on when the loopback sample arrived.
+            scene = codec.decode_as(codec.encode(scene), SceneGraph)
+        self.server.safety.scenes.update(scene)
+        self.latest_scene = scene
+        self.counters["scenes"] += 1
         if self.on_scene is not None:
             self.on_scene(scene)
         return scene

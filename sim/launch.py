@@ -229,9 +229,13 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.jobs > 1:
-            with ThreadPoolExecutor(args.jobs) as pool:  # each episode is its own hub and processes
+            pool = ThreadPoolExecutor(args.jobs)  # each episode is its own hub and processes
+            try:
                 futures = [pool.submit(one, k, spec, True) for k, spec in enumerate(specs)]
-                episodes.extend(f.result() for f in futures)
+                for f in futures:
+                    episodes.append(f.result())
+            finally:  # on Ctrl-C: start no further episode; the running ones end with their processes
+                pool.shutdown(wait=True, cancel_futures=True)
         else:
             for k, spec in enumerate(specs):
                 episodes.append(one(k, spec, args.quiet))
