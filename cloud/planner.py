@@ -39,8 +39,16 @@ from progvlm.cloud.prompts import Prompt, build_prompt, crop_jpeg
 from progvlm.cloud.store import SubtaskRow
 from progvlm.cloud.topology import TopologyGraph, associate
 from progvlm.cloud.vlm.base import VLM
-from progvlm.common.errors import CloudError
-from progvlm.common.messages import ActionGoal, ActionResult, GoalReply, SceneGraph, SceneObject, TaskMemorySnapshot
+from progvlm.common.errors import CloudError, DecompositionError
+from progvlm.common.messages import (
+    ActionCall,
+    ActionGoal,
+    ActionResult,
+    GoalReply,
+    SceneGraph,
+    SceneObject,
+    TaskMemorySnapshot,
+)
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +97,10 @@ def required_objects(sub: SubtaskRow) -> list[int]:
     gripper is often occluded by it, and the edge may stop reporting it)."""
     held, target = sec.subtask_ids(sub)
     return [held] if sub.kind == "pick" or target is None else [target]
+
+
+WORKSPACE_LOOKS: tuple[tuple[float, float, float], ...] = ((0.50, 0.0, 0.50), (0.50, 0.18, 0.45), (0.50, -0.18, 0.45))
+"""Tool positions (base frame, m) to look over the workspace from when the task cannot be decomposed."""
 
 
 class Planner:
@@ -147,8 +159,30 @@ class Planner:
         assert self.scene is not None
         if not instruction:
             raise CloudError("no instruction: pass one, or let the edge publish it in the scene graph")
-        ttp = self.decomposer.decompose(instruction, self.scene)
+        for k in range(len(WORKSPACE_LOOKS) + 1):
+            try:
+                ttp = self.decomposer.decompose(instruction, self.scene)
+                break
+            except DecompositionError as exc:
+                if k == len(WORKSPACE_LOOKS):
+                    raise
+                # From the ready pose a part at the workspace's edge is far-zone (no extent, a
+                # guessed label): look over the workspace from closer and decompose again.
+                log.warning("cannot decompose yet (%s); looking over the workspace from %s", exc, WORKSPACE_LOOKS[k])
+                self._look_from(WORKSPACE_LOOKS[k])
         self.memory.start_task(task_id or f"task-{time.time_ns() // 1_000_000}", instruction, ttp)
+
+    def _look_from(self, xyz: tuple[float, float, float]) -> None:
+        assert self.scene is not None
+        goal = ActionGoal(goal_id=f"look-{time.time_ns() // 1_000}", scene_seq=self.scene.seq, mode="coarse",
+                          calls=[ActionCall(name="move_to", args={"x": xyz[0], "y": xyz[1], "z": xyz[2], "speed": 0.6}),
+                                 ActionCall(name="observe", args={"hold_s": 0.3})])
+        reply = self.link.send_goal(goal, self.config.goal_timeout_s)
+        res = self.link.wait_result(goal.goal_id, self.config.result_timeout_s) if reply.accepted else None
+        if res is not None:
+            self.observe_after(res)
+        else:
+            self.observe(self.scene.seq)
 
     def run(self, instruction: str = "", task_id: str | None = None) -> RunReport:
         t0 = time.monotonic()

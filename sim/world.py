@@ -44,7 +44,7 @@ from progvlm.sim.camera_model import (
 )
 from progvlm.sim.faults import FaultConfig
 from progvlm.sim.tasks import TaskScene, build_task
-from progvlm.sim.tasks.base import CONTACT_SOLREF
+from progvlm.sim.tasks.base import CONTACT_SOLREF, LayoutError
 from progvlm.sim.transforms import FloatArray, make_T, mat_to_quat
 
 ARM_JOINTS: tuple[str, ...] = tuple(f"fr3_joint{i}" for i in range(1, 8))
@@ -171,15 +171,26 @@ def _add_grasp_welds(spec: mujoco.MjSpec, scene: TaskScene) -> None:
             )
 
 
+LAYOUT_ATTEMPTS = 20
+
+
 def build_spec(task: str, seed: int, config: WorldConfig, **knobs: float) -> tuple[mujoco.MjSpec, TaskScene]:
-    """Assemble the full scene spec for ``task`` with seeded variation ``seed``."""
-    spec = load_fr3_spec()
-    spec.modelname = f"progvlm_{task}"
-    _tune_robot(spec)
-    _add_environment(spec, config)
-    scene = build_task(task, spec, seed, **knobs)
-    _add_grasp_welds(spec, scene)
-    return spec, scene
+    """Assemble the full scene spec for ``task`` with seeded variation ``seed``. A seed whose first
+    layout draw leaves no room for every part is redrawn (deterministically) on a fresh spec."""
+    for attempt in range(LAYOUT_ATTEMPTS):
+        spec = load_fr3_spec()
+        spec.modelname = f"progvlm_{task}"
+        _tune_robot(spec)
+        _add_environment(spec, config)
+        try:
+            scene = build_task(task, spec, seed, layout_attempt=attempt, **knobs)
+        except LayoutError:
+            if attempt == LAYOUT_ATTEMPTS - 1:
+                raise
+            continue
+        _add_grasp_welds(spec, scene)
+        return spec, scene
+    raise AssertionError("unreachable")
 
 
 def _as_slice(idx: np.ndarray) -> slice | np.ndarray:

@@ -56,8 +56,9 @@ def default_knobs(name: str) -> dict[str, float]:
     return dict(_entry_for(name).knobs)
 
 
-def build_task(name: str, spec: mujoco.MjSpec, seed: int, **knobs: float) -> TaskScene:
-    """Add task ``name`` with seeded variation ``seed`` to ``spec``; unknown knobs are refused."""
+def build_task(name: str, spec: mujoco.MjSpec, seed: int, layout_attempt: int = 0, **knobs: float) -> TaskScene:
+    """Add task ``name`` with seeded variation ``seed`` to ``spec``; unknown knobs are refused.
+    ``layout_attempt`` > 0 redraws a layout that did not fit (see :class:`LayoutError`), still seeded."""
     entry = _entry_for(name)
     unknown = sorted(set(knobs) - set(entry.knobs))
     if unknown:
@@ -65,7 +66,8 @@ def build_task(name: str, spec: mujoco.MjSpec, seed: int, **knobs: float) -> Tas
     if seed < 0:
         raise ConfigError(f"seed must be >= 0, got {seed}")
     merged = {**entry.knobs, **{k: float(v) for k, v in knobs.items()}}
-    return entry.builder(spec, np.random.default_rng(seed), seed, merged)
+    rng = np.random.default_rng(seed if layout_attempt == 0 else [seed, layout_attempt])
+    return entry.builder(spec, rng, seed, merged)
 
 
 __all__ = ["TASKS", "Goal", "TaskEntry", "TaskObject", "TaskScene", "build_task", "default_knobs", "task_names"]

@@ -119,6 +119,10 @@ def add_fixture_body(spec: mujoco.MjSpec, name: str, x: float, y: float, yaw: fl
     return spec.worldbody.add_body(name=name, pos=[x, y, 0.0], quat=mat_to_quat(rot_z(yaw)), mocap=True)
 
 
+class LayoutError(ConfigError):
+    """The seeded draw left no room for a part; the world builder draws the layout again."""
+
+
 class Placer:
     """Rejection-samples non-overlapping footprints (circles) in the workspace."""
 
@@ -137,4 +141,4 @@ class Placer:
             if all(np.hypot(x - px, y - py) >= radius_m + pr + self.margin_m for px, py, pr in self.placed):
                 self.placed.append((x, y, radius_m))
                 return x, y
-        raise ConfigError(f"could not place a {radius_m:.3f} m footprint after {tries} tries; reduce clutter")
+        raise LayoutError(f"could not place a {radius_m:.3f} m footprint after {tries} tries; reduce clutter")

@@ -234,3 +234,24 @@ def test_a_target_that_stays_lost_fails_its_subtask(tmp_path: Path) -> None:
     assert len(looks) == 2 and all(g.calls[-1].name == "observe" for g in looks)
     xs = [g.calls[0].args["x"] for g in looks]
     assert xs[1] == pytest.approx(xs[0] - 0.08)  # the second look is from another side
+
+
+def test_a_task_that_cannot_be_decomposed_yet_looks_over_the_workspace_first(tmp_path: Path) -> None:
+    world = StubWorld(load_fixture("truss_scene"))
+    world.hide.add(3)  # slot D is not seen from the ready pose
+    link = InProcessLink(world)
+    execute = world.execute
+
+    def execute_and_reveal(goal):  # type: ignore[no-untyped-def]
+        res = execute(goal)
+        if goal.goal_id.startswith("look-"):
+            world.hide.discard(3)  # seen from the first look-over pose
+        return res
+
+    world.execute = execute_and_reveal  # type: ignore[method-assign]
+    with MemoryStore(tmp_path) as store:
+        planner = Planner(OfflineVLM(), TaskMemory(store), link, PlannerConfig())
+        report = planner.run()
+    looks = [g for g in link.goals if g.goal_id.startswith("look-")]
+    assert len(looks) == 1 and [c.name for c in looks[0].calls] == ["move_to", "observe"]
+    assert report.status == "done" and report.tpsr == 1.0

@@ -6,7 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 from progvlm.common.errors import ConfigError
-from progvlm.sim.tasks import default_knobs, task_names
+from progvlm.sim.tasks import build_task, default_knobs, task_names
+from progvlm.sim.tasks.base import LayoutError
 from progvlm.sim.transforms import inv_T
 from progvlm.sim.world import HAND_TCP_OFFSET_M, T_EE_CAM, World
 
@@ -100,3 +101,12 @@ def test_knobs_change_the_scene() -> None:
         g = w.model.geom("rec_wall6")  # the face at 90 deg
         inner = float(np.hypot(*g.pos[:2])) - g.size[0]
         assert inner == pytest.approx(0.008 + clearance_mm * 1e-3, abs=1e-9)
+
+
+def test_a_seed_whose_first_layout_does_not_fit_is_redrawn_deterministically() -> None:
+    """Truss seed 13's first draw leaves no room for its fourth distractor: the builder redraws."""
+    a, b = World("truss-assembly", 13), World("truss-assembly", 13)
+    assert len(a.scene.objects) == 8
+    assert np.array_equal(a.data.qpos, b.data.qpos)
+    with pytest.raises(LayoutError):
+        build_task("truss-assembly", mujoco.MjSpec(), 13)  # the first draw alone does not fit
