@@ -175,5 +175,8 @@ class SpatialConfig(_Config):
     frames: FrameConfig = FrameConfig()
     components: bool = True
     """Compute near-zone component summaries (bores, slots)."""
+    dual_layer: bool = True
+    """False is the paper's "w/o dual-layer" ablation: every object is its centroid pixel's 3D point
+    (the far-zone unit envelope), so no zones, no fitted envelopes and no component voxels."""
     relation_metric: Literal["lambda_max", "directional"] = "lambda_max"
     """d_ij's denominator: the paper's λ_max(Σi + Σj), or the variance along the centre line."""

@@ -178,7 +178,7 @@ class SpatialPipeline:
             self.network, focus=focus, T_base_ee=T_base_ee, gripper_width_m=state.gripper.width_m,
             frame_seq=frame.seq, stamp_ns=frame.stamp_ns, seq=self._seq, instruction=self.instruction,
             focus_object=self.focus_object if self.focus_object in self.network.tracks else None,
-            metric=self.config.relation_metric, zones=self.config.zones,
+            metric=self.config.relation_metric, zones=self.config.zones, zoned=self.config.dual_layer,
         )
         self._tick("graph", t)
         self._last = graph
@@ -233,7 +233,7 @@ class SpatialPipeline:
         up_off = self.plane.offset if self.plane is not None else None
         for s in seg.objects:
             c_point = backproject(depth_flat, rays, np.array([s.centroid_index]), T_base_cam)[0]
-            zone = Zone(int(zone_of(np.linalg.norm(c_point - focus), cfg.zones)))
+            zone = Zone(int(zone_of(np.linalg.norm(c_point - focus), cfg.zones))) if cfg.dual_layer else Zone.FAR
             stride = pixel_stride(float(depth_flat[s.centroid_index]), fx, float(edge_by_zone[zone]), cfg.registration)
             if zone == Zone.FAR:
                 stride = cfg.registration.max_stride

@@ -92,8 +92,10 @@ def build_scene_graph(
     include_separate: bool = False,
     metric: RelationMetric = "lambda_max",
     zones: ZoneConfig | None = None,
+    zoned: bool = True,
 ) -> SceneGraph:
-    """The graph of the network's tracks; each object's zone is its distance from ``focus`` now."""
+    """The graph of the network's tracks; each object's zone is its distance from ``focus`` now
+    (``zoned=False``, the no-dual-layer ablation: every object is far)."""
     zones = zones or ZoneConfig()
     tracks: list[Track] = sorted(network.tracks.values(), key=lambda t: t.id)
     objects = [
@@ -102,7 +104,8 @@ def build_scene_graph(
             category=t.category,
             mean=t.envelope.mean,
             cov=t.envelope.cov,
-            zone=Zone(int(zone_of(float(np.linalg.norm(t.envelope.mean - focus)), zones))).wire,
+            zone=(Zone(int(zone_of(float(np.linalg.norm(t.envelope.mean - focus)), zones))) if zoned
+                  else Zone.FAR).wire,
             state=network.state_of(t, stamp_ns),
             confidence=float(np.clip(t.confidence, 0.0, 1.0)),
             last_seen_ns=t.last_seen_ns,

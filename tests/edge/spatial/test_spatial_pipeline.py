@@ -161,3 +161,14 @@ def test_out_of_view_parts_are_kept_and_missing_ones_in_view_are_dropped() -> No
         g = pipe.update(f, s)
     now = {o.id for o in g.objects}
     assert len(now & ids) == len(OBJECTS) - 1
+
+
+def test_without_the_dual_layer_every_object_is_its_centroid_point() -> None:
+    """The ablation: no zones, no fitted envelopes, no components; only the centroid pixel's point."""
+    T = ee_looking_down(0.48, 0.0, 0.20)
+    full = _run(SpatialPipeline(SpatialConfig(), "attributes", TRUSS), 3, T)
+    flat = _run(SpatialPipeline(SpatialConfig(dual_layer=False), "attributes", TRUSS), 3, T)
+    assert {o.zone for o in full.objects} != {"far"}
+    assert {o.zone for o in flat.objects} == {"far"} and all(not o.components for o in flat.objects)
+    sizes = [float(np.sqrt(np.linalg.eigvalsh(np.asarray(o.cov))).max()) for o in flat.objects]
+    assert len(set(np.round(sizes, 9))) == 1  # one unit envelope for every part, whatever its size
