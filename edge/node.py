@@ -118,8 +118,9 @@ class EdgeNode:
         """The frame the latest scene was folded from."""
         self.on_scene: Callable[[SceneGraph], None] | None = None
         """Called with each scene right after it is published, on the thread that folded it."""
-        self.timings: dict[str, float] = {"perception_s": 0.0}
-        """Wall seconds this node spent in perception (pipeline update and vocabulary mapping)."""
+        self.timings: dict[str, float] = {"perception_s": 0.0, "seeing_in_goals_s": 0.0}
+        """Wall seconds this node spent in perception (pipeline update and vocabulary mapping), and the part of
+        goals' time spent reading and folding frames (an ``observe`` call's still frames, lockstep)."""
         self._observe = True  # lockstep: an observation is due (at start, and after every result)
         self._t_state_ns = -(2**62)
         self._pending_focus: int | None = None
@@ -206,12 +207,17 @@ class EdgeNode:
         dt = self.robot.control_period_s()
         for _ in range(n):
             for _ in range(int(max_wait_s / dt)):
+                t0, tx0 = time.perf_counter(), self.bus.transport_s
                 try:
                     frame: RGBDFrame | None = self.camera.read_latest(self.max_frame_age_ms)
                 except StaleFrameError:
                     frame = None
-                if frame is not None and frame.seq != self._last_frame_seq:
-                    self._fold(frame)
+                folded = frame is not None and frame.seq != self._last_frame_seq
+                if folded:
+                    self._fold(frame)  # type: ignore[arg-type]
+                # seeing, not moving: the goal's control time excludes it (its transport is counted apart)
+                self.timings["seeing_in_goals_s"] += time.perf_counter() - t0 - (self.bus.transport_s - tx0)
+                if folded:
                     break
                 self.executor.hold(dt)
             else:

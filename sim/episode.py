@@ -128,9 +128,10 @@ def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, clo
     spatial pipeline, edge; planning: prompts, VLM calls, parsing (cloud ``t_planning_s``); transport: codec
     and Zenoh calls of both processes' buses (a query counts until its reply); control_physics: executing
     goals on the edge (IK, trajectories, the robot's commands; ``physics_s`` of it is ``mj_step``) less the
-    transport meanwhile; startup: until the cloud's liveliness first appears (the cloud process starting).
-    ``other`` is the rest: waiting, Python between stages, the harness. Stages of different processes may
-    overlap in wall time; in lockstep they hardly do.
+    transport meanwhile and less the frames an ``observe`` call renders and folds (rendering, perception);
+    startup: until the cloud's liveliness first appears (the cloud process starting). ``other`` is the rest:
+    waiting, Python between stages, the harness. Stages of different processes may overlap in wall time (the
+    cloud decodes feedback while the edge moves; the edge folds its first view while the cloud starts).
     """
     gauges = cloud.gauges if cloud is not None else {}
     stage_s = {
@@ -138,7 +139,7 @@ def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, clo
         "perception": node.timings["perception_s"],
         "planning": float(gauges.get("t_planning_s", 0.0)),
         "transport": node.bus.transport_s + float(gauges.get("t_transport_s", 0.0)),
-        "control_physics": node.server.execute_s,
+        "control_physics": node.server.execute_s - node.timings["seeing_in_goals_s"],
         "startup": startup_s,
     }
     shares = {k: v / wall_s for k, v in stage_s.items()} if wall_s > 0 else {}

@@ -2,7 +2,8 @@
 depth noise on): TSR >= 95 %; connector docking also a final lateral insertion error <= 0.5 mm
 (on its successful episodes), truss assembly among 4 distractors.
 
-Two episodes run at a time (lockstep outcomes do not depend on load); about 3-4 min per task here.
+Two episodes run at a time (lockstep outcomes do not depend on load): about 6 min per task on the
+2-core build machine shared with other jobs (12 min for both, on top of the other slow suites).
 """
 
 from __future__ import annotations
@@ -40,8 +41,6 @@ def test_connector_docking_20_episodes(tmp_path: Path) -> None:
     assert lateral and max(lateral) <= 0.5, lateral
 
 
-@pytest.mark.skip(reason="truss assembly still fails in its fine phase (issue 7; the lead is fixing edge/spatial "
-                         "and the offline backend on main)")
 def test_truss_assembly_20_episodes(tmp_path: Path) -> None:
     summary = _run("truss-assembly", tmp_path, "--knob", "n_distractors=4")  # the issue asks for at least 3
     assert summary["episodes"] == 20
