@@ -8,8 +8,11 @@ The cube grids are anchored at the base-frame origin, not at the focus, so an
 element keeps its centre while the arm (and with it the focus) moves; the
 zones move, the grids do not. Every point is within ``l/2`` of its element
 centre along each axis. Elements are named by one int64 key that packs the
-zone and the three cube indices (21 bits each at the zone's edge), so
-de-duplication is one ``np.unique``.
+zone and the three cube indices (16 bits each at the zone's edge: ±32 m at
+1 mm, far beyond an arm's reach) into the low 50 bits, so de-duplication is one
+sort, and the 13 bits above stay free for a segment index
+(:func:`~progvlm.edge.spatial.registration.register_segments` de-duplicates all
+segments' elements in one sort).
 """
 
 from __future__ import annotations
@@ -24,9 +27,11 @@ from progvlm.edge.spatial.config import ZoneConfig
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
-_BITS = 20
+_BITS = 16
 KEY_BITS = _BITS
-"""Bits per cube index in a packed key: x << 40 | y << 20 | z, plus the zone above."""
+"""Bits per cube index in a packed key: x << 32 | y << 16 | z, plus the zone above."""
+ELEMENT_KEY_BITS = 3 * _BITS + 2
+"""A packed key (zone and cube indices) is below ``2**ELEMENT_KEY_BITS``."""
 _OFFSET = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
 
@@ -90,26 +95,31 @@ def element_centers(p_base: FloatArray, focus: FloatArray, config: ZoneConfig) -
     return centers, zone
 
 
-def partition(p_base: FloatArray, focus: FloatArray, config: ZoneConfig) -> Elements:
-    """Map points to their zone's elements and de-duplicate."""
-    zone = zone_of(np.linalg.norm(p_base - focus, axis=1), config)
-    keys, centers = element_keys(p_base, zone, config)
-    # np.unique(return_index, return_inverse, return_counts) by hand: one argsort, no extra passes.
+def unique_keys(keys: IntArray) -> tuple[IntArray, IntArray, npt.NDArray[np.intp], npt.NDArray[np.intp]]:
+    """``np.unique(keys, return_index, return_inverse, return_counts)`` with one stable argsort
+    and no extra passes: sorted unique keys, first index, inverse and counts."""
     order = np.argsort(keys, kind="stable")
     sk = keys[order]
     new = np.empty(len(sk), dtype=bool)
     new[:1] = True
     np.not_equal(sk[1:], sk[:-1], out=new[1:])
     starts = np.flatnonzero(new)
-    uniq, first = sk[starts], order[starts]
     inverse = np.empty(len(keys), dtype=np.intp)
     inverse[order] = np.cumsum(new) - 1
     counts = np.diff(np.append(starts, len(sk)))
+    return sk[starts], order[starts], inverse, counts
+
+
+def partition(p_base: FloatArray, focus: FloatArray, config: ZoneConfig) -> Elements:
+    """Map points to their zone's elements and de-duplicate."""
+    zone = zone_of(np.linalg.norm(p_base - focus, axis=1), config)
+    keys, centers = element_keys(p_base, zone, config)
+    uniq, first, inverse, counts = unique_keys(keys)
     return Elements(
         centers=centers[first],
         zone=zone[first],
         edge_m=edges(config)[zone[first]],
         keys=uniq,
         counts=counts,
-        inverse=inverse.reshape(-1),
+        inverse=inverse,
     )

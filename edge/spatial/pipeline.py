@@ -40,7 +40,7 @@ from progvlm.edge.spatial.projection import (
     project_to_pixels,
     transform_points,
 )
-from progvlm.edge.spatial.registration import Registration, pixel_stride, register
+from progvlm.edge.spatial.registration import Registration, pixel_stride, register_segments, select_pixels
 from progvlm.edge.spatial.scene_graph import build_scene_graph
 from progvlm.edge.spatial.segments import Segment, find_segments, mask_from_depth, sample_pixels
 from progvlm.edge.spatial.support import ransac_plane
@@ -222,14 +222,23 @@ class SpatialPipeline:
         rgb_flat = frame.rgb.reshape(-1, 3)
         up = self.plane.normal if self.plane is not None else np.array([0.0, 0.0, 1.0])
         up_off = self.plane.offset if self.plane is not None else None
-        for s in seg.objects:
-            c_point = backproject(depth_flat, rays, np.array([s.centroid_index]), T_base_cam)[0]
-            zone = Zone(int(zone_of(np.linalg.norm(c_point - focus), cfg.zones)))
-            stride = pixel_stride(float(depth_flat[s.centroid_index]), fx, float(edge_by_zone[zone]), cfg.registration)
-            if zone == Zone.FAR:
-                stride = cfg.registration.max_stride
-
-            reg = register(sample_pixels(mask, s, stride), depth_flat, rays, T_base_cam, focus, cfg.zones, cfg.registration)
+        objects = seg.objects
+        c_idx = np.array([s.centroid_index for s in objects], dtype=np.intp)
+        c_points = backproject(depth_flat, rays, c_idx, T_base_cam)
+        zones = zone_of(np.linalg.norm(c_points - focus, axis=1), cfg.zones) if objects else np.zeros(0, np.int8)
+        strides = [
+            cfg.registration.max_stride if zone == Zone.FAR
+            else pixel_stride(float(depth_flat[k]), fx, float(edge_by_zone[zone]), cfg.registration)
+            for k, zone in zip(c_idx, zones, strict=True)
+        ]
+        # Task pixels come from the instance mask before any projection, each segment at its zone's stride.
+        pixels, owner = select_pixels(mask, objects, strides)
+        # Each object's points take its own zone's element size: a plug 5 cm under the tool has its
+        # lower half beyond r1, and 4 mm elements there widened its hull and put its envelope 2 mm low.
+        regs = register_segments(pixels, owner, len(objects), depth_flat, rays, T_base_cam, focus, cfg.zones,
+                                 cfg.registration, zones)
+        for s, c_point, zone_k, reg in zip(objects, c_points, zones, regs, strict=True):
+            zone = Zone(int(zone_k))
             if len(reg.points) < 4:
                 self.counters["segments_without_points"] += 1
                 continue

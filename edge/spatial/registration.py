@@ -14,13 +14,15 @@ before the envelope sees the points:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.config import RegistrationConfig, ZoneConfig
-from progvlm.edge.spatial.partition import KEY_BITS, Elements, partition
-from progvlm.edge.spatial.projection import backproject
+from progvlm.edge.spatial.partition import ELEMENT_KEY_BITS, KEY_BITS, Elements, edges, element_keys, unique_keys, zone_of
+from progvlm.edge.spatial.projection import transform_points
+from progvlm.edge.spatial.segments import Segment
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -48,11 +50,37 @@ def pixel_stride(depth_m: float, fx: float, edge_m: float, config: RegistrationC
 
 def depth_inliers(depth: FloatArray, config: RegistrationConfig) -> npt.NDArray[np.bool_]:
     """Rays whose depth is within the segment's robust depth band."""
-    sample = depth[:: max(1, len(depth) // 512)]  # robust statistics need a few hundred rays, not all
-    med = float(np.median(sample))
-    mad = float(np.median(np.abs(sample - med)))
-    band = max(config.mad_k * 1.4826 * mad, config.depth_band_m)
-    out: npt.NDArray[np.bool_] = np.abs(depth - med) <= band
+    return depth_inliers_by_segment(depth, np.zeros(len(depth), dtype=np.intp), 1, config)
+
+
+def _grouped_median(values: FloatArray, owner: IntArray, counts: IntArray, starts: IntArray) -> FloatArray:
+    """Median of the non-negative ``values`` per owner (owners with none get 0).
+
+    One ``np.sort`` of ``owner · span + value`` (span above every value) orders each owner's
+    values in its own block; a sort of floats is several times cheaper than a lexsort.
+    """
+    if len(values) == 0:
+        return np.zeros(len(counts))
+    span = 2.0 * float(values.max()) + 1.0
+    sv = np.sort(owner * span + values) - np.repeat(np.arange(len(counts)) * span, counts)
+    lo = starts + np.maximum(counts - 1, 0) // 2
+    hi = starts + counts // 2
+    top = len(sv) - 1
+    out: FloatArray = np.where(counts > 0, 0.5 * (sv[np.minimum(lo, top)] + sv[np.minimum(hi, top)]), 0.0)
+    return out
+
+
+def depth_inliers_by_segment(
+    depth: FloatArray, owner: IntArray, n_segments: int, config: RegistrationConfig
+) -> npt.NDArray[np.bool_]:
+    """Rays whose depth is within their own segment's robust depth band (median ± band, see the module)."""
+    counts = np.bincount(owner, minlength=n_segments)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    med = _grouped_median(depth, owner, counts, starts)
+    dev = np.abs(depth - med[owner])
+    mad = _grouped_median(dev, owner, counts, starts)
+    band = np.maximum(config.mad_k * 1.4826 * mad, config.depth_band_m)
+    out: npt.NDArray[np.bool_] = dev <= band[owner]
     return out
 
 
@@ -61,22 +89,72 @@ _NEIGHBOURS_6 = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1
 
 
 def isolated(elements: Elements, config: RegistrationConfig) -> npt.NDArray[np.bool_]:
-    """Elements with fewer than ``min_neighbours`` occupied neighbours.
+    """Elements with fewer than ``min_neighbours`` occupied neighbours (see :func:`isolated_keys`)."""
+    return isolated_keys(elements.keys, config)
+
+
+def isolated_keys(keys: npt.NDArray[np.int64], config: RegistrationConfig) -> npt.NDArray[np.bool_]:
+    """Which of the sorted packed ``keys`` have fewer than ``min_neighbours`` occupied neighbours.
 
     Neighbours are looked up by key: the packed key of the element one step along
     x, y or z differs by a fixed offset (see :func:`~progvlm.edge.spatial.partition.element_keys`),
-    so one ``np.searchsorted`` over the sorted keys finds them all. ``neighbour_radius``
+    so one ``np.searchsorted`` over the sorted keys finds them all; segment bits above the
+    element key keep each segment's neighbourhoods apart. ``neighbour_radius``
     ≥ √3 edges means the whole 26-neighbourhood; below that only the 6 face neighbours.
     """
-    if config.min_neighbours == 0 or len(elements.keys) == 0:
-        return np.zeros(len(elements.keys), dtype=bool)
+    if config.min_neighbours == 0 or len(keys) == 0:
+        return np.zeros(len(keys), dtype=bool)
     steps = _NEIGHBOURS_26 if config.neighbour_radius >= np.sqrt(3.0) else _NEIGHBOURS_6
     offsets = (steps[:, 0] << (2 * KEY_BITS)) + (steps[:, 1] << KEY_BITS) + steps[:, 2]
-    wanted = elements.keys[:, None] + offsets[None, :]
-    pos = np.minimum(np.searchsorted(elements.keys, wanted), len(elements.keys) - 1)
-    found = elements.keys[pos] == wanted
-    out: npt.NDArray[np.bool_] = found.sum(axis=1) < config.min_neighbours
+    found = np.zeros(len(keys), dtype=np.intp)
+    todo = np.arange(len(keys))
+    top = len(keys) - 1
+    for off in offsets:
+        # Only elements still short of neighbours are looked up again: with the default of one
+        # neighbour, most surface elements are settled by the first one or two offsets.
+        wanted = keys[todo] + off
+        found[todo] += keys[np.minimum(np.searchsorted(keys, wanted), top)] == wanted
+        todo = todo[found[todo] < config.min_neighbours]
+        if len(todo) == 0:
+            break
+    out: npt.NDArray[np.bool_] = found < config.min_neighbours
     return out
+
+
+def select_pixels(mask: npt.NDArray[np.int32], segments: Sequence[Segment], strides: Sequence[int]) -> tuple[IntArray, IntArray]:
+    """Every segment's mask pixels on its own stride grid, chosen from the mask before anything
+    is projected: flat pixel indices and the index (into ``segments``) of the segment owning each.
+
+    Segments sharing a stride are read together from one strided slice of the mask
+    over their joint bounding box, through a label → segment lookup table, so the cost is a
+    few slices per frame however many segments there are. The grid is anchored at the joint
+    box's corner (a segment alone gets :func:`~progvlm.edge.spatial.segments.sample_pixels`'s grid).
+    """
+    h, w = mask.shape
+    lut = np.full(max((s.mask_id for s in segments), default=0) + 1, -1, dtype=np.intp)
+    px_parts: list[IntArray] = []
+    own_parts: list[IntArray] = []
+    stride_arr = np.asarray(strides, dtype=np.intp)
+    for stride in np.unique(stride_arr).tolist():
+        group: list[int] = np.flatnonzero(stride_arr == stride).tolist()
+        r0 = min(segments[k].rows.start for k in group)
+        r1 = max(segments[k].rows.stop for k in group)
+        c0 = min(segments[k].cols.start for k in group)
+        c1 = max(segments[k].cols.stop for k in group)
+        lut[:] = -1
+        for k in group:
+            lut[segments[k].mask_id] = k
+        sub = mask[r0:r1:stride, c0:c1:stride]
+        owner = lut[np.clip(sub, 0, len(lut) - 1)].reshape(-1)  # ids beyond the table are no segment of ours
+        sel = np.flatnonzero(owner >= 0)
+        vv, uu = np.divmod(sel, sub.shape[1])
+        px_parts.append((vv * stride + r0) * w + uu * stride + c0)
+        own_parts.append(owner[sel])
+    if not px_parts:
+        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+    pixels, owner = np.concatenate(px_parts), np.concatenate(own_parts)
+    order = np.argsort(owner, kind="stable")  # each segment's pixels together, in row-major order
+    return pixels[order], owner[order]
 
 
 def register(
@@ -88,33 +166,73 @@ def register(
     zones: ZoneConfig,
     config: RegistrationConfig,
 ) -> Registration:
-    """Register the rays through ``pixels`` to space elements and denoise them."""
+    """Register the rays through ``pixels`` (one segment) to space elements and denoise them."""
+    owner = np.zeros(len(pixels), dtype=np.intp)
+    return register_segments(pixels, owner, 1, depth_flat, rays, T_base_cam, focus, zones, config)[0]
+
+
+def register_segments(
+    pixels: IntArray,
+    owner: IntArray,
+    n_segments: int,
+    depth_flat: FloatArray,
+    rays: FloatArray,
+    T_base_cam: FloatArray,
+    focus: FloatArray,
+    zones: ZoneConfig,
+    config: RegistrationConfig,
+    segment_zone: npt.NDArray[np.int8] | None = None,
+) -> list[Registration]:
+    """Register every segment's pixels at once; one :class:`Registration` per segment.
+
+    ``owner[i]`` is the segment of ``pixels[i]`` (as :func:`select_pixels` returns them, grouped
+    by segment; other orders are grouped first). The work is
+    grouped, not looped: the robust depth band is a grouped median, the projection one
+    multiply through the cached rays, and elements are de-duplicated and their
+    neighbours looked up in one sort over keys that carry the segment above the element key,
+    so a frame costs the same few dozen numpy calls for 5 segments or 50.
+
+    ``segment_zone`` (one :class:`~progvlm.edge.spatial.partition.Zone` per segment) registers
+    all of a segment's points at its object's element size; without it each point takes the
+    zone of its own distance from ``focus``.
+    """
+    if n_segments >= 1 << (63 - ELEMENT_KEY_BITS):
+        raise ValueError(f"at most {(1 << (63 - ELEMENT_KEY_BITS)) - 1} segments per frame, got {n_segments}")
+    if len(owner) > 1 and np.any(owner[1:] < owner[:-1]):
+        order = np.argsort(owner, kind="stable")
+        pixels, owner = pixels[order], owner[order]
     d = depth_flat[pixels]
     ok = np.isfinite(d) & (d > 0)
-    n_invalid = int((~ok).sum())
-    pixels, d = pixels[ok], d[ok]
-    if len(pixels) == 0:
-        empty = partition(np.zeros((0, 3)), focus, zones)
-        return Registration(np.zeros((0, 3)), pixels, empty, n_invalid, 0, 0)
-    inl = depth_inliers(d.astype(np.float64), config)
-    n_out = int((~inl).sum())
-    pixels = pixels[inl]
-    p_base = backproject(depth_flat, rays, pixels, T_base_cam)
-    elements = partition(p_base, focus, zones)
-    lonely = isolated(elements, config)
-    n_iso = 0
+    n_invalid = np.bincount(owner[~ok], minlength=n_segments)
+    pixels, owner, d = pixels[ok], owner[ok], d[ok]
+    inl = depth_inliers_by_segment(d, owner, n_segments, config)
+    n_out = np.bincount(owner[~inl], minlength=n_segments)
+    pixels, owner, d = pixels[inl], owner[inl], d[inl]
+    p_base = transform_points(T_base_cam, np.take(rays, pixels, axis=0) * d[:, None])
+    if segment_zone is None:
+        zone = zone_of(np.linalg.norm(p_base - focus, axis=1), zones)
+    else:
+        zone = np.asarray(segment_zone, dtype=np.int8)[owner]
+    keys, centers = element_keys(p_base, zone, zones)
+    seg_keys, first, inverse, counts = unique_keys((owner.astype(np.int64) << ELEMENT_KEY_BITS) | keys)
+    lonely = isolated_keys(seg_keys, config)
+    keep_pt = ~lonely[inverse]
+    n_iso = np.bincount(owner[~keep_pt], minlength=n_segments)
     if lonely.any():
-        keep_pt = ~lonely[elements.inverse]
-        n_iso = int((~keep_pt).sum())
-        p_base, pixels = p_base[keep_pt], pixels[keep_pt]
-        keep_el = ~lonely
-        remap = np.cumsum(keep_el) - 1
-        elements = Elements(
-            centers=elements.centers[keep_el],
-            zone=elements.zone[keep_el],
-            edge_m=elements.edge_m[keep_el],
-            keys=elements.keys[keep_el],
-            counts=elements.counts[keep_el],
-            inverse=remap[elements.inverse[keep_pt]],
-        )
-    return Registration(p_base, pixels, elements, n_invalid, n_out, n_iso)
+        remap = np.cumsum(~lonely) - 1
+        p_base, pixels, owner, inverse = p_base[keep_pt], pixels[keep_pt], owner[keep_pt], remap[inverse[keep_pt]]
+        seg_keys, first, counts = seg_keys[~lonely], first[~lonely], counts[~lonely]
+    el_owner = seg_keys >> ELEMENT_KEY_BITS
+    el_zone = zone[first]
+    el = Elements(centers[first], el_zone, edges(zones)[el_zone], seg_keys & ((1 << ELEMENT_KEY_BITS) - 1), counts, inverse)
+    # Points are grouped by segment (select_pixels' order) and elements by their key's segment bits.
+    pt_bounds = np.searchsorted(owner, np.arange(n_segments + 1))
+    el_bounds = np.searchsorted(el_owner, np.arange(n_segments + 1))
+    out: list[Registration] = []
+    for k in range(n_segments):
+        a, b = pt_bounds[k], pt_bounds[k + 1]
+        ea, eb = el_bounds[k], el_bounds[k + 1]
+        elements = Elements(el.centers[ea:eb], el.zone[ea:eb], el.edge_m[ea:eb], el.keys[ea:eb], el.counts[ea:eb],
+                            el.inverse[a:b] - ea)
+        out.append(Registration(p_base[a:b], pixels[a:b], elements, int(n_invalid[k]), int(n_out[k]), int(n_iso[k])))
+    return out

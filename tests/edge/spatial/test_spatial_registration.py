@@ -1,0 +1,160 @@
+"""Registration: pixels chosen from the mask before projection, all segments registered at once.
+
+On a real MuJoCo wrist frame (truss scene, depth noise on), the batched path must give
+what the per-segment path and the full-frame projection give.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from progvlm.edge.control.kinematics import Fr3Kinematics
+from progvlm.edge.interfaces import RGBDFrame
+from progvlm.edge.spatial.config import EnvelopeConfig, RegistrationConfig, SegmentConfig, ZoneConfig
+from progvlm.edge.spatial.envelopes import fit
+from progvlm.edge.spatial.partition import Zone, element_keys, unique_keys
+from progvlm.edge.spatial.projection import RayCache, backproject_frame, compose_T_base_cam
+from progvlm.edge.spatial.registration import (
+    _grouped_median,
+    isolated_keys,
+    register,
+    register_segments,
+    select_pixels,
+)
+from progvlm.edge.spatial.segments import find_segments, sample_pixels
+from progvlm.sim.devices import make_sim
+from sim_survey import SURVEY, frames_along, move_to
+
+ZONES = ZoneConfig()
+REG = RegistrationConfig()
+
+
+@pytest.fixture(scope="module")
+def wrist_frame() -> Iterator[RGBDFrame]:
+    robot, camera = make_sim("truss-assembly", 0)
+    with robot, camera:
+        move_to(robot, Fr3Kinematics(), SURVEY[2])
+        frame, _ = next(frames_along(robot, camera, 1))
+        yield frame  # type: ignore[misc]
+
+
+def _setup(frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:  # type: ignore[type-arg]
+    assert frame.mask is not None and frame.T_base_ee is not None
+    T_base_cam = compose_T_base_cam(frame.T_base_ee, frame.T_ee_cam)
+    rays = RayCache().rays(frame.K, frame.height, frame.width)
+    segs = find_segments(frame.mask, frame.depth_m, SegmentConfig()).objects
+    assert len(segs) >= 2
+    return T_base_cam, rays, frame.depth_m.reshape(-1), frame.T_base_ee[:3, 3], segs
+
+
+def test_batched_registration_equals_one_segment_at_a_time(wrist_frame: RGBDFrame) -> None:
+    T_base_cam, rays, depth, focus, segs = _setup(wrist_frame)
+    mask = wrist_frame.mask
+    assert mask is not None
+    strides = [2 + k % 3 for k in range(len(segs))]
+    pixels, owner = select_pixels(mask, segs, strides)
+    batch = register_segments(pixels, owner, len(segs), depth, rays, T_base_cam, focus, ZONES, REG)
+    for k, seg in enumerate(segs):
+        mine = np.sort(pixels[owner == k])
+        if strides.count(strides[k]) == 1:
+            assert np.array_equal(mine, np.sort(sample_pixels(mask, seg, strides[k])))  # alone: sample_pixels' grid
+        one = register(mine, depth, rays, T_base_cam, focus, ZONES, REG)
+        assert np.array_equal(np.sort(batch[k].pixels), np.sort(one.pixels))
+        assert np.array_equal(batch[k].elements.keys, one.elements.keys)
+        assert np.allclose(batch[k].elements.centers, one.elements.centers)
+        assert batch[k].n_isolated == one.n_isolated and batch[k].n_depth_outliers == one.n_depth_outliers
+        el = batch[k].elements
+        assert np.all(np.abs(el.centers[el.inverse] - batch[k].points) <= el.edge_m[el.inverse, None] / 2 + 1e-9)
+
+
+def test_pixels_selected_before_projection_match_the_full_frame(wrist_frame: RGBDFrame) -> None:
+    """Projecting only the mask's pixels through the cached rays gives the full frame's points,
+    and subsampling them to the zone's element size gives nearly the same envelope."""
+    T_base_cam, rays, depth, _, segs = _setup(wrist_frame)
+    mask = wrist_frame.mask
+    assert mask is not None
+    full = backproject_frame(wrist_frame.depth_m, wrist_frame.K, T_base_cam)
+    # Focus on the scene (as the edge does on its target), so the objects are in the mid zone.
+    focus = np.median(full[mask.reshape(-1) > 0], axis=0)
+    zones = np.full(len(segs), Zone.MID, dtype=np.int8)
+    dense_px, dense_owner = select_pixels(mask, segs, [1] * len(segs))
+    dense = register_segments(dense_px, dense_owner, len(segs), depth, rays, T_base_cam, focus, ZONES, REG, zones)
+    dense_all = register_segments(dense_px, dense_owner, len(segs), depth, rays, T_base_cam, focus, ZONES,
+                                  RegistrationConfig(min_neighbours=0), zones)
+    sparse_px, sparse_owner = select_pixels(mask, segs, [3] * len(segs))
+    # Without the isolated-element filter, which drops more of a sparse sample's steep sides.
+    keep_all = RegistrationConfig(min_neighbours=0)
+    sparse = register_segments(sparse_px, sparse_owner, len(segs), depth, rays, T_base_cam, focus, ZONES, keep_all, zones)
+    checked = 0
+    for k, seg in enumerate(segs):
+        assert np.allclose(dense[k].points, full[dense[k].pixels], atol=1e-9)
+        assert set(dense[k].pixels.tolist()) <= set(np.flatnonzero(mask.reshape(-1) == seg.mask_id).tolist())
+        assert len(sparse[k].points) < 0.2 * len(dense[k].points) + 10
+        if len(sparse[k].elements.centers) < 20:
+            continue
+        c = dense_all[k].points.mean(axis=0)
+        a, _ = fit(None, dense_all[k].elements.centers, c, Zone.MID, EnvelopeConfig(), ZONES.l2_m)
+        b, _ = fit(None, sparse[k].elements.centers, c, Zone.MID, EnvelopeConfig(), ZONES.l2_m)
+        # An enclosing envelope follows the extreme (noisiest) points, so every pixel and every
+        # third differ by up to a couple of elements; the points' means (a uniform pixel sample) by under 1 mm.
+        assert np.linalg.norm(a.mean - b.mean) <= 2 * ZONES.l2_m
+        assert np.linalg.norm(dense_all[k].points.mean(axis=0) - sparse[k].points.mean(axis=0)) <= 0.001
+        checked += 1
+    assert checked >= 2
+
+
+def test_segment_zone_registers_an_object_at_one_element_size(wrist_frame: RGBDFrame) -> None:
+    T_base_cam, rays, depth, _, segs = _setup(wrist_frame)
+    mask = wrist_frame.mask
+    assert mask is not None
+    pixels, owner = select_pixels(mask, segs, [2] * len(segs))
+    big = int(np.argmax([s.n_pixels for s in segs]))
+    first = register_segments(pixels, owner, len(segs), depth, rays, T_base_cam, np.zeros(3), ZONES, REG)[big]
+    # r1 at the biggest segment's median distance from the focus, so that segment straddles r1.
+    cfg = ZoneConfig(r1_m=float(np.median(np.linalg.norm(first.points, axis=1))), r2_m=1.5)
+    keep_all = RegistrationConfig(min_neighbours=0)  # 1 mm elements at 0.5 m are sparser than the pixels
+    mixed = register_segments(pixels, owner, len(segs), depth, rays, T_base_cam, np.zeros(3), cfg, keep_all)[big]
+    assert {int(Zone.NEAR), int(Zone.MID)} <= set(mixed.elements.zone.tolist())
+    zones = np.full(len(segs), Zone.NEAR, dtype=np.int8)
+    one = register_segments(pixels, owner, len(segs), depth, rays, T_base_cam, np.zeros(3), cfg, keep_all, zones)[big]
+    assert np.all(one.elements.zone == Zone.NEAR) and np.allclose(one.elements.edge_m, cfg.l1_m)
+    assert len(one.elements.keys) > len(mixed.elements.keys)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 4), st.floats(0.0, 3.0)), min_size=1, max_size=80))
+def test_grouped_median_is_the_median_of_each_group(rows: list[tuple[int, float]]) -> None:
+    owner = np.array([r[0] for r in rows], dtype=np.intp)
+    values = np.array([r[1] for r in rows])
+    order = np.argsort(owner, kind="stable")
+    owner, values = owner[order], values[order]
+    counts = np.bincount(owner, minlength=5)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    med = _grouped_median(values, owner, counts, starts)
+    for g in range(5):
+        expect = float(np.median(values[owner == g])) if counts[g] else 0.0
+        assert med[g] == pytest.approx(expect, abs=1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 4), st.booleans())
+def test_isolated_keys_match_a_brute_force_count(seed: int, min_neighbours: int, full: bool) -> None:
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, 6, size=(60, 3))
+    pts = (idx + 0.5) * ZONES.l2_m
+    keys, _ = element_keys(pts, np.full(len(pts), Zone.MID, dtype=np.int8), ZONES)
+    uniq, first, _, _ = unique_keys(keys)
+    cfg = RegistrationConfig(min_neighbours=min_neighbours, neighbour_radius=2.0 if full else 1.0)
+    cells = {tuple(c) for c in idx[first]}
+    expect = []
+    for c in idx[first]:
+        n = sum(
+            1 for d in np.ndindex(3, 3, 3)
+            if d != (1, 1, 1) and (full or sum(abs(x - 1) for x in d) == 1) and tuple(c + np.array(d) - 1) in cells
+        )
+        expect.append(n < min_neighbours)
+    assert np.array_equal(isolated_keys(uniq, cfg), np.array(expect))
