@@ -68,6 +68,37 @@ def describe(
     )
 
 
+def describe_segments(
+    points: FloatArray, rgb: npt.NDArray[np.uint8], bounds: npt.NDArray[np.intp], up: FloatArray,
+    up_offset: float | None, n_pixels: Sequence[int], first_index: int = 0,
+) -> list[SegmentFeatures]:
+    """:func:`describe` for many segments at once: segment ``k`` is ``points[bounds[k]:bounds[k+1]]``
+    (each with at least 3 points). Grouped reductions (``np.add.reduceat`` and a batched ``eigh``)
+    replace a Python loop of a dozen numpy calls per segment."""
+    starts = bounds[:-1]
+    counts = np.diff(bounds)
+    owner = np.repeat(np.arange(len(counts)), counts)
+    mean_rgb = np.add.reduceat(rgb.astype(np.float64), starts, axis=0) / counts[:, None]
+    up_h = points @ up
+    h = up_h + (up_offset if up_offset is not None else -np.minimum.reduceat(up_h, starts)[owner])
+    flat = points - np.outer(up_h, up)
+    centred = flat - (np.add.reduceat(flat, starts, axis=0) / counts[:, None])[owner]
+    scatter = np.add.reduceat(centred[:, :, None] * centred[:, None, :], starts, axis=0)
+    _, vecs = np.linalg.eigh(scatter)  # in-plane principal axes: the two largest
+    proj = np.einsum("ni,nij->nj", centred, vecs[owner][:, :, 1:])
+    ext = np.maximum.reduceat(proj, starts, axis=0) - np.minimum.reduceat(proj, starts, axis=0)
+    top = np.maximum.reduceat(h, starts)
+    centre = np.add.reduceat(points, starts, axis=0) / counts[:, None]
+    return [
+        SegmentFeatures(
+            first_index + k, (float(mean_rgb[k, 0]), float(mean_rgb[k, 1]), float(mean_rgb[k, 2])),
+            float(ext[k].max()), float(ext[k].min()), float(top[k]),
+            (float(centre[k, 0]), float(centre[k, 1]), float(centre[k, 2])), int(n_pixels[k]),
+        )
+        for k in range(len(counts))
+    ]
+
+
 @dataclass(frozen=True)
 class Label:
     category: str
