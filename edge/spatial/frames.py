@@ -46,9 +46,10 @@ def check_frame(frame: RGBDFrame, state: RobotState, config: FrameConfig, last_s
             raise OutOfOrderFrameError(
                 f"frame and robot state are {skew_ms:.1f} ms apart; max_state_skew_ms is {config.max_state_skew_ms}"
             )
+    sparse = depth[::4, ::4]  # the fraction is estimated on a 1/16 sample: do not test every pixel
     with np.errstate(invalid="ignore"):
-        valid = np.isfinite(depth) & (depth > config.min_depth_m) & (depth < config.max_depth_m)
-    fraction = float(valid[::4, ::4].mean())
+        valid = np.isfinite(sparse) & (sparse > config.min_depth_m) & (sparse < config.max_depth_m)
+    fraction = float(valid.mean())
     if fraction < config.min_valid_fraction:
         raise InvalidDepthError(
             f"only {fraction:.1%} of the depth is finite and within [{config.min_depth_m}, {config.max_depth_m}] m; "
