@@ -30,7 +30,7 @@ from progvlm.edge.spatial import components as comp
 from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.envelopes import SupportPlane, fit
 from progvlm.edge.spatial.frames import check_frame
-from progvlm.edge.spatial.labeling import LABELERS, Labeler, SegmentFeatures, describe
+from progvlm.edge.spatial.labeling import LABELERS, Labeler, SegmentFeatures, describe_segments
 from progvlm.edge.spatial.network import Candidate, SpatialNetwork
 from progvlm.edge.spatial.partition import Zone, edges, zone_of
 from progvlm.edge.spatial.projection import (
@@ -42,9 +42,8 @@ from progvlm.edge.spatial.projection import (
 )
 from progvlm.edge.spatial.registration import Registration, pixel_stride, register_segments, select_pixels
 from progvlm.edge.spatial.scene_graph import build_scene_graph
-from progvlm.edge.spatial.segments import Segment, find_segments, mask_from_depth, sample_pixels
+from progvlm.edge.spatial.segments import Segment, dilate_diamond, find_segments, mask_from_depth, sample_pixels
 from progvlm.edge.spatial.support import ransac_plane
-from scipy import ndimage
 
 FloatArray = npt.NDArray[np.float64]
 BORDER_PX = 2
@@ -72,12 +71,16 @@ def occluded(mask: npt.NDArray[np.int32], depth: FloatArray, s: Segment, pad: in
     c0, c1 = max(s.cols.start - pad, 0), min(s.cols.stop + pad, w)
     sub, dsub = mask[r0:r1, c0:c1], depth[r0:r1, c0:c1]
     own = sub == s.mask_id
-    ring = ndimage.binary_dilation(own, iterations=pad) & ~own
+    ring = dilate_diamond(own, pad) & ~own
     valid = np.isfinite(dsub) & (dsub > 0)
     d_own = dsub[own & valid]
     if len(d_own) < 10 or not ring.any():
         return False
-    near = float(np.percentile(d_own, 5.0)) - OCCLUDER_NEARER_M
+    # np.percentile(d_own, 5.0) from two order statistics: np.partition, not a full percentile call.
+    pos = 0.05 * (len(d_own) - 1)
+    lo = int(pos)
+    part = np.partition(d_own, [lo, lo + 1])
+    near = float(part[lo] + (pos - lo) * (part[lo + 1] - part[lo])) - OCCLUDER_NEARER_M
     return float(np.mean(valid[ring] & (dsub[ring] < near))) >= OCCLUDED_RING_FRACTION
 
 
@@ -237,17 +240,23 @@ class SpatialPipeline:
         # lower half beyond r1, and 4 mm elements there widened its hull and put its envelope 2 mm low.
         regs = register_segments(pixels, owner, len(objects), depth_flat, rays, T_base_cam, focus, cfg.zones,
                                  cfg.registration, zones)
+        kept = []
         for s, c_point, zone_k, reg in zip(objects, c_points, zones, regs, strict=True):
-            zone = Zone(int(zone_k))
             if len(reg.points) < 4:
                 self.counters["segments_without_points"] += 1
                 continue
-            feats = describe(len(dets), reg.points, rgb_flat[reg.pixels], up, up_off, s.n_pixels)
+            kept.append((s, c_point, Zone(int(zone_k)), reg))
+        if kept:
+            bounds = np.cumsum([0] + [len(k[3].points) for k in kept])
+            points = np.concatenate([k[3].points for k in kept])
+            rgb = rgb_flat[np.concatenate([k[3].pixels for k in kept])]
+            feats = describe_segments(points, rgb, bounds, up, up_off, [k[0].n_pixels for k in kept])
+        for (s, c_point, zone, reg), feat in zip(kept, feats if kept else [], strict=True):
             truncated = (
                 s.rows.start <= BORDER_PX or s.cols.start <= BORDER_PX
                 or s.rows.stop >= frame.height - BORDER_PX or s.cols.stop >= frame.width - BORDER_PX
             )
-            dets.append(_Detection(s, zone, c_point, reg, feats, truncated, occluded(mask, depth, s)))
+            dets.append(_Detection(s, zone, c_point, reg, feat, truncated, occluded(mask, depth, s)))
         self._tick("register", t)
         return dets
 
