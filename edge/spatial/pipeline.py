@@ -40,7 +40,13 @@ from progvlm.edge.spatial.projection import (
     project_to_pixels,
     transform_points,
 )
-from progvlm.edge.spatial.registration import Registration, pixel_stride, register_segments, select_pixels
+from progvlm.edge.spatial.registration import (
+    Registration,
+    element_spreads,
+    pixel_stride,
+    register_segments,
+    select_pixels,
+)
 from progvlm.edge.spatial.scene_graph import build_scene_graph
 from progvlm.edge.spatial.segments import Segment, dilate_diamond, find_segments, mask_from_depth, sample_pixels
 from progvlm.edge.spatial.support import ransac_plane
@@ -236,10 +242,10 @@ class SpatialPipeline:
         ]
         # Task pixels come from the instance mask before any projection, each segment at its zone's stride.
         pixels, owner = select_pixels(mask, objects, strides)
-        # Each object's points take its own zone's element size: a plug 5 cm under the tool has its
-        # lower half beyond r1, and 4 mm elements there widened its hull and put its envelope 2 mm low.
+        # A near-zone object is voxelised at l1 throughout: a plug 5 cm under the tool has its lower
+        # half beyond r1, and 4 mm elements there widened its hull and put its envelope 2 mm low.
         regs = register_segments(pixels, owner, len(objects), depth_flat, rays, T_base_cam, focus, cfg.zones,
-                                 cfg.registration, zones)
+                                 cfg.registration, zones == Zone.NEAR)
         kept = []
         for s, c_point, zone_k, reg in zip(objects, c_points, zones, regs, strict=True):
             if len(reg.points) < 4:
@@ -266,9 +272,9 @@ class SpatialPipeline:
         labels = self.labeler.label([d.features for d in dets], self.instruction)
         self._tick("label", t)
         t = time.process_time()
+        centres, spreads = element_spreads([d.reg for d in dets])
         cands = [
-            Candidate(lab.category, lab.task_relevant, np.median(d.reg.elements.centers, axis=0), _spread(d.reg.elements.centers))
-            for d, lab in zip(dets, labels, strict=True)
+            Candidate(lab.category, lab.task_relevant, centres[k], spreads[k]) for k, lab in enumerate(labels)
         ]
         owners = self.network.associate(cands)
         edge_by_zone = edges(cfg.zones)
@@ -348,9 +354,3 @@ class SpatialPipeline:
         return SceneGraph(focus=state.T_base_ee[:3, 3], T_base_ee=state.T_base_ee, instruction=self.instruction,
                           gripper_width_m=max(0.0, state.gripper.width_m), stamp_ns=max(0, state.stamp_ns))
 
-
-def _spread(points: FloatArray) -> FloatArray:
-    if len(points) < 2:
-        return np.eye(3) * 1e-6
-    out: FloatArray = np.cov(points.T) + np.eye(3) * 1e-6
-    return out

@@ -20,7 +20,16 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.config import RegistrationConfig, ZoneConfig
-from progvlm.edge.spatial.partition import ELEMENT_KEY_BITS, KEY_BITS, Elements, edges, element_keys, unique_keys, zone_of
+from progvlm.edge.spatial.partition import (
+    ELEMENT_KEY_BITS,
+    KEY_BITS,
+    Elements,
+    Zone,
+    edges,
+    element_keys,
+    unique_keys,
+    zone_of,
+)
 from progvlm.edge.spatial.projection import transform_points
 from progvlm.edge.spatial.segments import Segment
 
@@ -68,6 +77,25 @@ def _grouped_median(values: FloatArray, owner: IntArray, counts: IntArray, start
     top = len(sv) - 1
     out: FloatArray = np.where(counts > 0, 0.5 * (sv[np.minimum(lo, top)] + sv[np.minimum(hi, top)]), 0.0)
     return out
+
+
+def element_spreads(regs: Sequence[Registration]) -> tuple[FloatArray, FloatArray]:
+    """Each registration's robust centre (per-axis median of its element centres) and spread
+    (their covariance + 1e-6 I; 1e-6 I below two elements), all in grouped reductions."""
+    counts = np.array([len(r.elements.centers) for r in regs], dtype=np.intp)
+    if len(regs) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3, 3))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    c = np.concatenate([r.elements.centers for r in regs])
+    owner = np.repeat(np.arange(len(regs)), counts)
+    shift = c.min(axis=0) if len(c) else np.zeros(3)  # the grouped median wants non-negative values
+    med = np.column_stack([_grouped_median(c[:, a] - shift[a], owner, counts, starts) for a in range(3)]) + shift
+    safe = np.maximum(counts, 1)
+    d = c - (np.add.reduceat(c, starts, axis=0) / safe[:, None])[owner] if len(c) else c
+    scatter = np.add.reduceat(d[:, :, None] * d[:, None, :], starts, axis=0) if len(c) else np.zeros((len(regs), 3, 3))
+    spread = scatter / np.maximum(counts - 1, 1)[:, None, None]
+    spread[counts < 2] = 0.0
+    return med, spread + np.eye(3) * 1e-6
 
 
 def depth_inliers_by_segment(
@@ -181,7 +209,7 @@ def register_segments(
     focus: FloatArray,
     zones: ZoneConfig,
     config: RegistrationConfig,
-    segment_zone: npt.NDArray[np.int8] | None = None,
+    near_segments: npt.NDArray[np.bool_] | None = None,
 ) -> list[Registration]:
     """Register every segment's pixels at once; one :class:`Registration` per segment.
 
@@ -192,9 +220,9 @@ def register_segments(
     neighbours looked up in one sort over keys that carry the segment above the element key,
     so a frame costs the same few dozen numpy calls for 5 segments or 50.
 
-    ``segment_zone`` (one :class:`~progvlm.edge.spatial.partition.Zone` per segment) registers
-    all of a segment's points at its object's element size; without it each point takes the
-    zone of its own distance from ``focus``.
+    Each point takes the zone of its own distance from ``focus`` (the paper's partition),
+    except in the segments flagged in ``near_segments``: a near-zone object is voxelised at the
+    near zone's edge l1 throughout (the paper's 1 mm V_i), including its points beyond r1.
     """
     if n_segments >= 1 << (63 - ELEMENT_KEY_BITS):
         raise ValueError(f"at most {(1 << (63 - ELEMENT_KEY_BITS)) - 1} segments per frame, got {n_segments}")
@@ -209,10 +237,9 @@ def register_segments(
     n_out = np.bincount(owner[~inl], minlength=n_segments)
     pixels, owner, d = pixels[inl], owner[inl], d[inl]
     p_base = transform_points(T_base_cam, np.take(rays, pixels, axis=0) * d[:, None])
-    if segment_zone is None:
-        zone = zone_of(np.linalg.norm(p_base - focus, axis=1), zones)
-    else:
-        zone = np.asarray(segment_zone, dtype=np.int8)[owner]
+    zone = zone_of(np.linalg.norm(p_base - focus, axis=1), zones)
+    if near_segments is not None:
+        zone[np.asarray(near_segments, dtype=bool)[owner]] = Zone.NEAR
     keys, centers = element_keys(p_base, zone, zones)
     seg_keys, first, inverse, counts = unique_keys((owner.astype(np.int64) << ELEMENT_KEY_BITS) | keys)
     lonely = isolated_keys(seg_keys, config)

@@ -20,6 +20,7 @@ from progvlm.edge.spatial.partition import Zone, element_keys, unique_keys
 from progvlm.edge.spatial.projection import RayCache, backproject_frame, compose_T_base_cam
 from progvlm.edge.spatial.registration import (
     _grouped_median,
+    element_spreads,
     isolated_keys,
     register,
     register_segments,
@@ -80,15 +81,14 @@ def test_pixels_selected_before_projection_match_the_full_frame(wrist_frame: RGB
     full = backproject_frame(wrist_frame.depth_m, wrist_frame.K, T_base_cam)
     # Focus on the scene (as the edge does on its target), so the objects are in the mid zone.
     focus = np.median(full[mask.reshape(-1) > 0], axis=0)
-    zones = np.full(len(segs), Zone.MID, dtype=np.int8)
     dense_px, dense_owner = select_pixels(mask, segs, [1] * len(segs))
-    dense = register_segments(dense_px, dense_owner, len(segs), depth, rays, T_base_cam, focus, ZONES, REG, zones)
+    dense = register_segments(dense_px, dense_owner, len(segs), depth, rays, T_base_cam, focus, ZONES, REG)
     dense_all = register_segments(dense_px, dense_owner, len(segs), depth, rays, T_base_cam, focus, ZONES,
-                                  RegistrationConfig(min_neighbours=0), zones)
+                                  RegistrationConfig(min_neighbours=0))
     sparse_px, sparse_owner = select_pixels(mask, segs, [3] * len(segs))
     # Without the isolated-element filter, which drops more of a sparse sample's steep sides.
     keep_all = RegistrationConfig(min_neighbours=0)
-    sparse = register_segments(sparse_px, sparse_owner, len(segs), depth, rays, T_base_cam, focus, ZONES, keep_all, zones)
+    sparse = register_segments(sparse_px, sparse_owner, len(segs), depth, rays, T_base_cam, focus, ZONES, keep_all)
     checked = 0
     for k, seg in enumerate(segs):
         assert np.allclose(dense[k].points, full[dense[k].pixels], atol=1e-9)
@@ -107,7 +107,7 @@ def test_pixels_selected_before_projection_match_the_full_frame(wrist_frame: RGB
     assert checked >= 2
 
 
-def test_segment_zone_registers_an_object_at_one_element_size(wrist_frame: RGBDFrame) -> None:
+def test_a_near_segment_is_registered_at_l1_throughout(wrist_frame: RGBDFrame) -> None:
     T_base_cam, rays, depth, _, segs = _setup(wrist_frame)
     mask = wrist_frame.mask
     assert mask is not None
@@ -119,10 +119,16 @@ def test_segment_zone_registers_an_object_at_one_element_size(wrist_frame: RGBDF
     keep_all = RegistrationConfig(min_neighbours=0)  # 1 mm elements at 0.5 m are sparser than the pixels
     mixed = register_segments(pixels, owner, len(segs), depth, rays, T_base_cam, np.zeros(3), cfg, keep_all)[big]
     assert {int(Zone.NEAR), int(Zone.MID)} <= set(mixed.elements.zone.tolist())
-    zones = np.full(len(segs), Zone.NEAR, dtype=np.int8)
-    one = register_segments(pixels, owner, len(segs), depth, rays, T_base_cam, np.zeros(3), cfg, keep_all, zones)[big]
+    near = np.zeros(len(segs), dtype=bool)
+    near[big] = True
+    both = register_segments(pixels, owner, len(segs), depth, rays, T_base_cam, np.zeros(3), cfg, keep_all, near)
+    one = both[big]
     assert np.all(one.elements.zone == Zone.NEAR) and np.allclose(one.elements.edge_m, cfg.l1_m)
     assert len(one.elements.keys) > len(mixed.elements.keys)
+    others = register_segments(pixels, owner, len(segs), depth, rays, T_base_cam, np.zeros(3), cfg, keep_all)
+    for k in range(len(segs)):  # the other segments keep the per-point zones
+        if k != big:
+            assert np.array_equal(both[k].elements.keys, others[k].elements.keys)
 
 
 @settings(max_examples=60, deadline=None)
@@ -158,3 +164,17 @@ def test_isolated_keys_match_a_brute_force_count(seed: int, min_neighbours: int,
         )
         expect.append(n < min_neighbours)
     assert np.array_equal(isolated_keys(uniq, cfg), np.array(expect))
+
+
+
+def test_element_spreads_are_each_segments_median_and_covariance(wrist_frame: RGBDFrame) -> None:
+    T_base_cam, rays, depth, focus, segs = _setup(wrist_frame)
+    assert wrist_frame.mask is not None
+    pixels, owner = select_pixels(wrist_frame.mask, segs, [3] * len(segs))
+    regs = register_segments(pixels, owner, len(segs), depth, rays, T_base_cam, focus, ZONES, REG)
+    med, spread = element_spreads(regs)
+    for k, reg in enumerate(regs):
+        c = reg.elements.centers
+        assert np.allclose(med[k], np.median(c, axis=0), atol=1e-12)
+        want = np.cov(c.T) + np.eye(3) * 1e-6 if len(c) >= 2 else np.eye(3) * 1e-6
+        assert np.allclose(spread[k], want, atol=1e-12)
