@@ -72,7 +72,8 @@ def gate(points: FloatArray, envelope: Envelope, gamma: float) -> BoolArray:
 
 
 def complete_to_support(points: FloatArray, plane: SupportPlane | None, gap_m: float) -> FloatArray:
-    """Add the hull's shadow on the support plane for an object resting on it.
+    """The hull's vertices and their shadow on the support plane, for an object resting on it
+    (else ``points`` unchanged).
 
     One view sees the top and the camera-facing sides of an object; an object
     whose lowest visible point is within ``gap_m`` of the support fills the space
@@ -86,7 +87,9 @@ def complete_to_support(points: FloatArray, plane: SupportPlane | None, gap_m: f
         return points
     hull = hull_vertices(points)
     shadow = hull - np.outer(plane.height(hull), plane.normal)
-    return np.vstack([points, shadow])
+    # The hull's vertices stand for the points: same convex hull, so the same enclosing
+    # ellipsoid, and the solver's own hull then runs on ~80 points instead of ~1000.
+    return np.vstack([hull, shadow])
 
 
 def _tol(zone: Zone, config: EnvelopeConfig) -> float:
