@@ -3,8 +3,9 @@
     .venv/bin/python tests/edge/spatial/record_spatial_frames.py /tmp/progvlm_spatial_frames.npz
     progvlm bench spatial --frames /tmp/progvlm_spatial_frames.npz [--json]
 
-Runs on one core (the process is pinned to one CPU and BLAS/OpenMP to one
-thread before numpy and Open3D load). Prints per-stage times, the update rate
+Runs on one core: every thread of the process is pinned to one CPU (BLAS/OpenMP
+are also asked for one thread, which takes effect when this module is imported
+before numpy). Prints per-stage times, the update rate
 as a multiple of 30 Hz, the ratio against an Open3D reference doing the same
 work on the same frames in the same run (``create_from_rgbd_image`` +
 ``voxel_down_sample`` + per-segment covariance), scene-graph bytes against raw
@@ -124,14 +125,32 @@ def run_open3d(frames: list[tuple[RGBDFrame, RobotState]], voxel_m: float, warmu
     return 1e3 * total / max(n, 1)
 
 
+def pin_to_one_cpu() -> int:
+    """Pin every thread of this process to one CPU; return how many CPUs it may then use.
+
+    ``sched_setaffinity(0, ...)`` moves only the calling thread, and numpy is already imported
+    (with its BLAS threads started) by the time this module's environment settings run when
+    the package is imported first, so each existing thread is pinned by its id; threads started
+    later (Open3D's) inherit the mask.
+    """
+    if not hasattr(os, "sched_setaffinity"):
+        return os.cpu_count() or 1
+    cpu = {min(os.sched_getaffinity(0))}
+    for tid in os.listdir("/proc/self/task") if os.path.isdir("/proc/self/task") else ["0"]:
+        try:
+            os.sched_setaffinity(int(tid), cpu)
+        except OSError:  # a thread that has just exited
+            pass
+    return len(os.sched_getaffinity(0))
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="progvlm bench spatial", description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=Path, default=DEFAULT_FRAMES, help="recorded sim frames (.npz)")
     parser.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     parser.add_argument("--scaling-frames", type=int, default=12, help="frames per synthetic scaling scene")
     args = parser.parse_args(argv)
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    cpus = pin_to_one_cpu()
     if args.frames.is_file():
         frames, instruction = load_frames(args.frames)
         source = f"recorded sim frames {args.frames} ({len(frames)} frames, {frames[0][0].width}x{frames[0][0].height})"
@@ -151,7 +170,7 @@ def main(argv: list[str]) -> int:
         scaling[n] = {"update_ms": res["update_ms"], "objects": res["objects"]}
     rate_hz = 1e3 / ours["update_ms"]
     report = {
-        "source": source, "cpus": 1, "stages_ms": ours["stages_ms"], "update_ms": ours["update_ms"],
+        "source": source, "cpus": cpus, "stages_ms": ours["stages_ms"], "update_ms": ours["update_ms"],
         "rate_hz": rate_hz, "rate_x30hz": rate_hz / 30.0, "open3d_ms": ref_ms, "ratio_vs_open3d": ours["update_ms"] / ref_ms,
         "graph_bytes": graph_bytes, "raw_frame_bytes": raw, "bytes_ratio": graph_bytes / raw,
         "bytes_ratio_z16": graph_bytes / raw_z16, "objects": ours["objects"], "scaling": scaling,
