@@ -83,10 +83,14 @@ def describe_segments(
     h = up_h + (up_offset if up_offset is not None else -np.minimum.reduceat(up_h, starts)[owner])
     flat = points - np.outer(up_h, up)
     centred = flat - (np.add.reduceat(flat, starts, axis=0) / counts[:, None])[owner]
-    scatter = np.add.reduceat(centred[:, :, None] * centred[:, None, :], starts, axis=0)
+    i, j = np.triu_indices(3)
+    upper = np.add.reduceat(centred[:, i] * centred[:, j], starts, axis=0)  # the 6 distinct products
+    scatter = np.empty((len(counts), 3, 3))
+    scatter[:, i, j] = upper
+    scatter[:, j, i] = upper
     _, vecs = np.linalg.eigh(scatter)  # in-plane principal axes: the two largest
-    proj = np.einsum("ni,nij->nj", centred, vecs[owner][:, :, 1:])
-    ext = np.maximum.reduceat(proj, starts, axis=0) - np.minimum.reduceat(proj, starts, axis=0)
+    # One small matmul per segment: gathering each point's axes (N x 3 x 3) costs more than the loop.
+    ext = np.array([np.ptp(centred[a:b] @ v[:, 1:], axis=0) for a, b, v in zip(starts, bounds[1:], vecs, strict=True)])
     top = np.maximum.reduceat(h, starts)
     centre = np.add.reduceat(points, starts, axis=0) / counts[:, None]
     return [

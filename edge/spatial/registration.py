@@ -92,23 +92,36 @@ def element_spreads(regs: Sequence[Registration]) -> tuple[FloatArray, FloatArra
     med = np.column_stack([_grouped_median(c[:, a] - shift[a], owner, counts, starts) for a in range(3)]) + shift
     safe = np.maximum(counts, 1)
     d = c - (np.add.reduceat(c, starts, axis=0) / safe[:, None])[owner] if len(c) else c
-    scatter = np.add.reduceat(d[:, :, None] * d[:, None, :], starts, axis=0) if len(c) else np.zeros((len(regs), 3, 3))
-    spread = scatter / np.maximum(counts - 1, 1)[:, None, None]
+    i, j = np.triu_indices(3)
+    upper = np.add.reduceat(d[:, i] * d[:, j], starts, axis=0) if len(c) else np.zeros((len(regs), 6))
+    spread = np.empty((len(regs), 3, 3))
+    spread[:, i, j] = upper
+    spread[:, j, i] = upper
+    spread /= np.maximum(counts - 1, 1)[:, None, None]
     spread[counts < 2] = 0.0
     return med, spread + np.eye(3) * 1e-6
 
 
 def depth_inliers_by_segment(
-    depth: FloatArray, owner: IntArray, n_segments: int, config: RegistrationConfig
+    depth: FloatArray, owner: IntArray, n_segments: int, config: RegistrationConfig, sample: int = 512
 ) -> npt.NDArray[np.bool_]:
-    """Rays whose depth is within their own segment's robust depth band (median ± band, see the module)."""
+    """Rays whose depth is within their own segment's robust depth band (median ± band, see the module).
+
+    ``owner`` must be grouped (each segment's rays together). The median and MAD come from
+    about ``sample`` evenly spaced rays of each segment: robust statistics need a few hundred
+    rays, not all of them, and the sorts are the costly part.
+    """
     counts = np.bincount(owner, minlength=n_segments)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    med = _grouped_median(depth, owner, counts, starts)
-    dev = np.abs(depth - med[owner])
-    mad = _grouped_median(dev, owner, counts, starts)
+    step = np.maximum(counts // sample, 1)
+    pick = np.flatnonzero((np.arange(len(owner)) - starts[owner]) % step[owner] == 0)
+    s_owner, s_depth = owner[pick], depth[pick]
+    s_counts = np.bincount(s_owner, minlength=n_segments)
+    s_starts = np.concatenate([[0], np.cumsum(s_counts)[:-1]])
+    med = _grouped_median(s_depth, s_owner, s_counts, s_starts)
+    mad = _grouped_median(np.abs(s_depth - med[s_owner]), s_owner, s_counts, s_starts)
     band = np.maximum(config.mad_k * 1.4826 * mad, config.depth_band_m)
-    out: npt.NDArray[np.bool_] = dev <= band[owner]
+    out: npt.NDArray[np.bool_] = np.abs(depth - med[owner]) <= band[owner]
     return out
 
 
