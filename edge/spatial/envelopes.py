@@ -100,7 +100,9 @@ def _eps(zone: Zone, config: EnvelopeConfig) -> float:
     return float(config.eps_max if zone == Zone.NEAR else config.eps_mid)
 
 
-def still_fits(envelope: Envelope, points: FloatArray, config: EnvelopeConfig, element_edge_m: float) -> bool:
+def still_fits(
+    envelope: Envelope, points: FloatArray, config: EnvelopeConfig, element_edge_m: float, maha_sq: FloatArray | None = None
+) -> bool:
     """A converged envelope is kept while it still encloses the new points.
 
     Containment allows one element edge of slack on the smallest semi-axis: points
@@ -108,10 +110,11 @@ def still_fits(envelope: Envelope, points: FloatArray, config: EnvelopeConfig, e
     the hull by up to one edge without the object moving. The view must still reach
     ¾ of the envelope (else the part shrank or was swapped) and the visible points'
     mean may wander by the larger of δ_mid and a third of the smallest semi-axis: a
-    moving camera sees other faces of a part that has not moved.
+    moving camera sees other faces of a part that has not moved. ``maha_sq``: the points'
+    Mahalanobis² under the envelope, when the caller has them (the gate just computed them).
     """
     k = config.sigma_scale
-    r = np.sqrt(mahalanobis_sq(points, envelope.mean, envelope.cov)) / k
+    r = np.sqrt(mahalanobis_sq(points, envelope.mean, envelope.cov) if maha_sq is None else maha_sq) / k
     a_min = k * float(np.sqrt(max(np.linalg.eigvalsh(envelope.cov)[0], 1e-12)))
     slack = element_edge_m / a_min + 2.0 * _tol(envelope.zone, config)
     reference = envelope.mean if envelope.points_mean is None else envelope.points_mean
@@ -155,9 +158,11 @@ def fit(
     if previous is not None and previous.zone == Zone.FAR:
         # Coming in from the far zone: the unit size is a guess, the position is not.
         prior = unit_envelope(previous.mean, zone, config)
-    inside = gate(points, prior, config.gamma)
+    maha_sq = mahalanobis_sq(points, prior.mean, prior.cov)
+    inside = maha_sq <= config.gamma
     if previous is not None and previous.converged and previous.zone == zone and inside.sum() >= 4:
-        if still_fits(previous, points[inside], config, element_edge_m):
+        # prior is previous here, so the gate's Mahalanobis² are the containment check's too.
+        if still_fits(previous, points[inside], config, element_edge_m, maha_sq[inside]):
             return replace(previous, n_points=int(inside.sum())), inside
     k2 = config.sigma_scale**2
     center, cov = prior.mean, prior.cov
