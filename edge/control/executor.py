@@ -19,6 +19,7 @@ import logging
 import math
 import threading
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 from progvlm.common.actions import ValidatedCall
@@ -54,6 +55,10 @@ class Executor:
         self.streaming = bool(getattr(robot, "supports_streaming", True)) if stream is None else stream
         self._fb_every = max(1, int(feedback_period_s / self._dt))
         self._where = (0, "", "")
+        self.observing = threading.Event()
+        """Set while an ``observe`` call holds the arm still: perception may run during the goal."""
+        self.on_observe: Callable[[], None] | None = None
+        """Called after an ``observe`` hold; blocks until perception has seen the still scene (see EdgeNode)."""
 
     # --- public ------------------------------------------------------------------------
     def cancel(self) -> None:
@@ -89,12 +94,18 @@ class Executor:
         a = call.args
         plan = resolve(call, scene, self.predicted(), self.config.envelope_sigma, self.config.support_z_m)
         speed = float(a.get("speed", 0.5))
-        if call.name in ("move_to", "approach"):
+        if call.name in ("move_to", "approach", "look_at"):
             return self._reach(self.move_coarse(plan.poses[0], speed, scene, exclude=plan.geometry), plan.poses[0])
         if call.name in ("move_linear", "retreat", "align"):
             return self._reach(self.move_line(plan.poses[0], speed), plan.poses[0])
         if call.name == "observe":
-            self.hold(float(a["hold_s"]))
+            self.observing.set()
+            try:
+                self.hold(float(a["hold_s"]))
+                if self.on_observe is not None:
+                    self.on_observe()  # the owner's perception folds frames of the still scene meanwhile
+            finally:
+                self.observing.clear()
             return {}
         if call.name == "release":
             self.robot.gripper_move(float(a["width"]))
@@ -233,7 +244,7 @@ class Executor:
             raise ContactError(f"grasp not verified: fingers at {g.width_m * 1e3:.1f} mm (expected "
                                f"{width * 1e3:.1f} mm), force {g.force_n:.1f} N", "grasp_failed", dict(meas))
         assert after is not None and after.held is not None
-        self.held = Held(after.held.object_id, after.held.tip_below_tcp_m, after.held.heading_tcp, g.width_m)
+        self.held = replace(after.held, width_m=g.width_m, T_base_tcp_grasp=self.robot.state().T_base_ee.copy())
         self.move_line(T_lift, 0.5)
         return meas
 
@@ -257,6 +268,7 @@ class Executor:
                 servo, self.config, st.T_base_ee[:3, 3], into, depth=float(a["depth"]),
                 max_force=float(a["max_force"]), search=str(a["search"]), search_radius=float(a["search_radius"]),
                 expected_entry_tcp=expected_entry_tcp, dt=self._dt,
+                line_dir=np.asarray(geo.entry.axis, dtype=float) if geo.entry is not None else None,
             ))
         except ContactError as exc:
             if exc.code not in ("over_force", "collision"):
