@@ -70,9 +70,12 @@ def test_near_zone_receptacle_bore_and_plug() -> None:
             for frame, state in frames_along(robot, camera, 3):
                 graph = pipe.update(frame, state)  # type: ignore[arg-type]
             obj = next(o for o in graph.objects if o.zone == "near" and name in o.category)
-            # Goal 1.5 mm. The receptacle meets it; the plug, a 45 mm column seen from one
-            # side at 10 cm, sits 1.5-2.1 mm off (its far side is never seen): bound at 2.5 mm.
-            limit = 0.0015 if name == "receptacle" else 0.0025
+            # Goal 1.5 mm. The receptacle meets it (seeds 0-19: max 0.6 mm). The plug's envelope
+            # is within 0.4 mm of its cylinder, but its key rib (at the bottom, within 60 deg of
+            # the plug's +x) is on the side this camera, 65 mm behind the tool, never sees from
+            # here; the true part's enclosing centre sits 1.3 mm lower and 0.6 mm towards the
+            # rib, so 1.0-1.7 mm off (seeds 0-19): bound at 2 mm.
+            limit = 0.0015 if name == "receptacle" else 0.002
             assert np.linalg.norm(obj.mean - envelope_centre(robot.world, name)) <= limit
             if name == "receptacle":
                 bore = next(cpt for cpt in obj.components if cpt.kind == "bore")
