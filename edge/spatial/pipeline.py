@@ -77,17 +77,22 @@ def occluded(mask: npt.NDArray[np.int32], depth: FloatArray, s: Segment, pad: in
     c0, c1 = max(s.cols.start - pad, 0), min(s.cols.stop + pad, w)
     sub, dsub = mask[r0:r1, c0:c1], depth[r0:r1, c0:c1]
     own = sub == s.mask_id
-    ring = dilate_diamond(own, pad) & ~own
     valid = np.isfinite(dsub) & (dsub > 0)
     d_own = dsub[own & valid]
-    if len(d_own) < 10 or not ring.any():
+    if len(d_own) < 10:
         return False
     # np.percentile(d_own, 5.0) from two order statistics: np.partition, not a full percentile call.
     pos = 0.05 * (len(d_own) - 1)
     lo = int(pos)
     part = np.partition(d_own, [lo, lo + 1])
     near = float(part[lo] + (pos - lo) * (part[lo + 1] - part[lo])) - OCCLUDER_NEARER_M
-    return float(np.mean(valid[ring] & (dsub[ring] < near))) >= OCCLUDED_RING_FRACTION
+    closer = valid & (dsub < near)
+    if not closer.any():  # nothing in the box is nearer, so nothing on the ring is: skip the dilation
+        return False
+    ring = dilate_diamond(own, pad) & ~own
+    if not ring.any():
+        return False
+    return float(np.mean(closer[ring])) >= OCCLUDED_RING_FRACTION
 
 
 NEAR_VIEWS_STILL_M = 0.005

@@ -161,3 +161,43 @@ def test_out_of_view_parts_are_kept_and_missing_ones_in_view_are_dropped() -> No
         g = pipe.update(f, s)
     now = {o.id for o in g.objects}
     assert len(now & ids) == len(OBJECTS) - 1
+
+
+def _occluded_reference(mask: np.ndarray, depth: np.ndarray, s: object, pad: int = 3) -> bool:
+    """The occlusion ring test written plainly (ndimage dilation, np.percentile)."""
+    from progvlm.edge.spatial.pipeline import OCCLUDED_RING_FRACTION, OCCLUDER_NEARER_M
+    from scipy import ndimage
+
+    h, w = mask.shape
+    r0, r1 = max(s.rows.start - pad, 0), min(s.rows.stop + pad, h)  # type: ignore[attr-defined]
+    c0, c1 = max(s.cols.start - pad, 0), min(s.cols.stop + pad, w)  # type: ignore[attr-defined]
+    sub, dsub = mask[r0:r1, c0:c1], depth[r0:r1, c0:c1]
+    own = sub == s.mask_id  # type: ignore[attr-defined]
+    ring = ndimage.binary_dilation(own, iterations=pad) & ~own
+    valid = np.isfinite(dsub) & (dsub > 0)
+    d_own = dsub[own & valid]
+    if len(d_own) < 10 or not ring.any():
+        return False
+    near = float(np.percentile(d_own, 5.0)) - OCCLUDER_NEARER_M
+    return float(np.mean(valid[ring] & (dsub[ring] < near))) >= OCCLUDED_RING_FRACTION
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_occlusion_ring_test_matches_the_plain_one(seed: int) -> None:
+    from progvlm.edge.spatial.config import SegmentConfig
+    from progvlm.edge.spatial.pipeline import occluded
+    from progvlm.edge.spatial.segments import find_segments
+
+    rng = np.random.default_rng(seed)
+    mask = np.zeros((60, 80), dtype=np.int32)
+    depth = rng.normal(0.5, 0.002, mask.shape).astype(np.float32)
+    r, c = rng.integers(5, 30), rng.integers(5, 45)
+    mask[r : r + 20, c : c + 25] = 7
+    depth[mask == 7] -= 0.02
+    if seed % 2:  # a nearer bar across part of the outline
+        a = rng.integers(r - 4, r + 18)
+        mask[a : a + rng.integers(2, 8), c - 5 : c + 30] = 9
+        depth[mask == 9] = 0.40
+    depth[rng.random(mask.shape) < 0.02] = np.nan
+    for s in find_segments(mask, depth, SegmentConfig(min_pixels=10, background_fraction=0.9)).objects:
+        assert occluded(mask, depth, s) == _occluded_reference(mask, depth, s)
