@@ -89,8 +89,10 @@ def describe_segments(
     scatter[:, i, j] = upper
     scatter[:, j, i] = upper
     _, vecs = np.linalg.eigh(scatter)  # in-plane principal axes: the two largest
-    # One small matmul per segment: gathering each point's axes (N x 3 x 3) costs more than the loop.
-    ext = np.array([np.ptp(centred[a:b] @ v[:, 1:], axis=0) for a, b, v in zip(starts, bounds[1:], vecs, strict=True)])
+    # Every point against every segment's two axes in one product (N x 2S), then each point's own pair.
+    axes = vecs[:, :, 1:].transpose(1, 0, 2).reshape(3, -1)
+    proj = np.take_along_axis(centred @ axes, 2 * owner[:, None] + np.array([0, 1]), axis=1)
+    ext = np.maximum.reduceat(proj, starts, axis=0) - np.minimum.reduceat(proj, starts, axis=0)
     top = np.maximum.reduceat(h, starts)
     centre = np.add.reduceat(points, starts, axis=0) / counts[:, None]
     return [
