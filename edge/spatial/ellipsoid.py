@@ -66,14 +66,15 @@ def khachiyan(points: FloatArray, tol: float = 1e-3, max_iter: int = 5000) -> El
     M = np.einsum("ij,jk,ik->i", Q, X_inv, Q)
     it = 0
     gap = np.inf
+    pen = np.where(u > 0.0, 0.0, np.inf)  # 0 on the support, inf off it: argmin(M + pen) is the away point
+    buf = np.empty(n)
     for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
         # Scalars are Python floats and arrays are updated in place: at n ~ 50
         # hull vertices the cost of an iteration is numpy call overhead.
         j_plus = int(M.argmax())
         M_plus = float(M[j_plus])
-        masked = np.where(u > 0.0, M, np.inf)
-        j_minus = int(masked.argmin())
-        M_minus = float(masked[j_minus])
+        j_minus = int(np.add(M, pen, out=buf).argmin())
+        M_minus = float(M[j_minus])
         eps_plus = M_plus / m - 1.0
         eps_minus = 1.0 - M_minus / m
         gap = max(eps_plus, eps_minus)
@@ -85,6 +86,7 @@ def khachiyan(points: FloatArray, tol: float = 1e-3, max_iter: int = 5000) -> El
             scale, kappa = 1.0 / (1.0 - beta), beta / (1.0 - beta)
             u *= 1.0 - beta
             u[j] += beta
+            pen[j] = 0.0
         else:  # away step: take weight off the least outlying support point
             j, Mj = j_minus, M_minus
             uj = float(u[j])
@@ -94,12 +96,13 @@ def khachiyan(points: FloatArray, tol: float = 1e-3, max_iter: int = 5000) -> El
             u[j] -= beta
             if u[j] < 1e-14:
                 u[j] = 0.0
+                pen[j] = np.inf
         # X' = (X + kappa q_j q_jᵀ) / scale, so by Sherman–Morrison
         # X'⁻¹ = scale (X⁻¹ − kappa w wᵀ / (1 + kappa M_j)) with w = X⁻¹ q_j.
         w = X_inv @ Q[j]
         s = Q @ w
         f = kappa / (1.0 + kappa * Mj)
-        X_inv -= f * np.outer(w, w)
+        X_inv -= (f * w)[:, None] * w
         X_inv *= scale
         s *= s
         s *= f
