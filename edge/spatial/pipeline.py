@@ -192,7 +192,7 @@ class SpatialPipeline:
             self.network, focus=focus, T_base_ee=T_base_ee, gripper_width_m=state.gripper.width_m,
             frame_seq=frame.seq, stamp_ns=frame.stamp_ns, seq=self._seq, instruction=self.instruction,
             focus_object=self.focus_object if self.focus_object in self.network.tracks else None,
-            metric=self.config.relation_metric, zones=self.config.zones,
+            metric=self.config.relation_metric, zones=self.config.zones, zoned=self.config.dual_layer,
         )
         self._tick("graph", t)
         self._last = graph
@@ -249,6 +249,8 @@ class SpatialPipeline:
         c_idx = np.array([s.centroid_index for s in objects], dtype=np.intp)
         c_points = backproject(depth_flat, rays, c_idx, T_base_cam)
         zones = zone_of(np.linalg.norm(c_points - focus, axis=1), cfg.zones) if objects else np.zeros(0, np.int8)
+        if not cfg.dual_layer:  # the paper's w/o-dual-layer ablation: every object is far
+            zones[:] = Zone.FAR
         strides = [
             cfg.registration.max_stride if zone == Zone.FAR
             else pixel_stride(float(depth_flat[k]), fx, float(edge_by_zone[zone]), cfg.registration)
