@@ -89,10 +89,12 @@ def describe_segments(
     scatter[:, i, j] = upper
     scatter[:, j, i] = upper
     _, vecs = np.linalg.eigh(scatter)  # in-plane principal axes: the two largest
-    # Every point against every segment's two axes in one product (N x 2S), then each point's own pair.
-    axes = vecs[:, :, 1:].transpose(1, 0, 2).reshape(3, -1)
-    proj = np.take_along_axis(centred @ axes, 2 * owner[:, None] + np.array([0, 1]), axis=1)
-    ext = np.maximum.reduceat(proj, starts, axis=0) - np.minimum.reduceat(proj, starts, axis=0)
+    # One small product per segment (O(N) in all): gathering each point's axes, or projecting every
+    # point on every segment's axes (O(N S)), costs more once a frame holds tens of thousands of points.
+    ext = np.zeros((len(counts), 2))
+    for k, (a, b) in enumerate(zip(starts.tolist(), bounds[1:].tolist(), strict=True)):
+        q = centred[a:b] @ vecs[k, :, 1:]
+        ext[k] = q.max(axis=0) - q.min(axis=0)
     top = np.maximum.reduceat(h, starts)
     centre = np.add.reduceat(points, starts, axis=0) / counts[:, None]
     return [
