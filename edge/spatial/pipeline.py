@@ -30,7 +30,7 @@ from progvlm.edge.spatial import components as comp
 from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.envelopes import Envelope, SupportPlane, fit
 from progvlm.edge.spatial.frames import check_frame
-from progvlm.edge.spatial.labeling import LABELERS, Labeler, SegmentFeatures, describe
+from progvlm.edge.spatial.labeling import LABELERS, Labeler, SegmentFeatures, describe_segments
 from progvlm.edge.spatial.network import Candidate, SpatialNetwork
 from progvlm.edge.spatial.partition import Zone, edges, zone_of
 from progvlm.edge.spatial.projection import (
@@ -40,11 +40,16 @@ from progvlm.edge.spatial.projection import (
     project_to_pixels,
     transform_points,
 )
-from progvlm.edge.spatial.registration import Registration, pixel_stride, register
+from progvlm.edge.spatial.registration import (
+    Registration,
+    element_spreads,
+    pixel_stride,
+    register_segments,
+    select_pixels,
+)
 from progvlm.edge.spatial.scene_graph import build_scene_graph
-from progvlm.edge.spatial.segments import Segment, find_segments, mask_from_depth, sample_pixels
+from progvlm.edge.spatial.segments import Segment, dilate_diamond, find_segments, mask_from_depth, sample_pixels
 from progvlm.edge.spatial.support import ransac_plane
-from scipy import ndimage
 
 FloatArray = npt.NDArray[np.float64]
 BORDER_PX = 2
@@ -72,13 +77,22 @@ def occluded(mask: npt.NDArray[np.int32], depth: FloatArray, s: Segment, pad: in
     c0, c1 = max(s.cols.start - pad, 0), min(s.cols.stop + pad, w)
     sub, dsub = mask[r0:r1, c0:c1], depth[r0:r1, c0:c1]
     own = sub == s.mask_id
-    ring = ndimage.binary_dilation(own, iterations=pad) & ~own
     valid = np.isfinite(dsub) & (dsub > 0)
     d_own = dsub[own & valid]
-    if len(d_own) < 10 or not ring.any():
+    if len(d_own) < 10:
         return False
-    near = float(np.percentile(d_own, 5.0)) - OCCLUDER_NEARER_M
-    return float(np.mean(valid[ring] & (dsub[ring] < near))) >= OCCLUDED_RING_FRACTION
+    # np.percentile(d_own, 5.0) from two order statistics: np.partition, not a full percentile call.
+    pos = 0.05 * (len(d_own) - 1)
+    lo = int(pos)
+    part = np.partition(d_own, [lo, lo + 1])
+    near = float(part[lo] + (pos - lo) * (part[lo + 1] - part[lo])) - OCCLUDER_NEARER_M
+    closer = valid & (dsub < near)
+    if not closer.any():  # nothing in the box is nearer, so nothing on the ring is: skip the dilation
+        return False
+    ring = dilate_diamond(own, pad) & ~own
+    if not ring.any():
+        return False
+    return float(np.mean(closer[ring])) >= OCCLUDED_RING_FRACTION
 
 
 NEAR_VIEWS_STILL_M = 0.005
@@ -231,23 +245,40 @@ class SpatialPipeline:
         rgb_flat = frame.rgb.reshape(-1, 3)
         up = self.plane.normal if self.plane is not None else np.array([0.0, 0.0, 1.0])
         up_off = self.plane.offset if self.plane is not None else None
-        for s in seg.objects:
-            c_point = backproject(depth_flat, rays, np.array([s.centroid_index]), T_base_cam)[0]
-            zone = Zone(int(zone_of(np.linalg.norm(c_point - focus), cfg.zones))) if cfg.dual_layer else Zone.FAR
-            stride = pixel_stride(float(depth_flat[s.centroid_index]), fx, float(edge_by_zone[zone]), cfg.registration)
-            if zone == Zone.FAR:
-                stride = cfg.registration.max_stride
-
-            reg = register(sample_pixels(mask, s, stride), depth_flat, rays, T_base_cam, focus, cfg.zones, cfg.registration)
+        objects = seg.objects
+        c_idx = np.array([s.centroid_index for s in objects], dtype=np.intp)
+        c_points = backproject(depth_flat, rays, c_idx, T_base_cam)
+        zones = zone_of(np.linalg.norm(c_points - focus, axis=1), cfg.zones) if objects else np.zeros(0, np.int8)
+        if not cfg.dual_layer:  # the paper's w/o-dual-layer ablation: every object is far
+            zones[:] = Zone.FAR
+        strides = [
+            cfg.registration.max_stride if zone == Zone.FAR
+            else pixel_stride(float(depth_flat[k]), fx, float(edge_by_zone[zone]), cfg.registration)
+            for k, zone in zip(c_idx, zones, strict=True)
+        ]
+        # Task pixels come from the instance mask before any projection, each segment at its zone's stride.
+        pixels, owner = select_pixels(mask, objects, strides)
+        # A near-zone object is voxelised at l1 throughout: a plug 5 cm under the tool has its lower
+        # half beyond r1, and 4 mm elements there widened its hull and put its envelope 2 mm low.
+        regs = register_segments(pixels, owner, len(objects), depth_flat, rays, T_base_cam, focus, cfg.zones,
+                                 cfg.registration, zones == Zone.NEAR)
+        kept = []
+        for s, c_point, zone_k, reg in zip(objects, c_points, zones, regs, strict=True):
             if len(reg.points) < 4:
                 self.counters["segments_without_points"] += 1
                 continue
-            feats = describe(len(dets), reg.points, rgb_flat[reg.pixels], up, up_off, s.n_pixels)
+            kept.append((s, c_point, Zone(int(zone_k)), reg))
+        if kept:
+            bounds = np.cumsum([0] + [len(k[3].points) for k in kept])
+            points = np.concatenate([k[3].points for k in kept])
+            rgb = rgb_flat[np.concatenate([k[3].pixels for k in kept])]
+            feats = describe_segments(points, rgb, bounds, up, up_off, [k[0].n_pixels for k in kept])
+        for (s, c_point, zone, reg), feat in zip(kept, feats if kept else [], strict=True):
             truncated = (
                 s.rows.start <= BORDER_PX or s.cols.start <= BORDER_PX
                 or s.rows.stop >= frame.height - BORDER_PX or s.cols.stop >= frame.width - BORDER_PX
             )
-            dets.append(_Detection(s, zone, c_point, reg, feats, truncated, occluded(mask, depth, s)))
+            dets.append(_Detection(s, zone, c_point, reg, feat, truncated, occluded(mask, depth, s)))
         self._tick("register", t)
         return dets
 
@@ -257,9 +288,9 @@ class SpatialPipeline:
         labels = self.labeler.label([d.features for d in dets], self.instruction)
         self._tick("label", t)
         t = time.process_time()
+        centres, spreads = element_spreads([d.reg for d in dets])
         cands = [
-            Candidate(lab.category, lab.task_relevant, np.median(d.reg.elements.centers, axis=0), _spread(d.reg.elements.centers))
-            for d, lab in zip(dets, labels, strict=True)
+            Candidate(lab.category, lab.task_relevant, centres[k], spreads[k]) for k, lab in enumerate(labels)
         ]
         owners = self.network.associate(cands)
         edge_by_zone = edges(cfg.zones)
@@ -370,9 +401,3 @@ def _inside(env: Envelope, cand: Candidate, gamma: float) -> bool:
     S = env.cov + cand.spread + np.eye(3) * 1e-8
     return float(diff @ np.linalg.solve(S, diff)) <= gamma
 
-
-def _spread(points: FloatArray) -> FloatArray:
-    if len(points) < 2:
-        return np.eye(3) * 1e-6
-    out: FloatArray = np.cov(points.T) + np.eye(3) * 1e-6
-    return out
