@@ -67,6 +67,7 @@ from progvlm.common.vocabulary import canonical_category
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.control.server import ActionServer
 from progvlm.edge.interfaces import CAMERAS, ROBOTS, Camera, RGBDFrame, Robot, RobotState
+from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 
 log = logging.getLogger("progvlm.edge")
@@ -365,6 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "inside commands; wall: as on hardware; auto (default): lockstep when the robot backend "
                         "says so (the sim backend does)")
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many wall seconds (0: until signalled)")
+    p.add_argument("--no-dual-layer", action="store_true",
+                   help="ablation: objects as centroid points only (no zones, envelopes or component voxels)")
     p.add_argument("--log-level", default="INFO")
     add_session_args(p)
     return p
@@ -403,7 +406,8 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
     with robot, camera, Bus(session_settings(args), clock=camera.now_ns) as bus:
-        node = EdgeNode(bus, args.name, robot, camera, SpatialPipeline(instruction=instruction), Executor(robot),
+        pipeline = SpatialPipeline(SpatialConfig(dual_layer=not args.no_dual_layer), instruction=instruction)
+        node = EdgeNode(bus, args.name, robot, camera, pipeline, Executor(robot),
                         instruction=instruction, lockstep=lockstep).start()
         log.info("edge up: robot=%s camera=%s clock=%s keys=%s", args.robot, args.camera or args.robot,
                  "lockstep" if lockstep else "wall", node.keys.all)

@@ -36,6 +36,7 @@ from progvlm.common.messages import Stats, TaskMemorySnapshot
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.node import EdgeNode
+from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 from progvlm.sim import scoring
 from progvlm.sim.devices import make_sim
@@ -57,6 +58,8 @@ class EpisodeSpec:
     keyframes: bool = True
     gif: bool = True
     lockstep: bool = True
+    dual_layer: bool = True
+    """False: the edge's perception runs the paper's w/o-dual-layer ablation (SpatialConfig.dual_layer)."""
     lease_ms: int = 10_000
     """Zenoh link lease of every session of the episode. A loaded host can starve a process past the
     1 s default, which drops its link and the messages in flight; one host needs no fast loss detection."""
@@ -182,8 +185,9 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
 
     settings = SessionSettings(**{"listen" if listen else "connect": [endpoint]}, lease_ms=spec.lease_ms)
     with robot, camera, Bus(settings, clock=camera.now_ns) as bus:
-        node = EdgeNode(bus, spec.robot_name, robot, camera, SpatialPipeline(instruction=instruction),
-                        Executor(robot), instruction=instruction, lockstep=spec.lockstep).start()
+        pipeline = SpatialPipeline(SpatialConfig(dual_layer=spec.dual_layer), instruction=instruction)
+        node = EdgeNode(bus, spec.robot_name, robot, camera, pipeline, Executor(robot), instruction=instruction,
+                        lockstep=spec.lockstep).start()
         slpc = _SlpcRecorder(world)
         node.on_scene = slpc.on_scene
         on_accept = node.server.on_accept

@@ -173,7 +173,7 @@ def episode_specs(args: argparse.Namespace) -> list[EpisodeSpec]:
     knobs = {k: float(v) for k, _, v in (s.partition("=") for s in args.knob)}
     return [EpisodeSpec(args.task, args.seed + k, faults=faults, knobs=knobs, timeout_s=args.timeout,
                         keyframes=not args.no_keyframes, gif=not args.no_keyframes, lockstep=not args.wall_clock,
-                        lease_ms=1000 if args.wall_clock else 10_000)
+                        lease_ms=1000 if args.wall_clock else 10_000, dual_layer=not args.no_dual_layer)
             for k in range(args.episodes)]
 
 
