@@ -23,7 +23,14 @@ from dataclasses import replace
 
 import numpy as np
 from progvlm.common.actions import ValidatedCall
-from progvlm.common.errors import CanceledError, ContactError, ControlError, DeviceError, SafetyRefusal
+from progvlm.common.errors import (
+    CanceledError,
+    ContactError,
+    ControlError,
+    DeviceError,
+    SafetyRefusal,
+    UnreachableError,
+)
 from progvlm.common.messages import SceneGraph
 from progvlm.edge.control import fine
 from progvlm.edge.control.calls import resolve
@@ -147,12 +154,42 @@ class Executor:
 
     def move_line(self, T_goal: FloatArray, speed: float) -> RobotState:
         st = self.robot.state()
-        traj = plan_cartesian_line(
-            self.kin, st.q, T_goal, max_speed_mps=speed * self.config.caps.max_speed_mps,
-            max_acc_mps2=self.config.cartesian_acc_mps2, max_jerk_mps3=self.config.cartesian_jerk_mps3,
-            dynamics_factor=self.config.caps.max_dynamics_factor, dt=self._dt,
-        )
+        line = {"max_speed_mps": speed * self.config.caps.max_speed_mps, "max_acc_mps2": self.config.cartesian_acc_mps2,
+                "max_jerk_mps3": self.config.cartesian_jerk_mps3, "dynamics_factor": self.config.caps.max_dynamics_factor,
+                "dt": self._dt}
+        try:
+            traj = plan_cartesian_line(self.kin, st.q, T_goal, **line)  # type: ignore[arg-type]
+        except UnreachableError:
+            q_turned = self._wrist_the_other_way(st.q, T_goal)
+            if q_turned is None:
+                raise
+            # The line's shortest turn takes joint 7 through its limit (a keyed part's heading is
+            # fixed, so no equivalent yaw helps): turn the wrist the long way round in joint space
+            # first (joint 7 turns about the tool axis, so the tool point barely moves).
+            self.stream(plan_joint_trajectory(st.q, q_turned, self.config.dynamics_factor * 0.5, self._dt), "wrist")
+            traj = plan_cartesian_line(self.kin, self.robot.state().q, T_goal, **line)  # type: ignore[arg-type]
         return self.stream(traj, "line")
+
+    def _wrist_the_other_way(self, q: FloatArray, T_goal: FloatArray) -> FloatArray | None:
+        """IK of ``T_goal`` with joint 7 turned the long way round from ``q``, or None if that is out of range."""
+        T_now = self.kin.forward(q)
+        turn = math.atan2(float(T_goal[1, 0]), float(T_goal[0, 0])) - math.atan2(float(T_now[1, 0]), float(T_now[0, 0]))
+        turn = (turn + math.pi) % (2 * math.pi) - math.pi
+        if turn == 0.0:
+            return None
+        long_way = turn - math.copysign(2 * math.pi, turn)
+        for q7 in (float(q[6]) - long_way, float(q[6]) + long_way):  # which sign depends on the tool's mounting
+            if not (self.kin.q_lower[6] < q7 < self.kin.q_upper[6]):
+                continue
+            seed = np.asarray(q, dtype=float).copy()
+            seed[6] = q7
+            try:
+                q_goal = self.kin.solve_ik(T_goal, seed).q
+            except UnreachableError:
+                continue
+            if abs(float(q_goal[6]) - q7) < 0.3:  # IK kept the wrist on the far side
+                return q_goal
+        return None
 
     def stream(self, traj: JointTrajectory, phase: str) -> RobotState:
         """Send ``traj`` one period at a time; on cancel, brake (jerk-limited) and raise ``CanceledError``."""

@@ -198,3 +198,4 @@ def test_observe_holds_then_waits_for_perception_with_the_flag_up() -> None:
         report = ex.run(_calls(("observe", {"hold_s": 0.05})), None)
         assert report.status == "succeeded" and seen == [True] and not ex.observing.is_set()
         assert ex.run(_calls(("retreat", {"dz": 0.01})), None).status == "succeeded" and seen == [True]
+
