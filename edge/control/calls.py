@@ -24,6 +24,7 @@ import numpy as np
 from progvlm.common.actions import ValidatedCall
 from progvlm.common.errors import SafetyRefusal
 from progvlm.common.messages import SceneGraph
+from progvlm.edge.control.kinematics import FloatArray
 from progvlm.edge.control.targets import (
     INSERT_STANDOFF_M,
     CallPlan,
@@ -61,6 +62,14 @@ def entry_pose(
     return tcp_down(p, yaw), into
 
 
+def _over_centre(geo: ObjectGeometry, T0: FloatArray, pred: Predicted, standoff: float, yaw_deg: float) -> FloatArray:
+    """Tool over the object's centre, ``standoff`` above its top (plus a held part's length), fingers
+    across its narrow side turned ``yaw_deg`` more."""
+    yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(yaw_deg))
+    tip = pred.held.tip_below_tcp_m if pred.held is not None else 0.0
+    return tcp_down(np.array([geo.center[0], geo.center[1], geo.top_z + standoff + tip]), yaw)
+
+
 def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigma: float,
             floor_z: float | None = None) -> CallPlan:
     """The poses ``call`` will move through from ``pred``, and the state it leaves (envelopes at
@@ -81,18 +90,14 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigm
         return CallPlan(name, [], Predicted(T0, held))
     if name == "look_at":  # over the target's centre, fingers across its narrow side, held part or not
         geo = _geometry(scene, int(a["target_id"]), sigma, floor_z)
-        yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(float(a["yaw_deg"])))
-        tip = pred.held.tip_below_tcp_m if pred.held is not None else 0.0
-        T = tcp_down(np.array([geo.center[0], geo.center[1], geo.top_z + float(a["standoff"]) + tip]), yaw)
+        T = _over_centre(geo, T0, pred, float(a["standoff"]), float(a["yaw_deg"]))
         return CallPlan(name, [T], Predicted(T, pred.held), geo)
     if name == "approach":
         geo = _geometry(scene, int(a["object_id"]), sigma, floor_z)
         if pred.held is not None:  # carrying a part: over the target's entry (its envelope top if none is seen)
             T, _ = entry_pose(geo, pred, float(a["standoff"]), (0.0, 0.0), math.radians(float(a["yaw_deg"])))
         else:
-            yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(float(a["yaw_deg"])))
-            tip = pred.held.tip_below_tcp_m if pred.held is not None else 0.0
-            T = tcp_down(np.array([geo.center[0], geo.center[1], geo.top_z + float(a["standoff"]) + tip]), yaw)
+            T = _over_centre(geo, T0, pred, float(a["standoff"]), float(a["yaw_deg"]))
         return CallPlan(name, [T], Predicted(T, pred.held), geo)
     if name == "grasp":
         if pred.held is not None:
