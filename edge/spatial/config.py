@@ -143,6 +143,23 @@ class EnvelopeConfig(_Config):
     (a camera above a 36 mm bar may see nothing but its top face)."""
 
 
+class ViewUnionConfig(_Config):
+    """The union of a still object's near-zone views (:mod:`~progvlm.edge.spatial.view_union`)."""
+
+    fuse_envelopes: bool = True
+    """Fit a still object's near-zone envelope over the union of its views (False: this view alone)."""
+    still_m: Annotated[Finite, bounded(0.0, 0.05, "m", lo_open=True)] = 0.003
+    """An object whose single-view envelope centre stays this close (along the support) to where its
+    union started has not moved. Views of a still plug from around it put it within 1 mm; a nudge
+    that moves it further restarts the union."""
+    min_frames: Annotated[int, bounded_int(1, 100)] = 2
+    """An earlier frame's element joins the fit once seen in this many frames (speckle is seen once)."""
+    max_elements: Annotated[int, bounded_int(100, 1_000_000)] = 60_000
+    """Elements kept per union (the least recently seen go first): a 12 cm bar's surface is ~20k."""
+    max_points: Annotated[int, bounded_int(100, 1_000_000)] = 20_000
+    """Raw points kept per union for the component analysis (the newest)."""
+
+
 class NetworkConfig(_Config):
     assoc_gamma: Annotated[Finite, bounded(1.0, 1e4, "(Mahalanobis²)")] = 25.0
     assoc_max_m: Annotated[Finite, bounded(0.0, 1.0, "m", lo_open=True)] = 0.06
@@ -172,6 +189,7 @@ class SpatialConfig(_Config):
     registration: RegistrationConfig = RegistrationConfig()
     envelopes: EnvelopeConfig = EnvelopeConfig()
     network: NetworkConfig = NetworkConfig()
+    views: ViewUnionConfig = ViewUnionConfig()
     frames: FrameConfig = FrameConfig()
     components: bool = True
     """Compute near-zone component summaries (bores, slots)."""

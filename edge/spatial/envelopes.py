@@ -146,11 +146,14 @@ def fit(
     config: EnvelopeConfig,
     element_edge_m: float,
     plane: SupportPlane | None = None,
+    smooth: bool = True,
 ) -> tuple[Envelope, BoolArray]:
     """Update one object's envelope from this frame's points; return it and the gate mask.
 
     ``previous`` is the tracked envelope (None for a new object, which starts as the
-    unit envelope at ``centroid_point``).
+    unit envelope at ``centroid_point``). ``smooth=False`` takes the enclosing centre as it is
+    (α = 0): for points that already gather every view (:mod:`~progvlm.edge.spatial.view_union`),
+    blending with the previous centre only keeps the bias of the fewer views it was fit to.
     """
     if zone == Zone.FAR:
         return fit_far(centroid_point, config), np.ones(len(points), dtype=bool)
@@ -184,7 +187,7 @@ def fit(
         return replace(prior, zone=zone, n_points=int(inside.sum())), inside
     if previous is not None and previous.zone != Zone.FAR:
         # Entering a finer zone restarts the smoothing: the coarse centre only adds its bias.
-        alpha = config.alpha if previous.zone <= zone else 0.0
+        alpha = config.alpha if previous.zone <= zone and smooth else 0.0
         center = alpha * previous.mean + (1.0 - alpha) * center
         converged = converged_between(previous, center, cov, config, element_edge_m)
     else:

@@ -50,6 +50,7 @@ from progvlm.edge.spatial.registration import (
 from progvlm.edge.spatial.scene_graph import build_scene_graph
 from progvlm.edge.spatial.segments import Segment, dilate_diamond, find_segments, mask_from_depth, sample_pixels
 from progvlm.edge.spatial.support import ransac_plane
+from progvlm.edge.spatial.view_union import Fused, ViewUnion
 
 FloatArray = npt.NDArray[np.float64]
 BORDER_PX = 2
@@ -95,10 +96,6 @@ def occluded(mask: npt.NDArray[np.int32], depth: FloatArray, s: Segment, pad: in
     return float(np.mean(closer[ring])) >= OCCLUDED_RING_FRACTION
 
 
-NEAR_VIEWS_STILL_M = 0.005
-"""A near-zone object whose centroid moved less than this between views is taken as still."""
-NEAR_VIEWS_MAX_POINTS = 20_000
-"""Points kept from successive near-zone views of one object (the newest)."""
 COMPONENTS_STILL_M = 0.01
 """A tracked object whose coarser envelope moved less than this keeps its near-zone components."""
 STAGES = ("check", "segments", "support", "register", "label", "envelopes", "components", "network", "graph")
@@ -133,26 +130,14 @@ class SpatialPipeline:
         self.plane: SupportPlane | None = None
         self.last_component_points: dict[int, FloatArray] = {}
         """The near-zone points each track's components were last computed from (for inspection)."""
-        self._near_views: dict[int, tuple[FloatArray, FloatArray]] = {}
-        """Per track, the centroid and the near-zone points gathered over successive views while it
-        stays put (a plug's key rib is hidden from any single view; see ``components.rib``)."""
+        self.views = ViewUnion(self.config.views)
+        """Per track, its near-zone views while it stays put (a plug's key rib is hidden from any one)."""
         self._last: SceneGraph | None = None
         self._last_seq = -1
         self._last_stamp = -1
         self._seq = 0
         self._focus_now = np.zeros(3)
         self._plane_range_m = np.inf
-
-    def _gather_views(self, tid: int, centroid: FloatArray, points: FloatArray) -> tuple[FloatArray, bool]:
-        """This view's points joined to the earlier views' while the object's envelope has not moved (5 mm),
-        and whether it stayed put since the last near-zone view."""
-        prev = self._near_views.get(tid)
-        still = prev is not None and float(np.linalg.norm(prev[0][:2] - centroid[:2])) < NEAR_VIEWS_STILL_M
-        if still:
-            assert prev is not None
-            points = np.concatenate([prev[1], points])[-NEAR_VIEWS_MAX_POINTS:]
-        self._near_views[tid] = (np.asarray(centroid, dtype=float), points)
-        return points, still
 
     def set_held(self, object_id: int | None, T_base_ee_grasp: FloatArray | None = None) -> None:
         """What the controller grasped (a tracked id) and the end-effector pose when it closed; None when
@@ -294,7 +279,7 @@ class SpatialPipeline:
         ]
         owners = self.network.associate(cands)
         edge_by_zone = edges(cfg.zones)
-        fitted: list[tuple[int, _Detection]] = []
+        fitted: list[tuple[int, _Detection, FloatArray | None, Fused | None]] = []  # id, view, union's points, fit
         holding = any(t.grasped for t in self.network.tracks.values())
         in_hand = next((t for t in self.network.tracks.values() if t.grasped), None)
         for d, lab, owner, cand in zip(dets, labels, owners, cands, strict=True):
@@ -329,8 +314,14 @@ class SpatialPipeline:
                 if min(abs(dist - b) for b in bounds) < ZONE_HYSTERESIS_M:
                     zone = Zone(min(int(prev.zone), int(zone)))
             held = known is not None and known.grasped
-            env, _ = fit(prev, d.reg.elements.centers, d.centroid_point, zone, cfg.envelopes,
-                         float(edge_by_zone[zone]), None if held else self.plane)
+            fused = None
+            if d.zone == Zone.NEAR and not held:  # all its elements are l1: a union of them is one grid
+                fused = self.views.fit(owner, prev, d.reg.elements, d.reg.points, d.centroid_point, cfg.envelopes,
+                                       float(edge_by_zone[Zone.NEAR]), self.plane)
+                env = fused.envelope
+            else:
+                env, _ = fit(prev, d.reg.elements.centers, d.centroid_point, zone, cfg.envelopes,
+                             float(edge_by_zone[zone]), None if held else self.plane)
             vote = TRUNCATED_VOTE if d.truncated else 1.0
             if owner is None:
                 track = self.network.new_track(lab.category, lab.task_relevant, env, frame.stamp_ns, vote)
@@ -338,22 +329,27 @@ class SpatialPipeline:
                 track = self.network.observe(owner, lab.category, lab.task_relevant, env, frame.stamp_ns, vote)
             track.complete = track.complete or not d.truncated
             track.color_rgb = tuple(int(round(c)) for c in d.features.mean_rgb)
-            fitted.append((track.id, d))
+            gathered = self.views.add(track.id, fused, d.reg.elements, d.reg.points) if fused is not None else None
+            fitted.append((track.id, d, gathered, fused))
+        # A grasped part moves with the hand and a dropped track is gone: their unions end.
+        self.views.keep({tid for tid, tr in self.network.tracks.items() if not tr.grasped})
         self._tick("envelopes", t)
         t = time.process_time()
-        for tid, d in fitted:
+        for tid, d, gathered, fused in fitted:
             track = self.network.tracks[tid]
+            still = fused is not None and fused.still
             if cfg.components and d.zone == Zone.NEAR and track.task_relevant:
                 found = comp.analyze(d.reg.points, self.plane)
                 self.last_component_points[tid] = d.reg.points
-                if not track.grasped:
-                    gathered, still = self._gather_views(tid, track.envelope.mean, d.reg.points)
+                if not track.grasped and gathered is not None:
                     if not found and still and not holding:
                         # One noisy frame may leave gaps in a rim 20 cm away, so the opening is not
                         # enclosed; the views gathered while the part stays put fill them.
                         found = comp.analyze(gathered, self.plane)
-                    if not found:
-                        rib = comp.rib(gathered, self.plane)
+                    if not found and fused is not None:
+                        # The rib from every view's element means, each surface millimetre once: the raw
+                        # points hold only the newest few views and weigh the side facing the camera most.
+                        rib = comp.rib(fused.centers if cfg.views.fuse_envelopes else gathered, self.plane)
                         found = [rib] if rib is not None else []
                     if not found and still:
                         # Nothing seen now on a part that has not moved (a held part over the bore
