@@ -30,10 +30,22 @@ SURVEY = (
     tool_down(0.52, 0.20, 0.45), tool_down(0.52, -0.20, 0.45),
 )
 """Look over the workspace (x 0.32-0.70, y ±0.32 m) so that every part is whole in some view, in the mid zone."""
+NEAR_VIEW_YAWS = (0.0, np.pi)
+"""Wrist yaws of the near-zone looks at a part: the camera sits 65 mm behind the tool, so a half turn
+views the part from the opposite side (a plug's key rib faces one way)."""
 
 
-def move_to(robot: SimRobot, kin: Fr3Kinematics, T_base_ee: np.ndarray, duration_s: float = 1.0) -> None:
-    q = kin.solve_ik(T_base_ee, robot.state().q).q
+def move_to(robot: SimRobot, kin: Fr3Kinematics, T_base_ee: np.ndarray, duration_s: float = 1.0,
+            wrist_turn_rad: float = 0.0) -> None:
+    """Joint move to the pose; ``wrist_turn_rad`` turns joint 7 by that much in the IK's start, so a
+    half turn of the wrist keeps the arm's configuration instead of flipping it (from the current q
+    the solver may find an elbow-up twin whose path sweeps the scene)."""
+    q0 = robot.state().q.copy()
+    if wrist_turn_rad:
+        # Any turn plus a whole turn gives the same pose: take one that keeps joint 7 within its limits.
+        turns = [wrist_turn_rad + k * 2 * np.pi for k in (0, -1, 1)]
+        q0[6] += next((t for t in turns if kin.q_lower[6] + 0.05 < q0[6] + t < kin.q_upper[6] - 0.05), turns[0])
+    q = kin.solve_ik(T_base_ee, q0).q
     robot.move_joints(q, duration_s=duration_s)
 
 
@@ -42,6 +54,29 @@ def frames_along(robot: SimRobot, camera: SimCamera, n: int) -> Iterator[tuple[o
     for _ in range(n):
         robot.idle(FRAME_S)
         yield camera.capture(), robot.state()
+
+
+def look_near(robot: SimRobot, camera: SimCamera, pipe: SpatialPipeline, kin: Fr3Kinematics, c_base: np.ndarray,
+              yaws: tuple[float, ...] = NEAR_VIEW_YAWS[:1], frames: int = 3, standoff_m: float = 0.05) -> SceneGraph:
+    """Fold ``frames`` frames with the tool ``standoff_m`` over ``c_base`` at each wrist yaw in turn.
+
+    Each look starts and ends 10 cm higher with the wrist at yaw 0 (those moves are not folded); the
+    wrist turns up there, joint 7 turning rather than the arm flipping. A joint-space move from a
+    turned wrist straight to the next part swept the fingers through a plug on the way."""
+    graph = None
+    for yaw in yaws:
+        hover = c_base[2] + standoff_m + 0.10
+        move_to(robot, kin, tool_down(c_base[0], c_base[1], hover, 0.0))
+        if yaw:  # joint 7 turns against the base yaw (the tool points down)
+            move_to(robot, kin, tool_down(c_base[0], c_base[1], hover, yaw), wrist_turn_rad=-yaw)
+        move_to(robot, kin, tool_down(c_base[0], c_base[1], c_base[2] + standoff_m, yaw))
+        for frame, state in frames_along(robot, camera, frames):
+            graph = pipe.update(frame, state)  # type: ignore[arg-type]
+        move_to(robot, kin, tool_down(c_base[0], c_base[1], hover, yaw))
+        if yaw:
+            move_to(robot, kin, tool_down(c_base[0], c_base[1], hover, 0.0), wrist_turn_rad=yaw)
+    assert graph is not None
+    return graph
 
 
 def survey(robot: SimRobot, camera: SimCamera, pipe: SpatialPipeline, poses: tuple[np.ndarray, ...] = SURVEY,

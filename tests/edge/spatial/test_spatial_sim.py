@@ -14,7 +14,7 @@ from progvlm.edge.spatial.pipeline import SpatialPipeline
 from progvlm.edge.spatial.scene_graph import classify, normalized_distances
 from progvlm.sim import scoring
 from progvlm.sim.devices import make_sim
-from sim_survey import SURVEY, frames_along, move_to, survey, tool_down
+from sim_survey import NEAR_VIEW_YAWS, SURVEY, frames_along, look_near, move_to, survey, tool_down
 from sim_truth import contact_pairs, envelope_centre, match_objects
 
 
@@ -57,6 +57,9 @@ def test_slpc_and_mid_zone_centres(task: str) -> None:
 
 
 def test_near_zone_receptacle_bore_and_plug() -> None:
+    """Each part looked at from 5 cm over it twice, the wrist turned a half turn between the looks, so
+    the camera (65 mm behind the tool) sees it from opposite sides; the near-zone envelope is fit over
+    the union of the two looks (view_union)."""
     robot, camera = make_sim("connector-docking", 0)
     with robot, camera:
         pipe = SpatialPipeline(instruction=robot.world.scene.instruction)
@@ -65,18 +68,14 @@ def test_near_zone_receptacle_bore_and_plug() -> None:
         poses = scoring.object_poses(robot.world)
         T_rec = poses["receptacle"].T_base_obj
         for name in ("receptacle", "plug"):
-            c = poses[name].center_base
-            move_to(robot, kin, tool_down(c[0], c[1], c[2] + 0.05))
-            for frame, state in frames_along(robot, camera, 3):
-                graph = pipe.update(frame, state)  # type: ignore[arg-type]
+            graph = look_near(robot, camera, pipe, kin, poses[name].center_base, NEAR_VIEW_YAWS, frames=3)
             obj = next(o for o in graph.objects if o.zone == "near" and name in o.category)
-            # Goal 1.5 mm. The receptacle meets it (seeds 0-19: max 0.6 mm). The plug's envelope
-            # is within 0.4 mm of its cylinder, but its key rib (at the bottom, within 60 deg of
-            # the plug's +x) is on the side this camera, 65 mm behind the tool, never sees from
-            # here; the true part's enclosing centre sits 1.3 mm lower and 0.6 mm towards the
-            # rib, so 1.0-1.7 mm off (seeds 0-19): bound at 2 mm.
-            limit = 0.0015 if name == "receptacle" else 0.002
-            assert np.linalg.norm(obj.mean - envelope_centre(robot.world, name)) <= limit
+            # Both looks are in the fit, not the last one alone: a plug's key rib (at its bottom, within
+            # 60 deg of its +x) faces one way, and from the approach side alone its envelope is 1.0-1.6 mm
+            # off (seeds 0-19). Over both looks, seeds 0-19 (tests/edge/spatial/measure_near_zone.py):
+            # plug 0.25 mean / 0.50 max mm, receptacle 0.10 / 0.21. Goal 1.5 mm.
+            assert pipe.views.frames_of(obj.id) == 2 * 3
+            assert np.linalg.norm(obj.mean - envelope_centre(robot.world, name)) <= 0.0015
             if name == "receptacle":
                 bore = next(cpt for cpt in obj.components if cpt.kind == "bore")
                 angle = np.degrees(np.arccos(abs(float(bore.axis @ T_rec[:3, 2]))))
