@@ -16,7 +16,7 @@ from typing import Any, Literal
 from progvlm.common.errors import ArgumentError, UnknownFunctionError
 from progvlm.common.messages import ActionCall, ArgValue
 
-CATALOG_VERSION = "1.1"
+CATALOG_VERSION = "1.2"
 
 ArgType = Literal["float", "int", "bool", "str", "object_id"]
 
@@ -151,10 +151,11 @@ FUNCTIONS: tuple[FunctionSpec, ...] = (
     ),
     FunctionSpec(
         "look_at",
-        "hover the wrist camera over a target to measure it up close (its bore, keyway or slot) before it is needed",
+        "hover the wrist camera over an object to measure it up close (its bore, keyway, slot or key rib); "
+        "the camera sits off the tool axis, so each yaw sees a different side",
         (_TARGET, _f("standoff", "height above the target's top", "m", 0.05, 0.3, 0.2),
-         _f("yaw_deg", "extra yaw about the vertical", "deg", -180.0, 180.0, 0.0), _SPEED),
-        modes=frozenset({"coarse"}),
+         _f("yaw_deg", "wrist heading about the vertical: from base +x if the object is round (each "
+                       "heading sees another side), else from its narrow side", "deg", -180.0, 180.0, 0.0), _SPEED),
     ),
     FunctionSpec(
         "grasp",

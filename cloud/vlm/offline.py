@@ -62,10 +62,11 @@ INFEASIBLE = frozenset({"trajectory", "trajectoryerror", "ik", "ikerror", "unrea
 """Error codes meaning the commanded pose cannot be reached (not a contact outcome)."""
 KEYED_CATEGORIES = frozenset({"plug"})
 """Parts whose key must be seen before grasping (its heading in the hand is fixed at grasp time)."""
-LOOK_AROUND_YAW_DEG = (55.0, 110.0, 165.0, -140.0, -85.0)
-"""Extra approach yaws to look at a keyed part from before grasping it. ``approach`` takes the
-grasp yaw nearest the current one (modulo a half turn), so 55 deg steps walk the wrist camera
-round six sides (with four, seed 4's rib was sometimes never in view)."""
+LOOK_AROUND_YAW_DEG = (0.0, 60.0, 120.0, 180.0, -120.0, -60.0)
+"""Wrist headings (``look_at`` on a round part: from base +x, not folded by a half turn) to look at a
+keyed part from before grasping it: the wrist camera sits off the tool axis, so six headings walk it
+round six sides. (Looks through ``approach`` were folded onto the nearer grasp yaw, which kept the
+camera on one half: seed 17's rib was never seen and its plug went in 180 deg off.)"""
 LOOK_STANDOFF_M = 0.08
 """Height above a keyed part's top while looking around it (the pick stays in fine mode)."""
 SURVEY_STANDOFF_M = 0.22
@@ -268,11 +269,11 @@ class OfflineVLM(VLM):
             # (its camera sits off the TCP axis) over the part, one look per step, until the
             # scene shows the rib or every side was seen; then grasp.
             looked = _args_of(last.get("calls") or [], "observe") is not None
-            seen = _num(_args_of(last.get("calls") or [], "approach") or {}, "yaw_deg") if looked else None
+            seen = _num(_args_of(last.get("calls") or [], "look_at") or {}, "yaw_deg") if looked else None
             k = LOOK_AROUND_YAW_DEG.index(seen) + 1 if seen in LOOK_AROUND_YAW_DEG else 0
             if k < len(LOOK_AROUND_YAW_DEG):
-                return [{"name": "approach", "args": {"object_id": sub.get("object_id"), "standoff": LOOK_STANDOFF_M,
-                                                      "yaw_deg": LOOK_AROUND_YAW_DEG[k], "speed": 0.3}},
+                return [{"name": "look_at", "args": {"target_id": sub.get("object_id"), "standoff": LOOK_STANDOFF_M,
+                                                     "yaw_deg": LOOK_AROUND_YAW_DEG[k], "speed": 0.3}},
                         {"name": "observe", "args": {"hold_s": 0.2}}]
         if prev is not None:  # re-grasp: the last grasp failed or slipped
             calls.append({"name": "release", "args": {"width": 0.08}})

@@ -36,6 +36,7 @@ from progvlm.edge.control.targets import (
     find_object,
     grasp_height,
     grasp_yaw,
+    look_yaw,
     object_geometry,
     tcp_down,
     tcp_yaw,
@@ -64,7 +65,7 @@ def entry_pose(
 
 def _over_centre(geo: ObjectGeometry, T0: FloatArray, pred: Predicted, standoff: float, yaw_deg: float) -> FloatArray:
     """Tool over the object's centre, ``standoff`` above its top (plus a held part's length), fingers
-    across its narrow side turned ``yaw_deg`` more."""
+    across its narrow side turned ``yaw_deg`` more (the nearer of the two equivalent yaws)."""
     yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(yaw_deg))
     tip = pred.held.tip_below_tcp_m if pred.held is not None else 0.0
     return tcp_down(np.array([geo.center[0], geo.center[1], geo.top_z + standoff + tip]), yaw)
@@ -88,9 +89,11 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigm
     if name in ("release", "observe"):
         held = None if name == "release" else pred.held
         return CallPlan(name, [], Predicted(T0, held))
-    if name == "look_at":  # over the target's centre, fingers across its narrow side, held part or not
+    if name == "look_at":  # over the target's centre at a wrist heading, held part or not
         geo = _geometry(scene, int(a["target_id"]), sigma, floor_z)
-        T = _over_centre(geo, T0, pred, float(a["standoff"]), float(a["yaw_deg"]))
+        tip = pred.held.tip_below_tcp_m if pred.held is not None else 0.0
+        p = np.array([geo.center[0], geo.center[1], geo.top_z + float(a["standoff"]) + tip])
+        T = tcp_down(p, look_yaw(tcp_yaw(T0), geo, math.radians(float(a["yaw_deg"]))))
         return CallPlan(name, [T], Predicted(T, pred.held), geo)
     if name == "approach":
         geo = _geometry(scene, int(a["object_id"]), sigma, floor_z)

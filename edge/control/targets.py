@@ -187,6 +187,20 @@ def grasp_yaw(current_yaw: float, geo: ObjectGeometry, extra: float) -> float:
     return yaw + k * math.pi
 
 
+ROUND_ELONGATION = 1.5
+"""Below this major/minor sigma ratio an object seen from above is round: its narrow side is noise."""
+
+
+def look_yaw(current_yaw: float, geo: ObjectGeometry, heading: float) -> float:
+    """Wrist yaw for a look at ``geo``. A round object (its narrow side is noise): ``heading`` from
+    base +x, not folded by a half turn, since the wrist camera sits off the tool axis and yaw and
+    yaw + pi look at opposite sides of the part (a key rib is on one). An elongated one: ``heading``
+    from its narrow side, the nearer of the two yaws (its narrow axis has no sign, both sides mirror)."""
+    if geo.elongation < ROUND_ELONGATION:
+        return heading
+    return grasp_yaw(current_yaw, geo, heading)
+
+
 def grasp_height(geo: ObjectGeometry) -> float:
     height = 2.0 * float(geo.half_extents[2])
     return max(geo.top_z - float(np.clip(0.33 * height, 0.005, 0.015)), geo.bottom_z + TABLE_CLEARANCE_M)

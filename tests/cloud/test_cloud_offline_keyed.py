@@ -21,7 +21,7 @@ def test_plug_is_looked_at_from_around_then_grasped() -> None:
     calls = _pick(plug, [{"name": "approach", "args": {"object_id": 0, "standoff": 0.05, "yaw_deg": 0.0}}])
     seen = []
     for _ in range(len(LOOK_AROUND_YAW_DEG)):
-        assert [c["name"] for c in calls] == ["approach", "observe"]
+        assert [c["name"] for c in calls] == ["look_at", "observe"]
         seen.append(calls[0]["args"]["yaw_deg"])
         calls = _pick(plug, calls)
     assert tuple(seen) == LOOK_AROUND_YAW_DEG

@@ -8,7 +8,16 @@ import math
 import numpy as np
 import pytest
 from progvlm.common.messages import Component, SceneObject
-from progvlm.edge.control.targets import Held, aligned_yaw, entry_point, grasp_yaw, object_geometry, tcp_down, tcp_yaw
+from progvlm.edge.control.targets import (
+    Held,
+    aligned_yaw,
+    entry_point,
+    grasp_yaw,
+    look_yaw,
+    object_geometry,
+    tcp_down,
+    tcp_yaw,
+)
 
 
 def _obj(components: list[Component], cov: np.ndarray | None = None) -> SceneObject:
@@ -67,3 +76,22 @@ def test_tcp_down_round_trips_its_yaw() -> None:
         assert tcp_yaw(T) == pytest.approx(yaw)
         np.testing.assert_allclose(T[:3, 2], [0, 0, -1])
         assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
+
+
+def test_look_yaw_walks_round_a_round_part_but_folds_onto_the_nearer_side_of_a_long_one() -> None:
+    plug = SceneObject(id=4, category="plug", mean=[0.5, 0, 0.022], zone="near",
+                       cov=np.diag([0.0034**2, 0.0035**2, 0.013**2]))  # round from above: its narrow side is noise
+    geo = object_geometry(plug, 2.0)
+    headings = [math.radians(h) for h in (0.0, 60.0, 120.0, 180.0, -120.0, -60.0)]
+    # From base +x and unfolded: from the same start, six headings are six different sides (a
+    # grasp-style fold would put 180 onto 0 and 120 onto -60, one half of the part seen twice).
+    yaws = [look_yaw(0.0, geo, h) for h in headings]
+    np.testing.assert_allclose(yaws, headings, atol=1e-12)
+    assert grasp_yaw(0.0, geo, math.pi) != pytest.approx(math.pi)
+    bar = SceneObject(id=3, category="truss_bar", mean=[0.5, 0, 0.018], zone="near",
+                      cov=np.diag([0.004**2, 0.03**2, 0.009**2]))  # long along y: narrow side along x
+    long_geo = object_geometry(bar, 2.0)
+    for current in (0.0, 2.5, -2.5):
+        yaw = look_yaw(current, long_geo, math.radians(90.0))
+        assert yaw == pytest.approx(grasp_yaw(current, long_geo, math.radians(90.0)))
+        assert abs(math.remainder(yaw - current, 2 * math.pi)) <= math.pi / 2 + 1e-9
