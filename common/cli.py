@@ -17,7 +17,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("progvlm.common.demo:main", "publish a short synthetic stream of every progvlm schema"),
     "scene": ("progvlm.sim.scene_cli:main", "write scene/wrist RGB, depth and mask PNGs of a sim task"),
     "sim": ("progvlm.sim.launch:main", "run whole episodes on one host: sim+edge and cloud processes over Zenoh"),
-    "edge": ("progvlm.edge.node:main", "run the edge: perception, safety-checked action server, state"),
+    "edge": ("progvlm.edge.launch:main", "run the edge: perception, safety-checked action server, state"),
     "cloud": ("progvlm.cloud.node:main", "run the cloud planner (VLM, task memory, progressive planning)"),
 }
 

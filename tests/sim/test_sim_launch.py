@@ -12,6 +12,7 @@ its seed, so two more runs must reproduce its outcome exactly:
 
 from __future__ import annotations
 
+import ast
 import json
 import subprocess
 import sys
@@ -86,13 +87,13 @@ def test_corrupted_ground_truth_changes_nothing_the_edge_or_cloud_do(loopback, t
 def test_a_sim_edge_process_never_loads_the_scoring_module(port: int) -> None:
     """``progvlm edge --robot sim`` runs perception and the action server on the simulator for a while;
     the simulator's devices load, its ground truth never does."""
-    code = ("import sys; from progvlm.edge.node import main; "
+    code = ("import sys; from progvlm.edge.launch import main; "
             "main(['--robot', 'sim', '--task', 'connector-docking', '--seed', '1', '--duration', '3', "
             f"'--listen', 'tcp/127.0.0.1:{port}']); "
             "print(sorted(m for m in sys.modules if m.startswith('progvlm.sim')))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    loaded = eval(proc.stdout.strip().splitlines()[-1])  # noqa: S307 - our own printed list
+    loaded = ast.literal_eval(proc.stdout.strip().splitlines()[-1])
     assert "progvlm.sim.robot" in loaded and "progvlm.sim.camera" in loaded
     assert "progvlm.sim.scoring" not in loaded and "progvlm.sim.episode" not in loaded
 
