@@ -59,9 +59,15 @@ def output_schema(mode: str) -> dict[str, Any]:
 
 _RULES = {
     "coarse": "Coarse motion: bring the gripper near the current subtask's target quickly and safely, around "
-              "obstacles. State semantic relations SR(i,j) you see between the subtask's objects and others.",
+              "obstacles. State semantic relations SR(i,j) you see between the subtask's objects and others; "
+              "a pair absent from S_global's relations is separate. Before picking a part for a target whose "
+              "entry is not yet measured (no components), look_at that target while the gripper is empty: "
+              "a held part hides it later.",
     "fine": "Fine manipulation: precise, force-guarded motion at the target. Use S_local geometry and the "
-            "measured feedback D_t of the last attempt to correct offsets, yaw, search radius or the grasp.",
+            "measured feedback D_t of the last attempt to correct offsets, yaw, search radius or the grasp. "
+            "A keyed part (a plug) keeps the key heading it is grasped with: until S_local shows its key "
+            "(a component with key_dir), look_at it from other yaw_deg headings (the wrist camera sees "
+            "one side per heading), then grasp.",
 }
 
 
