@@ -199,3 +199,21 @@ def test_observe_holds_then_waits_for_perception_with_the_flag_up() -> None:
         assert report.status == "succeeded" and seen == [True] and not ex.observing.is_set()
         assert ex.run(_calls(("retreat", {"dz": 0.01})), None).status == "succeeded" and seen == [True]
 
+
+
+def test_a_line_whose_short_wrist_turn_crosses_joint_7s_limit_turns_the_long_way() -> None:
+    """Tool down at yaw -150 deg puts joint 7 within 0.01 rad of its limit; a line to yaw 175 deg is a
+    35 deg turn the short way, past the limit. Without the long-way turn the line is unreachable."""
+    robot, _ = sim_devices.make_sim("connector-docking", seed=0)
+    with robot:
+        ex = Executor(robot)
+        assert ex.run(_calls(("move_to", {"x": 0.45, "y": 0.0, "z": 0.25, "yaw_deg": -150.0})), None).status == "succeeded"
+        q7_start = float(robot.state().q[6])
+        assert ex.kin.q_upper[6] - q7_start < 0.05
+        T = tcp_down(np.array([0.45, 0.0, 0.23]), math.radians(175.0))
+        ex.move_line(T, 0.3)
+        st = robot.state()
+        dp, dr = pose_error(st.T_base_ee, T)
+        assert dp < 1e-3 and math.degrees(dr) < 0.5, (dp, math.degrees(dr))
+        assert q7_start - float(st.q[6]) > math.pi  # the long way: about 325 deg, not 35
+        assert np.all(st.q >= ex.kin.q_lower) and np.all(st.q <= ex.kin.q_upper)
