@@ -33,9 +33,6 @@ def _successful_lateral_mm(out: Path) -> list[float]:
     return [x for e in eps if e["success"] for x in e["lateral_err_mm"]]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "issue 7's >= 95 % goal is met at its boundary: 19/20 at HEAD (seed 17's key sweep ends in wrist "
-    "over-force); one more failing seed on another machine must not block a landing, so not strict"))
 def test_connector_docking_20_episodes(tmp_path: Path) -> None:
     summary = _run("connector-docking", tmp_path)
     assert summary["episodes"] == 20
