@@ -47,7 +47,7 @@ class GoalRunner:
     def run(self, sub: SubtaskRow, mode: str, plan: Plan, scene: SceneGraph) -> ActionResult | None:
         """Send ``plan`` for ``sub``; the result once recorded, or None (refused, or outcome unknown)."""
         goal = ActionGoal(goal_id=self.memory.next_goal_id(), scene_seq=self.revalidate(sub, scene),
-                          subtask_id=sub.id, mode=mode, calls=plan.action_calls())  # type: ignore[arg-type]
+                          subtask_id=sub.id, mode=mode, calls=plan.action_calls())
         inflight = self.memory.prepare_goal(goal)
         self.memory.bump("goals_sent")
         try:

@@ -207,12 +207,12 @@ class TaskMemory:
             instruction=self.instruction[:4096],
             subtasks=[
                 SubtaskEntry(id=s.id, kind=s.kind, objects=[str(o) for o in s.objects][:8], depends_on=s.depends_on[:16],
-                             status=s.status, attempts=s.attempts)  # type: ignore[arg-type]
+                             status=s.status, attempts=s.attempts)
                 for s in rows[:128]
             ],
             active_subtask=active,
             history_tail=[
-                MotionRecord(subtask_id=m.subtask_id, goal_id=m.goal_id, mode=m.mode,  # type: ignore[arg-type]
+                MotionRecord(subtask_id=m.subtask_id, goal_id=m.goal_id, mode=m.mode,
                              calls=[ActionCall.model_validate(c) for c in m.calls], status=m.status[:32],
                              measured=m.measured)
                 for m in self.history(limit=min(tail, 64))

@@ -45,9 +45,10 @@ import time
 from collections import OrderedDict
 from pathlib import Path
 
+from progvlm.cloud.config import PlannerConfig
 from progvlm.cloud.decompose import RuleDecomposer, VLMDecomposer
 from progvlm.cloud.memory import TaskMemory
-from progvlm.cloud.planner import Planner, PlannerConfig
+from progvlm.cloud.planner import Planner
 from progvlm.cloud.store import MemoryStore
 from progvlm.cloud.vlm.base import VLMS, make_vlm
 from progvlm.common import keys

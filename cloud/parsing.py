@@ -212,7 +212,7 @@ def _relations(raw: Any, check: SceneCheck) -> tuple[SemanticRelation, ...]:
     out = []
     for r in raw if isinstance(raw, list) else []:
         if isinstance(r, dict) and isinstance(r.get("i"), int) and isinstance(r.get("j"), int) and isinstance(r.get("type"), str):
-            cons = r.get("constraints") if isinstance(r.get("constraints"), dict) else {}
+            cons: dict[str, Any] = r["constraints"] if isinstance(r.get("constraints"), dict) else {}
             out.append(SemanticRelation(r["i"], r["j"], r["type"], cons))
     return tuple(out[:32])
 

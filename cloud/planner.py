@@ -332,7 +332,7 @@ class Planner:
         self.prompts = [*self.prompts[-7:], prompt]
         held, target = sec.subtask_ids(sub)
         fixed = {"object_id": held} if sub.kind == "pick" else {"target_id": target} if target is not None else {}
-        check = SceneCheck(frozenset(o.id for o in self.scene.objects), fixed)  # type: ignore[arg-type]
+        check = SceneCheck(frozenset(o.id for o in self.scene.objects), fixed)
         plan, stats = request_plan(self.vlm, prompt.messages, prompt.tools, mode, check, self.config.max_reasks)
         self.memory.bump("plan_attempts", stats.attempts)
         self.memory.bump("plan_valid", stats.valid)

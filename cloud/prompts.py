@@ -149,8 +149,8 @@ def crop_jpeg(jpeg: bytes, mode: str, max_px: int = 512) -> bytes | None:
     from PIL import Image, UnidentifiedImageError
 
     try:
-        with Image.open(io.BytesIO(jpeg)) as im:
-            im = im.convert("RGB")
+        with Image.open(io.BytesIO(jpeg)) as raw:
+            im = raw.convert("RGB")
             w, h = im.size
             if mode == "fine":
                 im = im.crop((w // 4, h // 4, w - w // 4, h - h // 4))

@@ -103,7 +103,8 @@ def entry_point(target: SceneObject) -> np.ndarray:
         if c.kind in ("bore", "slot", "throat"):
             return np.asarray(c.center, dtype=float)
     top = 2.0 * math.sqrt(max(float(np.asarray(target.cov)[2, 2]), 0.0)) if is_refined(target) else 0.0
-    return np.asarray(target.mean, dtype=float) + np.array([0.0, 0.0, top])
+    centre: np.ndarray = np.asarray(target.mean, dtype=float) + np.array([0.0, 0.0, top])
+    return centre
 
 
 MEASURED_SYNONYMS = {"finger_width_m": "grasp_width_m", "force_n": "contact_force_n"}

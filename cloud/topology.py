@@ -151,7 +151,7 @@ class TopologyGraph:
         if not validate_geometry(d, rel.type):
             self.edges.pop(key, None)
             return Verdict(rel, False, d, f"d_ij = {d:.2f} supports {relation_for_distance(d)!r}, not {rel.type!r}")
-        self.edges[key] = Edge(key[0], key[1], rel.type, dict(rel.constraints), d)  # type: ignore[arg-type]
+        self.edges[key] = Edge(key[0], key[1], rel.type, dict(rel.constraints), d)
         return Verdict(rel, True, d, "consistent")
 
     def propose_all(self, rels: list[SemanticRelation]) -> list[Verdict]:

@@ -60,9 +60,10 @@ class ArgSpec:
             return value
         if self.type == "object_id" and value < 0:
             raise ArgumentError(f"{where}: object ids are non-negative, got {value}")
-        if (self.lo is not None and value < self.lo) or (self.hi is not None and value > self.hi):
-            raise ArgumentError(f"{where}: {value} {self.unit} is outside [{self.lo}, {self.hi}] {self.unit}".rstrip())
-        return value
+        number: int | float = value
+        if (self.lo is not None and number < self.lo) or (self.hi is not None and number > self.hi):
+            raise ArgumentError(f"{where}: {number} {self.unit} is outside [{self.lo}, {self.hi}] {self.unit}".rstrip())
+        return number
 
     def json_schema(self) -> dict[str, Any]:
         kind = {"float": "number", "int": "integer", "object_id": "integer", "bool": "boolean", "str": "string"}
@@ -204,6 +205,27 @@ class ValidatedCall:
     @property
     def spec(self) -> FunctionSpec:
         return CATALOG[self.name]
+
+    def number(self, name: str, default: float | None = None) -> float:
+        """Argument ``name`` as a float (a catalogue ``float`` or ``int``), or ``default`` if it is absent."""
+        value = self.args[name] if default is None else self.args.get(name, default)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ArgumentError(f"{self.name}({name}=...): expected a number, got {value!r}")
+        return float(value)
+
+    def integer(self, name: str) -> int:
+        """Argument ``name`` as an int (a catalogue ``int`` or ``object_id``)."""
+        value = self.args[name]
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ArgumentError(f"{self.name}({name}=...): expected an integer, got {value!r}")
+        return value
+
+    def text(self, name: str) -> str:
+        """Argument ``name`` as a string (a catalogue ``str``)."""
+        value = self.args[name]
+        if not isinstance(value, str):
+            raise ArgumentError(f"{self.name}({name}=...): expected a string, got {value!r}")
+        return value
 
     def to_call(self) -> ActionCall:
         return ActionCall(name=self.name, args=dict(self.args))

@@ -16,11 +16,12 @@ import multiprocessing as mp
 import socket
 import sys
 import time
+from typing import Any
 
 import numpy as np
 from progvlm.common import keys
 from progvlm.common import messages as m
-from progvlm.common.bus import Bus
+from progvlm.common.bus import Bus, TypedPublisher
 from progvlm.common.jsonview import dumps, message_view
 from progvlm.common.settings import SessionSettings
 
@@ -45,7 +46,7 @@ def publish_demo(endpoint: str, robot: str, seconds: float) -> None:
     with Bus(SessionSettings(listen=[endpoint])) as bus:
         bus.declare_token(k.edge_alive)
         bus.queryable(k.action_goal, m.ActionGoal, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
-        pubs = {
+        pubs: dict[str, TypedPublisher[Any]] = {
             "scene": bus.publisher(k.scene, m.SceneGraph, cache_last=True),
             "state": bus.publisher(k.state, m.RobotStateMsg, drop=True),
             "feedback": bus.publisher(k.action_feedback, m.ActionFeedback),

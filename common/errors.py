@@ -168,10 +168,11 @@ class CanceledError(ControlError):
 class ContactError(ControlError):
     """A force-guarded primitive ended without its goal: no contact, no entry found, jammed, or over force."""
 
-    def __init__(self, message: str, code: str = "contact", measured: dict[str, float] | None = None) -> None:
+    def __init__(self, message: str, code: str = "contact",
+                 measured: dict[str, float | bool | int | str] | None = None) -> None:
         super().__init__(message)
         self.code = code
-        self.measured: dict[str, float] = dict(measured or {})
+        self.measured: dict[str, float | bool | int | str] = dict(measured or {})
 
 
 class SafetyRefusal(ControlError):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Iterator
-from typing import Generic, TypeVar
+from typing import Generic, TypeVar, cast
 
 from progvlm.common.errors import UnknownBackendError
 
@@ -19,7 +19,9 @@ T = TypeVar("T")
 class Registry(Generic[T]):
     """Maps backend names to ``module:attribute`` targets, resolved lazily."""
 
-    def __init__(self, kind: str, base: type[T], entry_point_group: str | None = None) -> None:
+    def __init__(self, kind: str, base: type, entry_point_group: str | None = None) -> None:
+        # ``base`` is plain ``type``: the bases are abstract, which mypy refuses for ``type[T]``;
+        # T comes from the annotation, e.g. ``ROBOTS: Registry[Robot] = Registry("robot", Robot)``.
         self.kind = kind
         self.base = base
         self.entry_point_group = entry_point_group
@@ -69,4 +71,4 @@ class Registry(Generic[T]):
         cls = getattr(importlib.import_module(module_name), attr)
         if not (isinstance(cls, type) and issubclass(cls, self.base)):
             raise TypeError(f"{target} is not a subclass of {self.base.__name__}")
-        return cls
+        return cast("type[T]", cls)

@@ -177,12 +177,12 @@ class EdgeNode:
         part it approaches or grasps), so that object gets the near-zone analysis (bore, keyway, rib)
         while the arm works at it; a goal that names no object keeps the focus."""
         for key in ("target_id", "object_id"):
-            ids = [c.args[key] for c in goal.calls if isinstance(c.args.get(key), int)]
+            ids = [v for c in goal.calls if isinstance(v := c.args.get(key), int) and not isinstance(v, bool)]
             if ids:
                 if self.lockstep:  # applied on the stepping thread, before the next fold
-                    self._pending_focus = int(ids[0])
+                    self._pending_focus = ids[0]
                 else:
-                    self.pipeline.set_focus_object(int(ids[0]))
+                    self.pipeline.set_focus_object(ids[0])
                 return
 
     def _wait_for_still_frames(self, n: int = OBSERVE_FRAMES, timeout_s: float = 5.0) -> None:

@@ -111,14 +111,19 @@ def write_outputs(rows: list[dict[str, Any]], out: Path) -> None:
     configs = list(dict.fromkeys(r["config"] for r in rows))
     lines = ["| Configuration | " + " | ".join(f"{t}: {m}" for t in TASKS for m in ("SLPC", "TPSR", "MSR", "TSR")) + " |",
              "| --- |" + " --- |" * 8]
+    n = max((r["episodes"] for r in rows), default=0)
     for cfg in configs:
         cells = []
         for t in TASKS:
-            r = next((x for x in rows if x["task"] == t and x["config"] == cfg), None)
-            cells += [f"{r[m]:.1%}" if r else "–" for m in ("SLPC", "TPSR", "MSR", "TSR")] if r else ["–"] * 4
+            row: dict[str, Any] | None = next((x for x in rows if x["task"] == t and x["config"] == cfg), None)
+            if row is None:
+                cells += ["–"] * 4
+                continue
+            fewer = f" (n={row['episodes']})" if row["episodes"] != n else ""  # a cell cut short says so
+            cells += [f"{row[m]:.1%}{fewer}" for m in ("SLPC", "TPSR", "MSR", "TSR")]
         lines.append(f"| {cfg} | " + " | ".join(cells) + " |")
-    n = max((r["episodes"] for r in rows), default=0)
-    (out / "table.md").write_text(f"Episodes per cell: {n}.\n\n" + "\n".join(lines) + "\n\n" + (METRICS_DOC or ""))
+    (out / "table.md").write_text(f"Episodes per cell: {n} unless marked.\n\n" + "\n".join(lines) + "\n\n"
+                                  + (METRICS_DOC or ""))
     _plot(rows, out / "success_rates.png")
 
 

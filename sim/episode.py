@@ -160,7 +160,7 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s sim+edge %(levelname)s %(message)s")
     spec = EpisodeSpec(**spec_dict)
     out = Path(out_dir)
-    robot, camera = make_sim(spec.task, spec.seed, faults=FaultConfig(**spec.faults), **spec.knobs)
+    robot, camera = make_sim(spec.task, spec.seed, faults=FaultConfig(**spec.faults), **spec.knobs)  # type: ignore[arg-type]
     world = robot.world
     instruction = world.scene.instruction
     memory: list[TaskMemorySnapshot] = []

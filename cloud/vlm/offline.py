@@ -105,7 +105,8 @@ def _keyed(obj: dict[str, Any]) -> bool:
 def _args_of(calls: list[dict[str, Any]], name: str) -> dict[str, Any] | None:
     for c in reversed(calls):
         if isinstance(c, dict) and c.get("name") == name and isinstance(c.get("args"), dict):
-            return c["args"]
+            args: dict[str, Any] = c["args"]
+            return args
     return None
 
 

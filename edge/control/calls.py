@@ -75,14 +75,14 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigm
             floor_z: float | None = None) -> CallPlan:
     """The poses ``call`` will move through from ``pred``, and the state it leaves (envelopes at
     ``sigma`` standard deviations, clipped at the work surface ``floor_z``)."""
-    a = call.args
+    a = call
     T0 = pred.T_base_tcp
     name = call.name
     if name == "move_to":
-        T = tcp_down(np.array([a["x"], a["y"], a["z"]], dtype=float), math.radians(float(a["yaw_deg"])))
+        T = tcp_down(np.array([a.number("x"), a.number("y"), a.number("z")], dtype=float), math.radians(a.number("yaw_deg")))
         return CallPlan(name, [T], Predicted(T, pred.held))
     if name in ("move_linear", "retreat"):
-        d = [a["dx"], a["dy"], a["dz"]] if name == "move_linear" else [0.0, 0.0, a["dz"]]
+        d = [a.number("dx"), a.number("dy"), a.number("dz")] if name == "move_linear" else [0.0, 0.0, a.number("dz")]
         T = T0.copy()
         T[:3, 3] += np.asarray(d, dtype=float)
         return CallPlan(name, [T], Predicted(T, pred.held))
@@ -90,28 +90,28 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigm
         held = None if name == "release" else pred.held
         return CallPlan(name, [], Predicted(T0, held))
     if name == "look_at":  # over the target's centre at a wrist heading, held part or not
-        geo = _geometry(scene, int(a["target_id"]), sigma, floor_z)
+        geo = _geometry(scene, a.integer("target_id"), sigma, floor_z)
         tip = pred.held.tip_below_tcp_m if pred.held is not None else 0.0
-        p = np.array([geo.center[0], geo.center[1], geo.top_z + float(a["standoff"]) + tip])
-        T = tcp_down(p, look_yaw(tcp_yaw(T0), geo, math.radians(float(a["yaw_deg"]))))
+        p = np.array([geo.center[0], geo.center[1], geo.top_z + a.number("standoff") + tip])
+        T = tcp_down(p, look_yaw(tcp_yaw(T0), geo, math.radians(a.number("yaw_deg"))))
         return CallPlan(name, [T], Predicted(T, pred.held), geo)
     if name == "approach":
-        geo = _geometry(scene, int(a["object_id"]), sigma, floor_z)
+        geo = _geometry(scene, a.integer("object_id"), sigma, floor_z)
         if pred.held is not None:  # carrying a part: over the target's entry (its envelope top if none is seen)
-            T, _ = entry_pose(geo, pred, float(a["standoff"]), (0.0, 0.0), math.radians(float(a["yaw_deg"])))
+            T, _ = entry_pose(geo, pred, a.number("standoff"), (0.0, 0.0), math.radians(a.number("yaw_deg")))
         else:
-            T = _over_centre(geo, T0, pred, float(a["standoff"]), float(a["yaw_deg"]))
+            T = _over_centre(geo, T0, pred, a.number("standoff"), a.number("yaw_deg"))
         return CallPlan(name, [T], Predicted(T, pred.held), geo)
     if name == "grasp":
         if pred.held is not None:
             raise SafetyRefusal("bad_argument", f"grasp: the gripper already holds object {pred.held.object_id}")
-        geo = _geometry(scene, int(a["object_id"]), sigma, floor_z)
-        yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(float(a["yaw_deg"])))
+        geo = _geometry(scene, a.integer("object_id"), sigma, floor_z)
+        yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(a.number("yaw_deg")))
         z = grasp_height(geo)
         T_grasp = tcp_down(np.array([geo.center[0], geo.center[1], z]), yaw)
         T_pre, T_lift = T_grasp.copy(), T_grasp.copy()
         T_pre[2, 3] += PREGRASP_M
-        T_lift[2, 3] += float(a["lift"])
+        T_lift[2, 3] += a.number("lift")
         # key base angle = yaw - heading_tcp; without a key, an elongated object's long axis (period pi)
         if geo.heading is not None:
             heading_tcp, period = yaw - geo.heading, 2 * math.pi
@@ -119,20 +119,20 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigm
             heading_tcp, period = yaw - geo.major_yaw, math.pi
         else:
             heading_tcp, period = None, 2 * math.pi
-        held = Held(geo.id, z - geo.bottom_z, heading_tcp, float(a["width"]), period)
+        held = Held(geo.id, z - geo.bottom_z, heading_tcp, a.number("width"), period)
         return CallPlan(name, [T_pre, T_grasp, T_lift], Predicted(T_lift, held), geo)
     if name in ("align", "insert"):
         if pred.held is None:
             raise SafetyRefusal("bad_argument", f"{name}: the gripper holds nothing to insert")
-        geo = _geometry(scene, int(a["target_id"]), sigma, floor_z)
-        off = (float(a["offset_x"]), float(a["offset_y"]))
-        yaw_off = math.radians(float(a["yaw_offset_deg"]))
-        standoff = float(a["standoff"]) if name == "align" else INSERT_STANDOFF_M
+        geo = _geometry(scene, a.integer("target_id"), sigma, floor_z)
+        off = (a.number("offset_x"), a.number("offset_y"))
+        yaw_off = math.radians(a.number("yaw_offset_deg"))
+        standoff = a.number("standoff") if name == "align" else INSERT_STANDOFF_M
         T, into = entry_pose(geo, pred, standoff, off, yaw_off)
         if name == "align":
             return CallPlan(name, [T], Predicted(T, pred.held), geo)
         T_deep = T.copy()
-        T_deep[:3, 3] += into * (INSERT_STANDOFF_M + float(a["depth"]))
+        T_deep[:3, 3] += into * (INSERT_STANDOFF_M + a.number("depth"))
         # After an insert the arm sits at depth, still holding (release is a separate call).
         return CallPlan(name, [T, T_deep], Predicted(T_deep, pred.held), geo)
     raise SafetyRefusal("unknown_function", f"no executor semantics for {name!r}")

@@ -98,9 +98,9 @@ class Executor:
 
     def execute(self, call: ValidatedCall, scene: SceneGraph | None) -> Measured:
         """One call; returns what it measured, raises a ``ControlError`` on failure."""
-        a = call.args
+        a = call
         plan = resolve(call, scene, self.predicted(), self.config.envelope_sigma, self.config.support_z_m)
-        speed = float(a.get("speed", 0.5))
+        speed = a.number("speed", 0.5)
         if call.name in ("move_to", "approach", "look_at"):
             return self._reach(self.move_coarse(plan.poses[0], speed, scene, exclude=plan.geometry), plan.poses[0])
         if call.name in ("move_linear", "retreat", "align"):
@@ -108,14 +108,14 @@ class Executor:
         if call.name == "observe":
             self.observing.set()
             try:
-                self.hold(float(a["hold_s"]))
+                self.hold(a.number("hold_s"))
                 if self.on_observe is not None:
                     self.on_observe()  # the owner's perception folds frames of the still scene meanwhile
             finally:
                 self.observing.clear()
             return {}
         if call.name == "release":
-            self.robot.gripper_move(float(a["width"]))
+            self.robot.gripper_move(a.number("width"))
             self.held = None
             return {"finger_width_m": float(self.robot.state().gripper.width_m)}
         if call.name == "grasp":
@@ -158,7 +158,7 @@ class Executor:
                 "max_jerk_mps3": self.config.cartesian_jerk_mps3, "dynamics_factor": self.config.caps.max_dynamics_factor,
                 "dt": self._dt}
         try:
-            traj = plan_cartesian_line(self.kin, st.q, T_goal, **line)  # type: ignore[arg-type]
+            traj = plan_cartesian_line(self.kin, st.q, T_goal, **line)
         except UnreachableError:
             q_turned = self._wrist_the_other_way(st.q, T_goal)
             if q_turned is None:
@@ -167,7 +167,7 @@ class Executor:
             # fixed, so no equivalent yaw helps): turn the wrist the long way round in joint space
             # first (joint 7 turns about the tool axis, so the tool point barely moves).
             self.stream(plan_joint_trajectory(st.q, q_turned, self.config.dynamics_factor * 0.5, self._dt), "wrist")
-            traj = plan_cartesian_line(self.kin, self.robot.state().q, T_goal, **line)  # type: ignore[arg-type]
+            traj = plan_cartesian_line(self.kin, self.robot.state().q, T_goal, **line)
         return self.stream(traj, "line")
 
     def _wrist_the_other_way(self, q: FloatArray, T_goal: FloatArray) -> FloatArray | None:
@@ -264,13 +264,13 @@ class Executor:
     # --- gripper and fine --------------------------------------------------------------
     def _grasp(self, call: ValidatedCall, poses: list[FloatArray], after: Predicted | None,
                scene: SceneGraph | None, geo: ObjectGeometry | None) -> Measured:
-        a = call.args
+        a = call
         T_pre, T_grasp, T_lift = poses
-        width = float(a["width"])
+        width = a.number("width")
         self.robot.gripper_move(min(0.08, max(width + 0.03, 0.04)) if width > 0 else 0.08)
         self.move_coarse(T_pre, 0.5, scene, exclude=geo)
         self.move_line(T_grasp, 0.3)
-        ok = self.robot.gripper_grasp(width, float(a["force"]), epsilon_m=self.config.grasp_width_tol_m if width
+        ok = self.robot.gripper_grasp(width, a.number("force"), epsilon_m=self.config.grasp_width_tol_m if width
                                       else 0.04)
         g = self.robot.state().gripper
         meas: Measured = {"finger_width_m": g.width_m, "grip_force_n": g.force_n}
@@ -286,7 +286,7 @@ class Executor:
         return meas
 
     def _insert(self, call: ValidatedCall, poses: list[FloatArray], geo: ObjectGeometry | None) -> Measured:
-        a = call.args
+        a = call
         T_entry = poses[0]
         st = self.robot.state()
         if np.linalg.norm(st.T_base_ee[:3, 3] - T_entry[:3, 3]) > 0.03:
@@ -294,7 +294,7 @@ class Executor:
         self.move_line(T_entry, 0.2)
         assert geo is not None and self.held is not None
         p_entry, into = entry_point(geo)
-        off = np.array([float(a["offset_x"]), float(a["offset_y"]), 0.0])
+        off = np.array([a.number("offset_x"), a.number("offset_y"), 0.0])
         expected_entry_tcp = p_entry + off - into * self.held.tip_below_tcp_m
         st = self.robot.state()
         servo = fine.CartesianServo(self.robot, self.kin, st.q, T_entry[:3, :3], self._cancel,
@@ -302,8 +302,8 @@ class Executor:
         servo.stats = self.cycle_stats
         try:
             return dict(fine.insert(
-                servo, self.config, st.T_base_ee[:3, 3], into, depth=float(a["depth"]),
-                max_force=float(a["max_force"]), search=str(a["search"]), search_radius=float(a["search_radius"]),
+                servo, self.config, st.T_base_ee[:3, 3], into, depth=a.number("depth"),
+                max_force=a.number("max_force"), search=a.text("search"), search_radius=a.number("search_radius"),
                 expected_entry_tcp=expected_entry_tcp, dt=self._dt,
                 line_dir=np.asarray(geo.entry.axis, dtype=float) if geo.entry is not None else None,
             ))

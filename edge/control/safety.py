@@ -131,17 +131,17 @@ class Safety:
             for a in _OBJECT_ARGS:
                 if a in c.args:
                     assert scene is not None
-                    find_object(scene, int(c.args[a]))  # raises unknown_object
+                    find_object(scene, c.integer(a))  # raises unknown_object
         self.check_reach(calls, scene, q, T_base_tcp, held)
         return calls
 
     def _check_caps(self, calls: list[ValidatedCall]) -> None:
         caps = self.config.caps
         for c in calls:
-            if c.name == "insert" and float(c.args["max_force"]) > caps.max_insert_force_n:
+            if c.name == "insert" and c.number("max_force") > caps.max_insert_force_n:
                 raise SafetyRefusal("force", f"insert max_force {c.args['max_force']} N exceeds the cap "
                                              f"{caps.max_insert_force_n} N")
-            if c.name == "grasp" and float(c.args["force"]) > caps.max_grasp_force_n:
+            if c.name == "grasp" and c.number("force") > caps.max_grasp_force_n:
                 raise SafetyRefusal("force", f"grasp force {c.args['force']} N exceeds the cap {caps.max_grasp_force_n} N")
 
     def _check_scene(self, goal: ActionGoal, now_ns: int, needed: bool) -> SceneGraph | None:
@@ -181,7 +181,7 @@ class Safety:
                 except UnreachableError as exc:
                     raise SafetyRefusal("unreachable", f"{c.name}: {exc}") from exc
             if c.name == "insert":
-                r = float(c.args["search_radius"])
+                r = c.number("search_radius")
                 for dx, dy in ((r, 0.0), (-r, 0.0), (0.0, r), (0.0, -r)):
                     if not box.contains(plan.poses[-1][:3, 3] + np.array([dx, dy, 0.0])):
                         raise SafetyRefusal("workspace", "insert's search pattern leaves the workspace box")

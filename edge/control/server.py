@@ -52,7 +52,8 @@ from progvlm.common.messages import (
     GoalReply,
     SceneGraph,
 )
-from progvlm.edge.control.executor import Executor, Progress
+from progvlm.edge.control.executor import Executor
+from progvlm.edge.control.report import Progress
 from progvlm.edge.control.safety import Safety
 
 log = logging.getLogger(__name__)
