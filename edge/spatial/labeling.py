@@ -42,6 +42,8 @@ class SegmentFeatures:
     center: tuple[float, float, float]
     """Centre of the registered points, base frame (for "left"/"right")."""
     n_pixels: int
+    truncated: bool = False
+    """The segment touches the image border: its length is a lower bound."""
 
     @property
     def elongation(self) -> float:
@@ -113,6 +115,9 @@ class Label:
     """Noun phrase naming the object ("red truss bar"), or ``"distractor"``."""
     task_relevant: bool
     score: float = 1.0
+    """Confidence in this label, 0-1: a phrase's match score, or for a distractor one minus the best
+    score any phrase had (a segment that nearly matched is weak evidence of being a distractor), 0
+    for a distractor cut by the image border."""
 
 
 class Labeler(abc.ABC):
@@ -258,27 +263,43 @@ class AttributeLabeler(Labeler):
                 s *= max(colour_similarity(f.mean_rgb, phrase.colour), 0.01)
             out[i] = s
         if phrase.size != 0 and len(features) > 1:
+            # "long"/"short" compare the plausible parts in view; a part cut by the image border is
+            # at least as long as it looks, so it sets no reference and cannot look short.
             plausible = out > self.min_score
-            if plausible.sum() > 1:
-                ref = np.median(lengths[plausible])
+            cut = np.array([f.truncated for f in features])
+            whole = plausible & ~cut
+            if plausible.sum() > 1 and whole.any():
+                ref = np.median(lengths[whole])
                 rel = np.clip(phrase.size * (lengths - ref) / max(ref, 1e-3) * 4.0, -3.0, 3.0)
+                rel = np.where(cut, np.maximum(rel, 0.0) if phrase.size > 0 else np.minimum(rel, 0.0), rel)
                 out *= 1.0 / (1.0 + np.exp(-rel))
-        if phrase.side != 0 and len(features) > 1:
+        if phrase.side != 0:
+            # "left"/"right" (the robot's: base +y is left) compare the plausible parts in view; a
+            # lone one is judged by its own side of the robot, not promoted by having no rival.
             plausible = out > self.min_score
-            if plausible.sum() > 1:
-                ref = float(np.median(ys[plausible]))
-                out *= 1.0 / (1.0 + np.exp(-np.clip(phrase.side * (ys - ref) / 0.02, -30, 30)))
+            ref = float(np.median(ys[plausible])) if plausible.sum() > 1 else 0.0
+            scale = 0.02 if plausible.sum() > 1 else 0.05
+            out *= 1.0 / (1.0 + np.exp(-np.clip(phrase.side * (ys - ref) / scale, -30, 30)))
         return out
 
     def label(self, features: Sequence[SegmentFeatures], instruction: str) -> list[Label]:
-        labels = [Label(DISTRACTOR, False, 0.0) for _ in features]
+        labels = [Label(DISTRACTOR, False, 1.0) for _ in features]
         phrases = parse_instruction(instruction)
         if not features or not phrases:
             return labels
         slots = [p for p in phrases for _ in range(p.count)]
         scores = np.stack([self.score(features, p) for p in slots], axis=1)  # (segments, slots)
-        rows, cols = linear_sum_assignment(-np.log(np.maximum(scores, 1e-9)))
+        # A segment cut by the image border is no evidence of being a distractor (its shape is not
+        # all there): its "none of these" carries no confidence.
+        labels = [Label(DISTRACTOR, False, 0.0 if f.truncated else float(1.0 - min(1.0, best)))
+                  for f, best in zip(features, scores.max(axis=1), strict=True)]
+        # One "none of these" column per segment, at the acceptance score: a segment that fits no
+        # phrase stays a distractor instead of being forced onto a leftover phrase, which would
+        # push the part that phrase fits onto another.
+        none = np.full((len(features), len(features)), self.min_score)
+        cost = -np.log(np.maximum(np.hstack([scores, none]), 1e-9))
+        rows, cols = linear_sum_assignment(cost)
         for r, c in zip(rows, cols, strict=True):
-            if scores[r, c] >= self.min_score:
+            if c < len(slots) and scores[r, c] >= self.min_score:
                 labels[r] = Label(slots[c].category, True, float(scores[r, c]))
         return labels

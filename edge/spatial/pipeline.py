@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +30,7 @@ from progvlm.edge.spatial import components as comp
 from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.envelopes import Envelope, SupportPlane, fit
 from progvlm.edge.spatial.frames import check_frame
-from progvlm.edge.spatial.labeling import LABELERS, Labeler, SegmentFeatures, describe_segments
+from progvlm.edge.spatial.labeling import LABELERS, Label, Labeler, SegmentFeatures, describe_segments
 from progvlm.edge.spatial.network import Candidate, SpatialNetwork
 from progvlm.edge.spatial.partition import Zone, edges, zone_of
 from progvlm.edge.spatial.projection import (
@@ -54,11 +54,11 @@ from progvlm.edge.spatial.support import ransac_plane
 FloatArray = npt.NDArray[np.float64]
 BORDER_PX = 2
 TRUNCATED_VOTE = 0.1
+"""Label vote of a partial view (its footprint, so its length and shape, is cut short)."""
 ZONE_HYSTERESIS_M = 0.03
 HAND_BOX_CENTER_EE = np.array([0.0, 0.0, -0.05])
 HAND_BOX_HALF_M = np.array([0.04, 0.07, 0.07])
 """Region of the gripper (hand and fingers) in the tool frame, excluded from the table fit."""
-"""Label vote of a partial view (its footprint, so its length and shape, is cut short)."""
 PLANE_MAX_DEPTH_M = 0.55
 """Stereo depth noise grows as z²; beyond this the table is too noisy to fit."""
 SUPPORT_EVERY = 30
@@ -67,6 +67,14 @@ OCCLUDER_NEARER_M = 0.01
 """A pixel next to a segment that is this much nearer than the segment's nearest part occludes it."""
 OCCLUDED_RING_FRACTION = 0.15
 """A segment whose surrounding ring is at least this share occluders is seen only in part."""
+MIN_LABEL_VOTE = 0.05
+"""Floor of a label's vote weight, so that a track's first label always counts."""
+
+
+def _vote(lab: Label) -> float:
+    """A frame's label counts by its confidence: an ambiguous frame (two blue bars in view, one cut
+    by the border) cannot outvote the confident views a track already has."""
+    return max(float(lab.score), MIN_LABEL_VOTE)
 
 
 def occluded(mask: npt.NDArray[np.int32], depth: FloatArray, s: Segment, pad: int = 3) -> bool:
@@ -278,7 +286,8 @@ class SpatialPipeline:
                 s.rows.start <= BORDER_PX or s.cols.start <= BORDER_PX
                 or s.rows.stop >= frame.height - BORDER_PX or s.cols.stop >= frame.width - BORDER_PX
             )
-            dets.append(_Detection(s, zone, c_point, reg, feat, truncated, occluded(mask, depth, s)))
+            dets.append(_Detection(s, zone, c_point, reg, replace(feat, truncated=truncated), truncated,
+                                   occluded(mask, depth, s)))
         self._tick("register", t)
         return dets
 
@@ -315,7 +324,7 @@ class SpatialPipeline:
                 # not always cut where the occluder test looks), so a target surveyed in the near zone
                 # keeps that survey.
                 self.network.observe(owner, lab.category, lab.task_relevant, known.envelope, frame.stamp_ns,
-                                     weight=TRUNCATED_VOTE)
+                                     weight=TRUNCATED_VOTE * _vote(lab))
                 self.counters["truncated_views"] += 1
                 continue
             # The first whole view replaces an envelope built from partial ones.
@@ -331,7 +340,7 @@ class SpatialPipeline:
             held = known is not None and known.grasped
             env, _ = fit(prev, d.reg.elements.centers, d.centroid_point, zone, cfg.envelopes,
                          float(edge_by_zone[zone]), None if held else self.plane)
-            vote = TRUNCATED_VOTE if d.truncated else 1.0
+            vote = (TRUNCATED_VOTE if d.truncated else 1.0) * _vote(lab)
             if owner is None:
                 track = self.network.new_track(lab.category, lab.task_relevant, env, frame.stamp_ns, vote)
             else:
