@@ -17,6 +17,7 @@ import argparse
 import csv
 import json
 import math
+import re
 import subprocess
 import sys
 import time
@@ -43,6 +44,12 @@ HARD: dict[str, dict[str, list[str]]] = {
     "truss-assembly": {"distractors-6": ["--knob", "n_distractors=6"], "slip-4mm": ["--slip-mm", "4"],
                        "nudge": ["--nudge-mm", "1.5"]},
 }
+
+
+def vlm_config_name(spec: str) -> str:
+    """Configuration (and folder) name of the full system on backend ``spec``: ``litellm:openai/gpt-4o``
+    gives ``vlm-litellm-openai-gpt-4o``."""
+    return "vlm-" + re.sub(r"[^A-Za-z0-9.]+", "-", spec).strip("-")
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -153,6 +160,19 @@ def _plot(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
+def build_jobs(configs: Sequence[str], tasks: Sequence[str], episodes: int, seed: int, hard: bool = False,
+               vlms: Sequence[str] = (), api_base: str | None = None) -> list[tuple[str, str, int, list[str]]]:
+    """Every (task, configuration, seed, ``progvlm sim`` flags) episode, configuration-major."""
+    jobs = [(t, c, seed + k, CONFIGS[c]) for t in tasks for c in configs for k in range(episodes)]
+    for spec in vlms:
+        flags = ["--vlm", spec, *(["--api-base", api_base] if api_base else [])]
+        jobs += [(t, vlm_config_name(spec), seed + k, flags) for t in tasks for k in range(episodes)]
+    if hard:
+        jobs += [(t, f"hard-{h}", seed + k, flags) for t in tasks for h, flags in HARD[t].items()
+                 for k in range(episodes)]
+    return jobs
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="progvlm bench tasks", description=__doc__.split("\n\n")[0])
     p.add_argument("--episodes", type=int, default=20)
@@ -160,6 +180,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--configs", default=",".join(CONFIGS), help=f"comma list from {', '.join(CONFIGS)}")
     p.add_argument("--tasks", default=",".join(TASKS))
     p.add_argument("--hard", action="store_true", help="also the harder variations, reported separately")
+    p.add_argument("--vlm", action="append", default=[], metavar="SPEC",
+                   help="also the full system on this reasoning backend (repeatable), e.g. litellm:openai/gpt-4o; "
+                        "needs its key and network")
+    p.add_argument("--api-base", default=None, help="with --vlm litellm:...: an OpenAI-compatible server")
     p.add_argument("--parallel", type=int, default=2)
     p.add_argument("--timeout", type=float, default=600.0, help="per-episode wall limit, s")
     p.add_argument("--out", type=Path, default=Path("runs") / "bench-tasks")
@@ -169,11 +193,8 @@ def main(argv: list[str] | None = None) -> int:
     unknown = [c for c in configs if c not in CONFIGS]
     if unknown:
         p.error(f"unknown configs {unknown}; available: {', '.join(CONFIGS)}")
-    tasks = [t for t in args.tasks.split(",") if t]
-    jobs = [(t, c, args.seed + k, CONFIGS[c]) for t in tasks for c in configs for k in range(args.episodes)]
-    if args.hard:
-        jobs += [(t, f"hard-{h}", args.seed + k, flags) for t in tasks for h, flags in HARD[t].items()
-                 for k in range(args.episodes)]
+    jobs = build_jobs(configs, [t for t in args.tasks.split(",") if t], args.episodes, args.seed, args.hard,
+                      args.vlm, args.api_base)
     args.out.mkdir(parents=True, exist_ok=True)
     run_all(jobs, args.out, args.parallel, args.timeout)
     cells = list(dict.fromkeys((t, c) for t, c, _, _ in jobs))

@@ -142,6 +142,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="episodes run at once (lockstep outcomes do not depend on load, so this only saves time)")
     p.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k")
     p.add_argument("--vlm", default="offline", help="offline (default) or litellm:MODEL")
+    p.add_argument("--api-base", default=None, help="with litellm: an OpenAI-compatible server (vLLM, Ollama)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<task>-<time>)")
     p.add_argument("--timeout", type=float, default=900.0, help="wall-time limit per episode, s")
     p.add_argument("--slip-mm", type=float, default=2.0, help="in-hand slip injected after each grasp (default 2)")
@@ -181,6 +182,8 @@ def cloud_argv(args: argparse.Namespace) -> list[str]:
     out = [f"--{a}" for a in ABLATIONS if getattr(args, a.replace("-", "_"))]
     if args.fault_rate > 0:
         out += ["--fault-rate", str(args.fault_rate)]
+    if args.api_base:
+        out += ["--api-base", args.api_base]
     return out
 
 

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from progvlm.sim.bench_tasks import collect, wilson, write_outputs
+from progvlm.sim.bench_tasks import build_jobs, collect, vlm_config_name, wilson, write_outputs
+from progvlm.sim.launch import build_parser, cloud_argv
 
 
 def test_wilson_interval() -> None:
@@ -32,3 +33,17 @@ def test_outputs_from_episode_files(tmp_path: Path) -> None:
     assert "| full |" in (tmp_path / "table.md").read_text()
     assert (tmp_path / "success_rates.png").stat().st_size > 1000
     assert "TSR_lo" in (tmp_path / "results.csv").read_text()
+
+
+def test_a_litellm_backend_is_one_more_configuration_of_the_full_system() -> None:
+    jobs = build_jobs(["full"], ["connector-docking"], 2, 100, vlms=["litellm:openai/gpt-4o"],
+                      api_base="http://127.0.0.1:8000/v1")
+    assert vlm_config_name("litellm:openai/gpt-4o") == "vlm-litellm-openai-gpt-4o"
+    assert [(c, s) for _, c, s, _ in jobs] == [("full", 100), ("full", 101), ("vlm-litellm-openai-gpt-4o", 100),
+                                              ("vlm-litellm-openai-gpt-4o", 101)]
+    assert jobs[2][3] == ["--vlm", "litellm:openai/gpt-4o", "--api-base", "http://127.0.0.1:8000/v1"]
+    # ... and the episode launcher hands the server to the cloud process
+    args = build_parser().parse_args(["--task", "connector-docking", "--vlm", "litellm:openai/m", "--api-base", "http://127.0.0.1:8000/v1"])
+    assert cloud_argv(args)[-2:] == ["--api-base", "http://127.0.0.1:8000/v1"]
+    hard = build_jobs([], ["truss-assembly"], 1, 7, hard=True)
+    assert {c for _, c, _, _ in hard} == {"hard-distractors-6", "hard-slip-4mm", "hard-nudge"}
