@@ -185,7 +185,10 @@ def main(argv: list[str] | None = None) -> int:
                         "needs its key and network")
     p.add_argument("--api-base", default=None, help="with --vlm litellm:...: an OpenAI-compatible server")
     p.add_argument("--parallel", type=int, default=2)
-    p.add_argument("--timeout", type=float, default=600.0, help="per-episode wall limit, s")
+    p.add_argument("--timeout", type=float, default=3600.0,
+                   help="per-episode wall limit, s: only a guard against a hung process; a lockstep episode's "
+                        "outcome does not depend on load, but at load 12 on 2 cores an 84 s (sim) episode took "
+                        "650 s of wall time and a 600 s limit scored it as a failure")
     p.add_argument("--out", type=Path, default=Path("runs") / "bench-tasks")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
