@@ -265,7 +265,9 @@ class OfflineVLM(VLM):
         prev = _args_of(last.get("calls") or [], "grasp")
         calls: list[dict[str, Any]] = []
         keyed = _keyed(held)
-        if prev is None and not keyed and held.get("category") in KEYED_CATEGORIES:
+        # Without feedback (the w/o-interaction ablation sends no D_t at all) there is no telling
+        # which side the last look saw, so the part is grasped at once: a single shot.
+        if prev is None and not keyed and held.get("category") in KEYED_CATEGORIES and p.get("D_t"):
             # A plug's key rib faces one way and no single view shows every side: turn the wrist
             # (its camera sits off the TCP axis) over the part, one look per step, until the
             # scene shows the rib or every side was seen; then grasp.

@@ -54,3 +54,11 @@ def test_key_sweep_goes_on_when_a_slipped_part_touches_just_above_the_entry() ->
     p = {"S_local": {"target": target}, "D_t": {"last": last}}
     calls = OfflineVLM()._fine_insert(p, {"id": "g1.insert", "kind": "insert", "target_id": 1})  # noqa: SLF001
     assert calls[1]["args"]["yaw_offset_deg"] == KEYED_SWEEP_DEG[2]
+
+
+def test_without_feedback_the_plug_is_grasped_at_once_instead_of_looked_at_forever() -> None:
+    # The w/o-interaction ablation sends no D_t: the reasoner cannot tell which side its last look
+    # saw, and repeating the first look would never end (it did: 320 look_at goals in one episode).
+    plug = {"id": 0, "category": "plug", "extent_m": [0.016, 0.016, 0.045], "components": []}
+    calls = OfflineVLM()._fine_pick({"S_local": {"held": plug}, "D_t": {}}, SUB)  # noqa: SLF001
+    assert [c["name"] for c in calls] == ["grasp"]
