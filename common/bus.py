@@ -4,6 +4,11 @@ Use sessions in ``with``; start child processes with ``spawn`` (a fork after a
 session is open breaks Zenoh); every query has a timeout. Subscribers decode
 each sample, and a payload that does not decode is logged, counted in
 ``Bus.decode_errors`` by error class, and skipped.
+
+``view=True`` (subscribe, query, queryable) hands over the compiled read-only view
+(:func:`~progvlm.common.codec.decode_view`) instead of the pydantic model: same
+field names, arrays as tuples, several times cheaper to decode. Publishers and
+replies take a model or a view.
 """
 
 from __future__ import annotations
@@ -15,11 +20,12 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from types import TracebackType
-from typing import Any, Generic, Self, TypeVar
+from typing import Any, Generic, Self, TypeVar, overload
 
+import msgspec
 import zenoh
 import zenoh.ext
-from progvlm.common import codec
+from progvlm.common import codec, compiled
 from progvlm.common.errors import DecodeError, QueryTimeoutError, TransportError
 from progvlm.common.messages import Message
 from progvlm.common.settings import SessionSettings
@@ -55,6 +61,12 @@ def open_session(settings: SessionSettings | None = None) -> zenoh.Session:
         raise TransportError(f"cannot open Zenoh session: {exc}") from exc
 
 
+def _stamp_ns(msg: Any) -> int:
+    """A model's or a view's own ``stamp_ns`` (0: unset; a view built by hand holds ``msgspec.UNSET``)."""
+    stamp = msg.stamp_ns
+    return 0 if stamp is msgspec.UNSET else int(stamp)
+
+
 class TypedPublisher(Generic[M]):
     """Publishes one schema on one key; stamps ``seq`` and, if unset, ``stamp_ns``."""
 
@@ -65,13 +77,21 @@ class TypedPublisher(Generic[M]):
         self._bus = bus
         self._counter = f"pub:{key}"
 
-    def put(self, msg: M) -> M:
-        """Publish ``msg`` with the next ``seq`` (and ``stamp_ns`` if unset); return the stamped copy."""
-        if not isinstance(msg, self.cls):
+    @overload
+    def put(self, msg: M) -> M: ...
+
+    @overload
+    def put(self, msg: msgspec.Struct) -> msgspec.Struct: ...
+
+    def put(self, msg: M | msgspec.Struct) -> M | msgspec.Struct:
+        """Publish ``msg`` (a model or its view) with the next ``seq`` (and ``stamp_ns`` if unset); return the
+        stamped copy."""
+        is_view = isinstance(msg, msgspec.Struct)
+        if not (compiled.model_of(type(msg)) is self.cls if is_view else isinstance(msg, self.cls)):
             raise TypeError(f"{self.key} carries {self.cls.SCHEMA}, got {type(msg).__name__}")
         with self._lock:
             self._seq += 1
-            seq, stamp_ns = self._seq, msg.stamp_ns or self._clock()
+            seq, stamp_ns = self._seq, _stamp_ns(msg) or self._clock()
             t0 = time.perf_counter()
             raw = codec.encode(msg, seq, stamp_ns)
             t1 = time.perf_counter()
@@ -79,6 +99,8 @@ class TypedPublisher(Generic[M]):
         self._bus.add_time(encode_s=t1 - t0, zenoh_s=time.perf_counter() - t1)
         self._bus.counters[self._counter] += 1
         # The stamped copy is made after the sample left, off the latency path.
+        if isinstance(msg, msgspec.Struct):
+            return msgspec.structs.replace(msg, seq=seq, stamp_ns=stamp_ns)
         stamped: M = msg.model_copy(update={"seq": seq, "stamp_ns": stamp_ns})
         return stamped
 
@@ -177,10 +199,13 @@ class Bus:
         self._keep(handle)
         return TypedPublisher(self, key, cls, handle, self.clock)
 
-    def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None) -> Message | None:
+    def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None, view: bool = False) -> Any:
         t0 = time.perf_counter()
         try:
-            msg = codec.decode(payload, cls, self.max_payload)
+            if view and cls is not None:
+                msg = codec.decode_view(payload, cls, self.max_payload)
+            else:
+                msg = codec.decode(payload, cls, self.max_payload)
         except DecodeError as exc:
             self.add_time(decode_s=time.perf_counter() - t0)
             self.decode_errors[type(exc).__name__] += 1
@@ -197,15 +222,19 @@ class Bus:
         cls: type[Message] | None = None,
         *,
         history: bool = False,
+        view: bool = False,
     ) -> Any:
         """Call ``callback(key, msg)`` for every sample that decodes (as ``cls`` if given).
-        ``history=True`` also fetches the publishers' cached last samples."""
+        ``history=True`` also fetches the publishers' cached last samples; ``view=True`` (needs ``cls``)
+        passes ``cls``'s compiled view instead of the model."""
+        if view and cls is None:
+            raise ValueError("view=True needs the stream's message class")
 
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
             k = str(sample.key_expr)
-            msg = self._decode_sample(k, sample.payload.to_bytes(), cls)
+            msg = self._decode_sample(k, sample.payload.to_bytes(), cls, view)
             if msg is not None:
                 try:
                     callback(k, msg)
@@ -229,8 +258,19 @@ class Bus:
         return self._keep(self.session.declare_subscriber(key, callback))
 
     # --- queries ---------------------------------------------------------------
-    def query(self, key: str, request: Message, reply_cls: type[R], timeout_s: float) -> R:
-        """Send ``request`` as a query payload and return the first valid reply."""
+    @overload
+    def query(self, key: str, request: Message | msgspec.Struct, reply_cls: type[R], timeout_s: float) -> R: ...
+
+    @overload
+    def query(
+        self, key: str, request: Message | msgspec.Struct, reply_cls: type[R], timeout_s: float, *, view: bool
+    ) -> Any: ...
+
+    def query(
+        self, key: str, request: Message | msgspec.Struct, reply_cls: type[R], timeout_s: float, *, view: bool = False
+    ) -> Any:
+        """Send ``request`` (a model or a view) as a query payload and return the first valid reply
+        (its view if ``view``)."""
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {timeout_s}")
         t0 = time.perf_counter()
@@ -251,18 +291,24 @@ class Bus:
             if reply.ok is None:
                 errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "error")
                 continue
-            msg = self._decode_sample(key, reply.ok.payload.to_bytes(), reply_cls)
-            if isinstance(msg, reply_cls):
+            msg = self._decode_sample(key, reply.ok.payload.to_bytes(), reply_cls, view)
+            if msg is not None:
                 return msg
             t1 = time.perf_counter()
         detail = f": {'; '.join(errors)}" if errors else ""
         raise QueryTimeoutError(f"no valid reply on {key} within {timeout_s:.3f} s{detail}")
 
     def queryable(
-        self, key: str, request_cls: type[M], handler: Callable[[M], Message], *, complete: bool = True
+        self,
+        key: str,
+        request_cls: type[M],
+        handler: Callable[[Any], Message | msgspec.Struct],
+        *,
+        complete: bool = True,
+        view: bool = False,
     ) -> Any:
-        """Answer queries on ``key``: decode as ``request_cls``, reply with ``handler(msg)``.
-        A request that does not decode is answered with an error reply naming the error."""
+        """Answer queries on ``key``: decode as ``request_cls`` (its view if ``view``), reply with ``handler(msg)``
+        (a model or a view). A request that does not decode is answered with an error reply naming the error."""
         reply_lock = threading.Lock()
         reply_seq = [0]
 
@@ -271,7 +317,7 @@ class Bus:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             t0 = time.perf_counter()
             try:
-                request = codec.decode_as(payload, request_cls, self.max_payload)
+                request = (codec.decode_view if view else codec.decode_as)(payload, request_cls, self.max_payload)
                 self.add_time(decode_s=time.perf_counter() - t0)
             except DecodeError as exc:
                 self.decode_errors[type(exc).__name__] += 1
@@ -288,7 +334,7 @@ class Bus:
                 reply_seq[0] += 1
                 seq = reply_seq[0]
             t0 = time.perf_counter()
-            raw = codec.encode(reply, seq, reply.stamp_ns or self.clock())
+            raw = codec.encode(reply, seq, _stamp_ns(reply) or self.clock())
             t1 = time.perf_counter()
             query.reply(k, raw, encoding=ENCODING)
             self.add_time(encode_s=t1 - t0, zenoh_s=time.perf_counter() - t1)

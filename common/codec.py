@@ -228,8 +228,11 @@ def decode(
         raise InvalidPayloadError(f"{schema}: {_summarize(exc)}") from None
 
 
-def decode_view(payload: bytes | bytearray | memoryview, expected: type[M], max_bytes: int = DEFAULT_MAX_BYTES) -> Any:
-    """Decode into ``expected``'s compiled view (:mod:`progvlm.common.compiled`): read-only, checked in C.
+def decode_view(
+    payload: bytes | bytearray | memoryview, expected: type[M] | None = None, max_bytes: int = DEFAULT_MAX_BYTES
+) -> Any:
+    """Decode into the compiled view (:mod:`progvlm.common.compiled`) of the message the envelope names, which
+    must be ``expected`` if given: read-only, checked in C.
 
     Accepts exactly what :func:`decode` accepts and raises the same typed errors: a payload the compiled
     schema rejects (a bad one, or a valid but rare form such as a covariance sent as 3x3) goes through
@@ -237,7 +240,7 @@ def decode_view(payload: bytes | bytearray | memoryview, expected: type[M], max_
     if len(payload) > max_bytes:
         raise OversizedPayloadError(f"payload is {len(payload)} bytes, limit {max_bytes}")
     view = compiled.decode(payload, expected)
-    return compiled.view_of(decode_as(payload, expected, max_bytes)) if view is None else view
+    return compiled.view_of(decode(payload, expected, max_bytes)) if view is None else view
 
 
 def decode_as(payload: bytes | bytearray | memoryview, expected: type[M], max_bytes: int = DEFAULT_MAX_BYTES) -> M:

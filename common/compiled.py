@@ -16,7 +16,13 @@ A view differs from its model in what it holds, never in what it accepts:
   tuples (``np.array(view.T_base_ee)`` is the 4x4 matrix), and a covariance (``Cov3f``)
   is its wire form, the upper triangle ``(xx, xy, xz, yy, yz, zz)``: see :func:`sym3`;
 * a list field is a tuple; a dict field is a plain dict (do not change it);
-* views are frozen (attribute assignment raises) and compare equal field by field.
+* views are frozen (attribute assignment raises) and compare equal field by field;
+* a decoded view's ``seq``/``stamp_ns`` are the envelope's; a view built by hand
+  (``view_type(GoalReply)(goal_id="g", accepted=True)``) holds ``msgspec.UNSET`` there
+  until a publisher stamps it;
+* ``omit_defaults`` tests identity: a field a foreign producer sent equal to its
+  default (``"confidence": 1.0``) stays in the view's re-encoding, which is still
+  valid v2; bytes written by progvlm re-encode unchanged.
 
 Finiteness: pydantic's ``allow_inf_nan=False`` becomes ``Meta(ge=-max, le=max)`` of the
 float range in force (float32's for the ``...f`` types): NaN fails every comparison and
@@ -36,7 +42,7 @@ import msgspec
 from msgspec import UNSET, Meta, UnsetType
 from msgspec.structs import force_setattr
 from progvlm.common.arrays import _sym_from_value
-from progvlm.common.messages import Message
+from progvlm.common.messages import SCHEMAS, Message
 from pydantic import BaseModel
 
 F64_MAX = sys.float_info.max
@@ -160,7 +166,8 @@ def _default(schema: dict[str, Any]) -> tuple[dict[str, Any], Any]:
     return schema["schema"], tuple(value) if isinstance(value, list) else value
 
 
-def _model_fields(cls: type[BaseModel]) -> dict[str, Any]:
+def model_fields(cls: type[BaseModel]) -> dict[str, Any]:
+    """Each field's pydantic-core schema (with the definitions it may refer to), in declaration order."""
     schema = cls.__pydantic_core_schema__
     defs: dict[str, Any] = {}
     while schema["type"] == "definitions":
@@ -180,7 +187,7 @@ _MODEL_OF: dict[type[msgspec.Struct], type[BaseModel]] = {}
 def _struct(cls: type[BaseModel]) -> type[msgspec.Struct]:
     fields: list[tuple[str, Any, Any]] = []
     header = issubclass(cls, Message)
-    for name, (schema, defs) in _model_fields(cls).items():
+    for name, (schema, defs) in model_fields(cls).items():
         if header and name in HEADER_FIELDS:  # in the envelope; UNSET in a body that does not repeat it
             fields.append((name, int | UnsetType, UNSET))
             continue
@@ -220,13 +227,26 @@ def view_of(model: BaseModel) -> Any:
 
 def header_type(cls: type[Message], field: str) -> Any:
     """The compiled type of a header field (``seq``/``stamp_ns``) of message ``cls``."""
-    schema, defs = _model_fields(cls)[field]
+    schema, defs = model_fields(cls)[field]
     return _type(_default(schema)[0], defs)
 
 
-def decode(payload: bytes | bytearray | memoryview, cls: type[Message]) -> Any:
-    """``cls``'s view of ``payload``, or None where the compiled schema rejects it (then ask the reference path)."""
+class _Schema(msgspec.Struct):
+    schema: str
+
+
+_PEEK = msgspec.msgpack.Decoder(_Schema)
+"""Reads only the envelope's schema name (msgspec skips the rest without building it)."""
+
+
+def decode(payload: bytes | bytearray | memoryview, cls: type[Message] | None) -> Any:
+    """``cls``'s view of ``payload`` (``cls`` None: the message the envelope names), or None where the compiled
+    schema rejects it (then ask the reference path)."""
     try:
+        if cls is None:
+            cls = SCHEMAS.get(_PEEK.decode(payload).schema)
+            if cls is None:
+                return None
         env = envelope_decoder(cls).decode(payload)
     except (msgspec.DecodeError, msgspec.ValidationError):
         return None

@@ -18,7 +18,7 @@ from types import TracebackType
 from typing import IO, Any, Self
 
 import zenoh
-from progvlm.common import codec
+from progvlm.common import codec, compiled
 from progvlm.common.bus import Bus
 from progvlm.common.errors import DecodeError
 from progvlm.common.messages import Message
@@ -67,8 +67,8 @@ class MessageRecorder:
         entry: dict[str, Any] = {"t_ns": time.time_ns(), "key": key, "kind": kind,
                                  "payload_b64": base64.b64encode(raw).decode("ascii")}
         try:
-            msg = codec.decode(raw)
-            entry["schema"], entry["seq"] = msg.SCHEMA, msg.seq
+            msg = codec.decode_view(raw)  # only read: the compiled view, checked exactly as codec.decode checks
+            entry["schema"], entry["seq"] = compiled.model_of(type(msg)).SCHEMA, msg.seq
         except DecodeError as exc:
             entry["error"] = type(exc).__name__
             self.errors += 1

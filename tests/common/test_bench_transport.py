@@ -16,9 +16,11 @@ def test_bench_scene_is_about_2kb_and_valid() -> None:
 
 def test_bench_runs_every_path_side_by_side() -> None:
     res = bench_transport.run(runs=5, warmup=2)
-    for path in ("scene_raw", "scene_progvlm", "scene_msgpack", "goal_raw", "goal_progvlm"):
+    for path in bench_transport.PATHS:
         stats = res[path]
         assert isinstance(stats, dict) and stats["n"] == 5 and 0 < stats["median_us"] <= stats["p99_us"]
-    for ratio in ("scene_ratio", "goal_ratio", "scene_msgpack_ratio"):
+    for ratio in ("scene_ratio", "goal_ratio", "scene_msgpack_ratio", "scene_compiled_ratio", "scene_compiled_views_ratio",
+                  "goal_compiled_ratio"):
         assert isinstance(res[ratio], float) and res[ratio] > 0
+    assert res["judged_on"] == {"scene": "scene_compiled", "goal": "goal_compiled"}
     assert res["scene_bytes"] == len(codec.encode(bench_transport.scene_2kb()))

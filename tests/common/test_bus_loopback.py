@@ -7,7 +7,8 @@ import threading
 import time
 
 import numpy as np
-from progvlm.common import keys
+import pytest
+from progvlm.common import compiled, keys
 from progvlm.common import messages as m
 from progvlm.common.bus import Bus
 from progvlm.common.errors import QueryTimeoutError
@@ -124,3 +125,36 @@ def test_query_to_nobody_times_out_fast() -> None:
         except QueryTimeoutError:
             pass
         assert time.monotonic() - t0 < 1.0
+
+
+def test_views_travel_both_ways(port) -> None:
+    """A subscriber with view=True gets the compiled view; re-published, it arrives as the same model; a
+    queryable with view=True answers a model query with a view reply."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    scene = _samples()[0][1]
+    with Bus(SessionSettings(listen=[endpoint])) as a, Bus(SessionSettings(connect=[endpoint])) as b:
+        views: list[object] = []
+        back: list[m.Message] = []
+        forward = b.publisher(keys.bench("view_back"), m.SceneGraph)
+        b.subscribe(K.scene, lambda _k, v: (views.append(v), forward.put(v)), m.SceneGraph, view=True)
+        a.subscribe(keys.bench("view_back"), lambda _k, msg: back.append(msg), m.SceneGraph)
+        ViewReply = compiled.view_type(m.GoalReply)
+        b.queryable(K.action_goal, m.ActionGoal, lambda g: ViewReply(goal_id=g.goal_id, accepted=True), view=True)
+        pub = a.publisher(K.scene, m.SceneGraph)
+        time.sleep(0.5)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and not back:
+            pub.put(scene)
+            time.sleep(0.1)
+        assert back and views
+        view = views[0]
+        assert type(view) is compiled.view_type(m.SceneGraph) and view.seq >= 1  # type: ignore[attr-defined]
+        assert view.objects[0].category == "plug" and len(view.objects[0].cov) == 6  # type: ignore[attr-defined]
+        assert np.allclose(back[0].objects[0].cov, scene.objects[0].cov) and back[0].seq >= 1
+        goal = m.ActionGoal(goal_id="g9", scene_seq=1, calls=[m.ActionCall(name="observe")])
+        reply = a.query(K.action_goal, goal, m.GoalReply, timeout_s=3.0)
+        assert isinstance(reply, m.GoalReply) and reply.accepted and reply.goal_id == "g9"
+        reply_view = a.query(K.action_goal, goal, m.GoalReply, timeout_s=3.0, view=True)
+        assert type(reply_view) is ViewReply and reply_view.goal_id == "g9"
+        with pytest.raises(TypeError):
+            pub.put(reply_view)  # a view of another schema
