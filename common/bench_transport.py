@@ -15,6 +15,10 @@ median, p99 and the ratio of medians to raw:
   production stream costs when its receiver only reads or forwards;
 * ``compiled, views both ends`` (scene): the sender publishes a view too, the
   floor of the compiled codec (every encode and decode in msgspec/msgpack C code);
+* ``pydantic floor`` (scene): pydantic models at both ends, decoded through the
+  compiled view and built without pydantic validation
+  (:mod:`~progvlm.common.bench_floor`), the least any decoder handing out
+  pydantic instances pays;
 * ``msgpack floor`` (scene): each side only unpacks and repacks the envelope
   (no validation, no model), the least any codec handing out Python values pays.
 """
@@ -33,7 +37,7 @@ from collections.abc import Callable
 import msgpack
 import numpy as np
 import zenoh
-from progvlm.common import codec, keys
+from progvlm.common import bench_floor, codec, keys
 from progvlm.common import messages as m
 from progvlm.common.bus import Bus
 from progvlm.common.demo import free_port
@@ -43,6 +47,7 @@ K_RAW_PING, K_RAW_PONG, K_RAW_GOAL = keys.bench("raw_ping"), keys.bench("raw_pon
 K_PV_PING, K_PV_PONG, K_PV_GOAL = keys.bench("pv_ping"), keys.bench("pv_pong"), keys.bench("pv_goal")
 K_MP_PING, K_MP_PONG = keys.bench("mp_ping"), keys.bench("mp_pong")
 K_CV_PING, K_CV_PONG, K_CV_GOAL = keys.bench("cv_ping"), keys.bench("cv_pong"), keys.bench("cv_goal")
+K_PF_PING, K_PF_PONG = keys.bench("pf_ping"), keys.bench("pf_pong")
 JUDGED = {"scene": "scene_compiled", "goal": "goal_compiled"}
 """The path each 1.3x goal is judged on: a pydantic sender, as in production, and compiled receivers."""
 K_READY = keys.bench("ready")
@@ -87,6 +92,8 @@ def echo_server(endpoint: str, seconds: float) -> None:
         bus.subscribe_raw(K_RAW_PING, lambda smp: raw_pong.put(smp.payload.to_bytes()))
         mp_pong = s.declare_publisher(K_MP_PONG, congestion_control=zenoh.CongestionControl.BLOCK)
         bus.subscribe_raw(K_MP_PING, lambda smp: mp_pong.put(_repack(smp.payload.to_bytes())))
+        pf_pong = s.declare_publisher(K_PF_PONG, congestion_control=zenoh.CongestionControl.BLOCK)
+        bus.subscribe_raw(K_PF_PING, lambda smp: pf_pong.put(codec.encode(_floor_decode(smp))))
         reply_bytes = codec.encode(m.GoalReply(goal_id="bench-goal-0001", accepted=True, seq=1, stamp_ns=1))
         q = s.declare_queryable(K_RAW_GOAL, lambda qu: qu.reply(K_RAW_GOAL, reply_bytes))
         pv_pong = bus.publisher(K_PV_PONG, m.SceneGraph)
@@ -99,6 +106,11 @@ def echo_server(endpoint: str, seconds: float) -> None:
         time.sleep(seconds)
         q.undeclare()
         raw_pong.undeclare()
+
+
+def _floor_decode(sample: zenoh.Sample) -> m.Message:
+    msg: m.Message = bench_floor.decode_unchecked(sample.payload.to_bytes(), m.SceneGraph)
+    return msg
 
 
 def _repack(payload: bytes) -> bytes:
@@ -130,6 +142,13 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
                 got.set()
 
             bus.subscribe_raw(K_MP_PONG, on_mp_pong)
+
+            def on_pf_pong(smp: zenoh.Sample) -> None:
+                _floor_decode(smp)
+                got.set()
+
+            bus.subscribe_raw(K_PF_PONG, on_pf_pong)
+            pf_ping = s.declare_publisher(K_PF_PING, congestion_control=zenoh.CongestionControl.BLOCK)
             mp_ping = s.declare_publisher(K_MP_PING, congestion_control=zenoh.CongestionControl.BLOCK)
             bus.subscribe(K_PV_PONG, lambda _k, _m: got.set(), m.SceneGraph)
             bus.subscribe(K_CV_PONG, lambda _k, _v: got.set(), m.SceneGraph, view=True)
@@ -175,6 +194,7 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
                 "scene_progvlm": lambda: timed(lambda: pv_ping.put(scene)),
                 "scene_compiled": lambda: timed(lambda: cv_ping.put(scene)),
                 "scene_compiled_views": lambda: timed(lambda: cv_ping.put(scene_view)),
+                "scene_pydantic_floor": lambda: timed(lambda: pf_ping.put(codec.encode(scene))),
                 "scene_msgpack": lambda: timed(lambda: mp_ping.put(msgpack.packb(scene_env, use_single_float=True))),
                 "goal_raw": raw_query,
                 "goal_progvlm": pv_query,
@@ -203,10 +223,11 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
     return out
 
 
-PATHS = ("scene_raw", "scene_progvlm", "scene_compiled", "scene_compiled_views", "scene_msgpack",
+PATHS = ("scene_raw", "scene_progvlm", "scene_compiled", "scene_compiled_views", "scene_pydantic_floor", "scene_msgpack",
          "goal_raw", "goal_progvlm", "goal_compiled")
 LABELS = {"raw": "raw zenoh", "progvlm": "progvlm (pydantic)", "compiled": "compiled views",
-          "compiled_views": "compiled, views both ends", "msgpack": "msgpack floor"}
+          "compiled_views": "compiled, views both ends", "pydantic_floor": "pydantic floor (no checks)",
+          "msgpack": "msgpack floor"}
 
 
 def main(argv: list[str] | None = None) -> int:
