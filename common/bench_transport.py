@@ -104,8 +104,8 @@ def echo_server(endpoint: str, seconds: float) -> None:
         bus.queryable(K_CV_GOAL, m.ActionGoal, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True), view=True)
         bus.declare_token(K_READY)
         time.sleep(seconds)
-        q.undeclare()
-        raw_pong.undeclare()
+        q.undeclare()  # type: ignore[no-untyped-call]
+        raw_pong.undeclare()  # type: ignore[no-untyped-call]
 
 
 def _floor_decode(sample: zenoh.Sample) -> m.Message:
@@ -206,8 +206,8 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
                     dt = paths[name]()
                     if i >= warmup:
                         t[name].append(dt)
-            raw_ping.undeclare()
-            mp_ping.undeclare()
+            raw_ping.undeclare()  # type: ignore[no-untyped-call]
+            mp_ping.undeclare()  # type: ignore[no-untyped-call]
     finally:
         proc.terminate()
         proc.join(5)

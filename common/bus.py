@@ -86,8 +86,8 @@ class TypedPublisher(Generic[M]):
     def put(self, msg: M | msgspec.Struct) -> M | msgspec.Struct:
         """Publish ``msg`` (a model or its view) with the next ``seq`` (and ``stamp_ns`` if unset); return the
         stamped copy."""
-        is_view = isinstance(msg, msgspec.Struct)
-        if not (compiled.model_of(type(msg)) is self.cls if is_view else isinstance(msg, self.cls)):
+        ok = compiled.model_of(type(msg)) is self.cls if isinstance(msg, msgspec.Struct) else isinstance(msg, self.cls)
+        if not ok:
             raise TypeError(f"{self.key} carries {self.cls.SCHEMA}, got {type(msg).__name__}")
         with self._lock:
             self._seq += 1

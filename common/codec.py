@@ -156,9 +156,10 @@ def encode(msg: Message | msgspec.Struct, seq: int | None = None, stamp_ns: int 
 
 
 def _encode_view(view: msgspec.Struct, seq: int | None, stamp_ns: int | None) -> bytes:
-    cls = compiled.model_of(type(view))
-    if not issubclass(cls, Message) or not cls.SCHEMA:
-        raise EncodeError(f"{type(view).__name__} is not the view of a message")
+    try:
+        cls = compiled.message_of(type(view))
+    except TypeError as exc:
+        raise EncodeError(str(exc)) from None
     body = msgspec.to_builtins(view, builtin_types=(bytes,))
     own_seq, own_stamp = body.pop("seq", 0), body.pop("stamp_ns", 0)
     envelope = {

@@ -214,6 +214,14 @@ def model_of(view: type[msgspec.Struct]) -> type[BaseModel]:
         raise TypeError(f"{view.__name__} is not a generated view") from None
 
 
+def message_of(view: type[msgspec.Struct]) -> type[Message]:
+    """The message class a generated top-level view type twins."""
+    cls = model_of(view)
+    if not issubclass(cls, Message):
+        raise TypeError(f"{view.__name__} is the view of {cls.__name__}, not of a message")
+    return cls
+
+
 def view_of(model: BaseModel) -> Any:
     """The view of a (valid) pydantic model: its wire values, converted and checked by msgspec.
 

@@ -68,7 +68,7 @@ class MessageRecorder:
                                  "payload_b64": base64.b64encode(raw).decode("ascii")}
         try:
             msg = codec.decode_view(raw)  # only read: the compiled view, checked exactly as codec.decode checks
-            entry["schema"], entry["seq"] = compiled.model_of(type(msg)).SCHEMA, msg.seq
+            entry["schema"], entry["seq"] = compiled.message_of(type(msg)).SCHEMA, msg.seq
         except DecodeError as exc:
             entry["error"] = type(exc).__name__
             self.errors += 1
