@@ -6,8 +6,8 @@ and length) tell them apart:
 
 * targets: the *long red* bar (120 mm) and the *short blue* bar (80 mm); every bar has a
   16 mm x 36 mm cross-section and its body origin at the centre of its bottom face;
-* distractors (``n_distractors``, default 4, up to 5, in this order): a short red bar,
-  a long blue bar, a long green bar, a red cylinder, a blue cube;
+* distractors (``n_distractors``, default 4, up to 6, in this order): a short red bar,
+  a long blue bar, a long green bar, a red cylinder, a blue cube, a green cylinder (the evaluation's 6-distractor variation);
 * slots (mocap fixtures ``slot_left``, ``slot_right``): pockets on a 5 mm plate. The long
   side walls are V-guides: 45-degree flares 8 mm tall narrowing to a 6 mm-deep throat
   with 1 mm total clearance (0.5 mm a side). The end walls are straight and also leave
@@ -64,6 +64,7 @@ _DISTRACTORS = (
     ("bar_long_green", "long green truss bar", ("long", "green", "bar"), "bar", GREEN, LONG_M),
     ("cylinder_red", "red cylinder", ("red", "cylinder"), "cylinder", RED, 0.030),
     ("cube_blue", "blue cube", ("blue", "cube"), "block", BLUE, 0.030),
+    ("cylinder_green", "green cylinder", ("green", "cylinder"), "cylinder", GREEN, 0.030),
 )
 
 
