@@ -60,21 +60,26 @@ def khachiyan(points: FloatArray, tol: float = 1e-3, max_iter: int = 5000) -> El
     if n < d + 1:
         raise ValueError(f"need at least {d + 1} points for a {d}-D ellipsoid, got {n}")
     Q = np.hstack([P, np.ones((n, 1))])  # lifted points q_i = [p_i; 1], (n, d+1)
-    u = _kumar_yildirim_start(P)
+    u, X = _kumar_yildirim_start(P, Q)
     m = float(d + 1)
-    X_inv = np.linalg.inv((Q * u[:, None]).T @ Q)
-    M = np.einsum("ij,jk,ik->i", Q, X_inv, Q)
+    # The iteration keeps G = Q Y and N_i = q_iᵀ Y q_i, where X⁻¹ = c Y and M_i = c N_i: the
+    # scale a step puts on X⁻¹ goes into the scalar c instead of two array passes, and with
+    # G the rank-one update needs no separate X⁻¹ q_j product (w = X⁻¹ q_j is c G[j]).
+    G = Q @ np.linalg.inv(X)
+    N = np.einsum("ij,ij->i", G, Q)
+    c = 1.0
     it = 0
     gap = np.inf
-    pen = np.where(u > 0.0, 0.0, np.inf)  # 0 on the support, inf off it: argmin(M + pen) is the away point
+    pen = np.where(u > 0.0, 0.0, np.inf)  # 0 on the support, inf off it: argmin(N + pen) is the away point
     buf = np.empty(n)
+    rows = list(Q)  # row views, indexed without numpy's per-index overhead
     for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
         # Scalars are Python floats and arrays are updated in place: at n ~ 50
         # hull vertices the cost of an iteration is numpy call overhead.
-        j_plus = int(M.argmax())
-        M_plus = float(M[j_plus])
-        j_minus = int(np.add(M, pen, out=buf).argmin())
-        M_minus = float(M[j_minus])
+        j_plus = int(N.argmax())
+        M_plus = c * float(N[j_plus])
+        j_minus = int(np.add(N, pen, out=buf).argmin())
+        M_minus = c * float(N[j_minus])
         eps_plus = M_plus / m - 1.0
         eps_minus = 1.0 - M_minus / m
         gap = max(eps_plus, eps_minus)
@@ -98,30 +103,32 @@ def khachiyan(points: FloatArray, tol: float = 1e-3, max_iter: int = 5000) -> El
                 u[j] = 0.0
                 pen[j] = np.inf
         # X' = (X + kappa q_j q_jᵀ) / scale, so by Sherman–Morrison
-        # X'⁻¹ = scale (X⁻¹ − kappa w wᵀ / (1 + kappa M_j)) with w = X⁻¹ q_j.
-        w = X_inv @ Q[j]
-        s = Q @ w
-        f = kappa / (1.0 + kappa * Mj)
-        X_inv -= (f * w)[:, None] * w
-        X_inv *= scale
-        s *= s
-        s *= f
-        M -= s
-        M *= scale
+        # X'⁻¹ = scale (X⁻¹ − f w wᵀ) with w = X⁻¹ q_j, f = kappa / (1 + kappa M_j); in the
+        # scaled terms Y' = Y − f c y yᵀ (y = Y q_j = G[j]), G' = G − f c s yᵀ (s = G q_j),
+        # N' = N − f c s², c' = scale c.
+        g = c * kappa / (1.0 + kappa * Mj)
+        s = G @ rows[j]
+        gs = g * s
+        G -= np.multiply.outer(gs, G[j])  # the product is formed before G changes: no copy of G[j]
+        gs *= s
+        N -= gs
+        c *= scale
         if it % 64 == 0:  # re-anchor the rank-one updates against round-off
-            X_inv = np.linalg.inv((Q * u[:, None]).T @ Q)
-            M = np.einsum("ij,jk,ik->i", Q, X_inv, Q)
-    c = u @ P
-    S = d * ((P * u[:, None]).T @ P - np.outer(c, c))
+            G = Q @ np.linalg.inv((Q * u[:, None]).T @ Q)
+            N = np.einsum("ij,ij->i", G, Q)
+            c = 1.0
+    center = u @ P
+    S = d * ((P * u[:, None]).T @ P - np.outer(center, center))
     S = 0.5 * (S + S.T)
-    diff = P - c
-    maha = np.einsum("ij,jk,ik->i", diff, np.linalg.inv(S), diff)
+    diff = P - center
+    maha = np.einsum("ij,ij->i", diff @ np.linalg.inv(S), diff)
     S *= max(1.0, float(maha.max()))
-    return Ellipsoid(center=c, shape=S, iterations=it, gap=float(gap))
+    return Ellipsoid(center=center, shape=S, iterations=it, gap=float(gap))
 
 
-def _kumar_yildirim_start(P: FloatArray) -> FloatArray:
-    """Initial weights on the 2d extreme points along d directions (Kumar & Yıldırım, 2005).
+def _kumar_yildirim_start(P: FloatArray, Q: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Initial weights on the 2d extreme points along d directions (Kumar & Yıldırım, 2005),
+    and the moment matrix ``X = Σ u_i q_i q_iᵀ`` of the lifted points ``Q`` under them.
 
     Fewer iterations than uniform weights; falls back to uniform if the extremes
     do not span the space.
@@ -132,11 +139,17 @@ def _kumar_yildirim_start(P: FloatArray) -> FloatArray:
     proj = centred @ vt.T
     picks = np.unique(np.concatenate([proj.argmax(axis=0), proj.argmin(axis=0)]))
     u = np.zeros(n)
-    u[picks] = 1.0 / len(picks)
-    Q = np.hstack([P, np.ones((n, 1))])
-    if len(picks) < d + 1 or np.linalg.cond((Q * u[:, None]).T @ Q) > 1e12:
-        u[:] = 1.0 / n
-    return u
+    if len(picks) >= d + 1:
+        Qp = Q[picks]
+        X = Qp.T @ Qp / len(picks)
+        # X is symmetric positive semi-definite, so its 2-norm condition number is the ratio of
+        # its extreme eigenvalues: eigvalsh, not an SVD (np.linalg.cond).
+        ev = np.linalg.eigvalsh(X)
+        if ev[0] > 0.0 and ev[-1] <= 1e12 * ev[0]:
+            u[picks] = 1.0 / len(picks)
+            return u, X
+    u[:] = 1.0 / n
+    return u, Q.T @ Q / n
 
 
 def enclosing_ellipsoid(points: FloatArray, tol: float = 1e-3, min_semi_axis_m: float = 0.0) -> Ellipsoid:
