@@ -31,6 +31,8 @@ from progvlm.edge.spatial.partition import Zone, zone_of
 
 FloatArray = npt.NDArray[np.float64]
 
+_TRIU = [0, 1, 2, 4, 5, 8]
+"""Flat row-major indices of a 3×3 matrix's upper triangle: xx, xy, xz, yy, yz, zz (the wire form)."""
 RelationMetric = Literal["lambda_max", "directional"]
 THRESHOLDS: tuple[tuple[float, RelationType], ...] = ((2.0, "containing"), (3.0, "contact"), (6.0, "nearby"))
 
@@ -98,34 +100,44 @@ def build_scene_graph(
     (``zoned=False``, the no-dual-layer ablation: every object is far)."""
     zones = zones or ZoneConfig()
     tracks: list[Track] = sorted(network.tracks.values(), key=lambda t: t.id)
+    means = np.array([t.envelope.mean for t in tracks]).reshape(-1, 3)
+    covs = np.array([t.envelope.cov for t in tracks]).reshape(-1, 3, 3)
+    # Covariances go in as their upper triangle (the wire form) of (Σ + Σᵀ)/2, which is what the
+    # field makes of a 3×3 matrix after checking it is symmetric: the same values, without a
+    # per-object np.allclose (Σ is symmetric by construction here), and lists, not arrays, so
+    # pydantic-core reads them without a Python call per array.
+    sym = 0.5 * (covs + covs.transpose(0, 2, 1))
+    tri = sym.reshape(-1, 9)[:, _TRIU].tolist()
+    mean_lists = means.tolist()
+    if zoned:
+        wires = [Zone(int(z)).wire for z in zone_of(np.linalg.norm(means - focus, axis=1), zones)]
+    else:
+        wires = [Zone.FAR.wire] * len(tracks)
     objects = [
         SceneObject(
             id=t.id,
             category=t.category,
-            mean=t.envelope.mean,
-            cov=t.envelope.cov,
-            zone=(Zone(int(zone_of(float(np.linalg.norm(t.envelope.mean - focus)), zones))) if zoned
-                  else Zone.FAR).wire,
+            mean=mean_lists[k],
+            cov=tri[k],
+            zone=wires[k],
             state=network.state_of(t, stamp_ns),
-            confidence=float(np.clip(t.confidence, 0.0, 1.0)),
+            confidence=min(max(float(t.confidence), 0.0), 1.0),
             last_seen_ns=t.last_seen_ns,
             task_relevant=t.task_relevant,
             n_points=t.envelope.n_points,
             color_rgb=list(t.color_rgb) if t.color_rgb is not None else None,
             components=t.components,
         )
-        for t in tracks
+        for k, t in enumerate(tracks)
     ]
-    means = np.array([t.envelope.mean for t in tracks]).reshape(-1, 3)
-    covs = np.array([t.envelope.cov for t in tracks]).reshape(-1, 3, 3)
     rels = relations([t.id for t in tracks], means, covs, include_separate, metric)
     return SceneGraph(
         seq=seq,
         stamp_ns=stamp_ns,
         frame_seq=frame_seq,
-        focus=focus,
+        focus=np.asarray(focus, dtype=np.float64).tolist(),
         focus_object=focus_object,
-        T_base_ee=T_base_ee,
+        T_base_ee=np.asarray(T_base_ee, dtype=np.float64).tolist(),
         gripper_width_m=max(0.0, float(gripper_width_m)),
         objects=objects,
         relations=rels,
