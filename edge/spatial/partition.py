@@ -81,11 +81,27 @@ class Elements(NamedTuple):
 def element_keys(p_base: FloatArray, zone: npt.NDArray[np.int8], config: ZoneConfig) -> tuple[IntArray, FloatArray]:
     """Packed keys and element centres for points whose zone is already known."""
     edge = edges(config)[zone]
-    idx = np.floor(p_base / edge[:, None]).astype(np.int64)
-    centers = (idx + 0.5) * edge[:, None]
+    keys, idx = element_indices(np.ascontiguousarray(p_base.T), zone, config)
+    return keys, element_centers_of(idx, edge)
+
+
+def element_indices(p_axes: FloatArray, zone: npt.NDArray[np.int8], config: ZoneConfig) -> tuple[IntArray, IntArray]:
+    """Packed keys and cube indices ``(3, N)`` for points given axis by axis, ``p_axes`` ``(3, N)``.
+
+    Axis by axis because numpy's elementwise loops run along the last axis: on ``(N, 3)``
+    rows each call is N loops of three, several times slower than three loops of N.
+    """
+    edge = edges(config)[zone]
+    idx = np.floor(p_axes / edge).astype(np.int64)
     biased = (idx + _OFFSET) & _MASK
-    keys = (zone.astype(np.int64) << (3 * _BITS)) | (biased[:, 0] << (2 * _BITS)) | (biased[:, 1] << _BITS) | biased[:, 2]
-    return keys, centers
+    keys = (zone.astype(np.int64) << (3 * _BITS)) | (biased[0] << (2 * _BITS)) | (biased[1] << _BITS) | biased[2]
+    return keys, idx
+
+
+def element_centers_of(idx: IntArray, edge: FloatArray) -> FloatArray:
+    """Element centres ``(N, 3)`` of cube indices ``idx`` ``(3, N)`` with edges ``edge`` ``(N,)``."""
+    out: FloatArray = ((idx + 0.5) * edge).T
+    return np.ascontiguousarray(out)
 
 
 def element_centers(p_base: FloatArray, focus: FloatArray, config: ZoneConfig) -> tuple[FloatArray, npt.NDArray[np.int8]]:
@@ -96,9 +112,14 @@ def element_centers(p_base: FloatArray, focus: FloatArray, config: ZoneConfig) -
 
 
 def unique_keys(keys: IntArray) -> tuple[IntArray, IntArray, npt.NDArray[np.intp], npt.NDArray[np.intp]]:
-    """``np.unique(keys, return_index, return_inverse, return_counts)`` with one stable argsort
-    and no extra passes: sorted unique keys, first index, inverse and counts."""
-    order = np.argsort(keys, kind="stable")
+    """``np.unique(keys, return_index, return_inverse, return_counts)`` with one argsort and no
+    extra passes: sorted unique keys, an index of each, inverse and counts.
+
+    The index is of *some* member, not necessarily the first: every point with a key has that
+    key's element centre and zone, so any member will do, and an unstable sort of int64 is
+    4x faster than a stable one (which is a timsort; radix sorts stop at 16 bits).
+    """
+    order = np.argsort(keys)
     sk = keys[order]
     new = np.empty(len(sk), dtype=bool)
     new[:1] = True

@@ -26,11 +26,11 @@ from progvlm.edge.spatial.partition import (
     Elements,
     Zone,
     edges,
-    element_keys,
+    element_centers_of,
+    element_indices,
     unique_keys,
     zone_of,
 )
-from progvlm.edge.spatial.projection import transform_points
 from progvlm.edge.spatial.segments import Segment
 
 FloatArray = npt.NDArray[np.float64]
@@ -150,7 +150,14 @@ def isolated_keys(keys: npt.NDArray[np.int64], config: RegistrationConfig) -> np
     found = np.zeros(len(keys), dtype=np.intp)
     todo = np.arange(len(keys))
     top = len(keys) - 1
-    for off in offsets:
+    for k, off in enumerate(offsets.tolist()):
+        if len(todo) * (len(offsets) - k) <= len(keys):
+            # The few elements left (speckle has no neighbour at all, so some always are) take
+            # all remaining offsets in one lookup rather than one numpy round per offset.
+            wanted_all = keys[todo][:, None] + offsets[k:]
+            hits = keys[np.minimum(np.searchsorted(keys, wanted_all), top)] == wanted_all
+            found[todo] += hits.sum(axis=1)
+            break
         # Only elements still short of neighbours are looked up again: with the default of one
         # neighbour, most surface elements are settled by the first one or two offsets.
         wanted = keys[todo] + off
@@ -172,7 +179,7 @@ def select_pixels(mask: npt.NDArray[np.int32], segments: Sequence[Segment], stri
     box's corner (a segment alone gets :func:`~progvlm.edge.spatial.segments.sample_pixels`'s grid).
     """
     h, w = mask.shape
-    lut = np.full(max((s.mask_id for s in segments), default=0) + 1, -1, dtype=np.intp)
+    lut = np.full(max((s.mask_id for s in segments), default=0) + 2, -1, dtype=np.intp)
     px_parts: list[IntArray] = []
     own_parts: list[IntArray] = []
     stride_arr = np.asarray(strides, dtype=np.intp)
@@ -186,7 +193,9 @@ def select_pixels(mask: npt.NDArray[np.int32], segments: Sequence[Segment], stri
         for k in group:
             lut[segments[k].mask_id] = k
         sub = mask[r0:r1:stride, c0:c1:stride]
-        owner = lut[np.clip(sub, 0, len(lut) - 1)].reshape(-1)  # ids beyond the table are no segment of ours
+        # mode="clip": ids beyond the table read its last entry, no segment of ours (nor is id 0);
+        # one call instead of np.clip and a fancy index, half the cost on a strided view.
+        owner = np.take(lut, sub, mode="clip").reshape(-1)
         sel = np.flatnonzero(owner >= 0)
         vv, uu = np.divmod(sel, sub.shape[1])
         px_parts.append((vv * stride + r0) * w + uu * stride + c0)
@@ -194,7 +203,9 @@ def select_pixels(mask: npt.NDArray[np.int32], segments: Sequence[Segment], stri
     if not px_parts:
         return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
     pixels, owner = np.concatenate(px_parts), np.concatenate(own_parts)
-    order = np.argsort(owner, kind="stable")  # each segment's pixels together, in row-major order
+    # Each segment's pixels together, in row-major order. Segment indices fit in 16 bits
+    # (register_segments allows 8191), and a stable sort of int16 is a radix sort: 5x faster.
+    order = np.argsort(owner.astype(np.int16), kind="stable")
     return pixels[order], owner[order]
 
 
@@ -249,11 +260,16 @@ def register_segments(
     inl = depth_inliers_by_segment(d, owner, n_segments, config)
     n_out = np.bincount(owner[~inl], minlength=n_segments)
     pixels, owner, d = pixels[inl], owner[inl], d[inl]
-    p_base = transform_points(T_base_cam, np.take(rays, pixels, axis=0) * d[:, None])
-    zone = zone_of(np.linalg.norm(p_base - focus, axis=1), zones)
+    # Axis by axis, (3, N): numpy's elementwise loops run along the last axis, so on (N, 3) rows
+    # every broadcast op (the depth scale, the translation, the distance) is N loops of three.
+    p_axes = T_base_cam[:3, :3] @ (np.ascontiguousarray(np.take(rays, pixels, axis=0).T) * d) + T_base_cam[:3, 3:4]
+    off = p_axes - np.asarray(focus, dtype=np.float64).reshape(3, 1)
+    off *= off
+    zone = zone_of(np.sqrt(off[0] + off[1] + off[2]), zones)  # ‖p − focus‖, summed as np.linalg.norm does
     if near_segments is not None:
         zone[np.asarray(near_segments, dtype=bool)[owner]] = Zone.NEAR
-    keys, centers = element_keys(p_base, zone, zones)
+    keys, idx = element_indices(p_axes, zone, zones)
+    p_base = np.ascontiguousarray(p_axes.T)
     seg_keys, first, inverse, counts = unique_keys((owner.astype(np.int64) << ELEMENT_KEY_BITS) | keys)
     lonely = isolated_keys(seg_keys, config)
     keep_pt = ~lonely[inverse]
@@ -264,7 +280,9 @@ def register_segments(
         seg_keys, first, counts = seg_keys[~lonely], first[~lonely], counts[~lonely]
     el_owner = seg_keys >> ELEMENT_KEY_BITS
     el_zone = zone[first]
-    el = Elements(centers[first], el_zone, edges(zones)[el_zone], seg_keys & ((1 << ELEMENT_KEY_BITS) - 1), counts, inverse)
+    el_edge = edges(zones)[el_zone]
+    el = Elements(element_centers_of(idx[:, first], el_edge), el_zone, el_edge, seg_keys & ((1 << ELEMENT_KEY_BITS) - 1),
+                  counts, inverse)
     # Points are grouped by segment (select_pixels' order) and elements by their key's segment bits.
     pt_bounds = np.searchsorted(owner, np.arange(n_segments + 1))
     el_bounds = np.searchsorted(el_owner, np.arange(n_segments + 1))

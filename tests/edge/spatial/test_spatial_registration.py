@@ -107,6 +107,21 @@ def test_pixels_selected_before_projection_match_the_full_frame(wrist_frame: RGB
     assert checked >= 2
 
 
+def test_ids_above_every_segment_are_no_segment() -> None:
+    """A mask id larger than every listed segment's (the synthetic table is len(objects) + 1) inside
+    the segments' box belongs to none of them: it once clipped onto the largest listed id."""
+    mask = np.zeros((40, 40), dtype=np.int32)
+    mask[5:35, 5:35] = 9  # unlisted, larger id: a table around the parts
+    mask[10:20, 10:20] = 3
+    mask[22:30, 22:30] = 4
+    segs = find_segments(mask, np.full(mask.shape, 0.5), SegmentConfig(background_fraction=0.9)).objects
+    segs = [s for s in segs if s.mask_id in (3, 4)]
+    pixels, owner = select_pixels(mask, segs, [1] * len(segs))
+    for k, s in enumerate(segs):
+        assert np.all(mask.reshape(-1)[pixels[owner == k]] == s.mask_id)
+    assert len(pixels) == 100 + 64
+
+
 def test_a_near_segment_is_registered_at_l1_throughout(wrist_frame: RGBDFrame) -> None:
     T_base_cam, rays, depth, _, segs = _setup(wrist_frame)
     mask = wrist_frame.mask
