@@ -28,7 +28,7 @@ from progvlm.common.messages import SceneGraph
 from progvlm.edge.interfaces import RGBDFrame, RobotState
 from progvlm.edge.spatial import components as comp
 from progvlm.edge.spatial.config import SpatialConfig
-from progvlm.edge.spatial.envelopes import Envelope, SupportPlane, fit
+from progvlm.edge.spatial.envelopes import SupportPlane, fit
 from progvlm.edge.spatial.frames import check_frame
 from progvlm.edge.spatial.labeling import LABELERS, Labeler, SegmentFeatures, describe_segments
 from progvlm.edge.spatial.network import Candidate, SpatialNetwork
@@ -37,7 +37,6 @@ from progvlm.edge.spatial.projection import (
     RayCache,
     backproject,
     compose_T_base_cam,
-    project_to_pixels,
     transform_points,
 )
 from progvlm.edge.spatial.registration import (
@@ -48,11 +47,11 @@ from progvlm.edge.spatial.registration import (
     select_pixels,
 )
 from progvlm.edge.spatial.scene_graph import build_scene_graph
-from progvlm.edge.spatial.segments import Segment, dilate_diamond, find_segments, mask_from_depth, sample_pixels
+from progvlm.edge.spatial.segments import Segment, find_segments, mask_from_depth, sample_pixels
 from progvlm.edge.spatial.support import ransac_plane
+from progvlm.edge.spatial.visibility import in_view, inside_gate, occluded, truncated
 
 FloatArray = npt.NDArray[np.float64]
-BORDER_PX = 2
 TRUNCATED_VOTE = 0.1
 ZONE_HYSTERESIS_M = 0.03
 HAND_BOX_CENTER_EE = np.array([0.0, 0.0, -0.05])
@@ -63,36 +62,6 @@ PLANE_MAX_DEPTH_M = 0.55
 """Stereo depth noise grows as z²; beyond this the table is too noisy to fit."""
 SUPPORT_EVERY = 30
 """Frames between support-plane refits (the table is static in the base frame)."""
-OCCLUDER_NEARER_M = 0.01
-"""A pixel next to a segment that is this much nearer than the segment's nearest part occludes it."""
-OCCLUDED_RING_FRACTION = 0.15
-"""A segment whose surrounding ring is at least this share occluders is seen only in part."""
-
-
-def occluded(mask: npt.NDArray[np.int32], depth: FloatArray, s: Segment, pad: int = 3) -> bool:
-    """True when something in front cuts the segment's outline (a held bar over a slot): like a
-    segment cut by the image border, it shows only part of its object."""
-    h, w = mask.shape
-    r0, r1 = max(s.rows.start - pad, 0), min(s.rows.stop + pad, h)
-    c0, c1 = max(s.cols.start - pad, 0), min(s.cols.stop + pad, w)
-    sub, dsub = mask[r0:r1, c0:c1], depth[r0:r1, c0:c1]
-    own = sub == s.mask_id
-    valid = np.isfinite(dsub) & (dsub > 0)
-    d_own = dsub[own & valid]
-    if len(d_own) < 10:
-        return False
-    # np.percentile(d_own, 5.0) from two order statistics: np.partition, not a full percentile call.
-    pos = 0.05 * (len(d_own) - 1)
-    lo = int(pos)
-    part = np.partition(d_own, [lo, lo + 1])
-    near = float(part[lo] + (pos - lo) * (part[lo + 1] - part[lo])) - OCCLUDER_NEARER_M
-    closer = valid & (dsub < near)
-    if not closer.any():  # nothing in the box is nearer, so nothing on the ring is: skip the dilation
-        return False
-    ring = dilate_diamond(own, pad) & ~own
-    if not ring.any():
-        return False
-    return float(np.mean(closer[ring])) >= OCCLUDED_RING_FRACTION
 
 
 NEAR_VIEWS_STILL_M = 0.005
@@ -274,11 +243,8 @@ class SpatialPipeline:
             rgb = rgb_flat[np.concatenate([k[3].pixels for k in kept])]
             feats = describe_segments(points, rgb, bounds, up, up_off, [k[0].n_pixels for k in kept])
         for (s, c_point, zone, reg), feat in zip(kept, feats if kept else [], strict=True):
-            truncated = (
-                s.rows.start <= BORDER_PX or s.cols.start <= BORDER_PX
-                or s.rows.stop >= frame.height - BORDER_PX or s.cols.stop >= frame.width - BORDER_PX
-            )
-            dets.append(_Detection(s, zone, c_point, reg, feat, truncated, occluded(mask, depth, s)))
+            dets.append(_Detection(s, zone, c_point, reg, feat, truncated(s, frame.height, frame.width),
+                                   occluded(mask, depth, s)))
         self._tick("register", t)
         return dets
 
@@ -298,8 +264,8 @@ class SpatialPipeline:
         holding = any(t.grasped for t in self.network.tracks.values())
         in_hand = next((t for t in self.network.tracks.values() if t.grasped), None)
         for d, lab, owner, cand in zip(dets, labels, owners, cands, strict=True):
-            if in_hand is not None and owner in (None, in_hand.id) and _inside(in_hand.envelope, cand,
-                                                                               cfg.network.assoc_gamma):
+            if in_hand is not None and owner in (None, in_hand.id) and inside_gate(in_hand.envelope, cand,
+                                                                                   cfg.network.assoc_gamma):
                 # The held part, seen past the fingers that hide much of it: what shows is a piece
                 # (and may read as another, shorter part), so it neither opens a track nor refits
                 # the held envelope, which rides with the end-effector.
@@ -369,20 +335,8 @@ class SpatialPipeline:
                 track.components, track.components_at, track.surveyed = [], None, False
         self._tick("components", t)
         t = time.process_time()
-        h, w = frame.height, frame.width
-        depth = frame.depth_m
-
-        def in_view(p_base: FloatArray) -> bool:
-            uv, z = project_to_pixels(frame.K, T_base_cam, p_base)
-            if z[0] <= 0 or not np.all(np.isfinite(uv)):
-                return False
-            u, v = int(round(uv[0, 0])), int(round(uv[0, 1]))
-            if not (0 <= u < w and 0 <= v < h):
-                return False
-            d = float(depth[v, u])
-            return not (np.isfinite(d) and 0 < d < z[0] - 0.03)  # hidden behind something nearer
-
-        self.network.age(frame.stamp_ns, dt_s, in_view)
+        depth = np.asarray(frame.depth_m)
+        self.network.age(frame.stamp_ns, dt_s, lambda p_base: in_view(frame.K, T_base_cam, depth, p_base))
         self._tick("network", t)
 
     # --- helpers -------------------------------------------------------------------
@@ -394,10 +348,4 @@ class SpatialPipeline:
         return SceneGraph(focus=state.T_base_ee[:3, 3], T_base_ee=state.T_base_ee, instruction=self.instruction,
                           gripper_width_m=max(0.0, state.gripper.width_m), stamp_ns=max(0, state.stamp_ns))
 
-
-def _inside(env: Envelope, cand: Candidate, gamma: float) -> bool:
-    """The candidate's centre lies within the envelope's association gate."""
-    diff = cand.center - env.mean
-    S = env.cov + cand.spread + np.eye(3) * 1e-8
-    return float(diff @ np.linalg.solve(S, diff)) <= gamma
 

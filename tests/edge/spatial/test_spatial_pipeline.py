@@ -176,7 +176,7 @@ def test_without_the_dual_layer_every_object_is_its_centroid_point() -> None:
 
 def _occluded_reference(mask: np.ndarray, depth: np.ndarray, s: object, pad: int = 3) -> bool:
     """The occlusion ring test written plainly (ndimage dilation, np.percentile)."""
-    from progvlm.edge.spatial.pipeline import OCCLUDED_RING_FRACTION, OCCLUDER_NEARER_M
+    from progvlm.edge.spatial.visibility import OCCLUDED_RING_FRACTION, OCCLUDER_NEARER_M
     from scipy import ndimage
 
     h, w = mask.shape
@@ -196,8 +196,8 @@ def _occluded_reference(mask: np.ndarray, depth: np.ndarray, s: object, pad: int
 @pytest.mark.parametrize("seed", range(40))
 def test_occlusion_ring_test_matches_the_plain_one(seed: int) -> None:
     from progvlm.edge.spatial.config import SegmentConfig
-    from progvlm.edge.spatial.pipeline import occluded
     from progvlm.edge.spatial.segments import find_segments
+    from progvlm.edge.spatial.visibility import occluded
 
     rng = np.random.default_rng(seed)
     mask = np.zeros((60, 80), dtype=np.int32)
