@@ -47,13 +47,16 @@ def check_frame(frame: RGBDFrame, state: RobotState, config: FrameConfig, last_s
                 f"frame and robot state are {skew_ms:.1f} ms apart; max_state_skew_ms is {config.max_state_skew_ms}"
             )
     sparse = depth[::4, ::4]  # the fraction is estimated on a 1/16 sample: do not test every pixel
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(sparse) & (sparse > config.min_depth_m) & (sparse < config.max_depth_m)
+    # Both bounds are finite (the config says so), so NaN and ±inf fail one comparison: no isfinite pass.
+    valid = (sparse > config.min_depth_m) & (sparse < config.max_depth_m)
     fraction = float(valid.mean())
     if fraction < config.min_valid_fraction:
         raise InvalidDepthError(
             f"only {fraction:.1%} of the depth is finite and within [{config.min_depth_m}, {config.max_depth_m}] m; "
             f"min_valid_fraction is {config.min_valid_fraction:.0%}"
         )
-    if frame.mask is not None and not np.any(np.asarray(frame.mask)[::2, ::2] > 0):
-        raise EmptyMaskError("the instance mask holds no instance (all zeros)")
+    if frame.mask is not None:
+        mask = np.asarray(frame.mask)
+        # The 1/16 grid is a subset of the 1/4 one, so an instance on it settles the question.
+        if not np.any(mask[::4, ::4] > 0) and not np.any(mask[::2, ::2] > 0):
+            raise EmptyMaskError("the instance mask holds no instance (all zeros)")

@@ -54,7 +54,8 @@ class Registration(NamedTuple):
 def pixel_stride(depth_m: float, fx: float, edge_m: float, config: RegistrationConfig) -> int:
     """Sampling stride so that about ``samples_per_element`` pixels fall along an element edge."""
     footprint = max(depth_m, 1e-3) / fx
-    return int(np.clip(edge_m / (config.samples_per_element * footprint), 1, config.max_stride))
+    # Python min/max, not np.clip: this runs per segment per frame on scalars (5 µs a call).
+    return int(min(max(edge_m / (config.samples_per_element * footprint), 1), config.max_stride))
 
 
 def depth_inliers(depth: FloatArray, config: RegistrationConfig) -> npt.NDArray[np.bool_]:
@@ -114,10 +115,13 @@ def depth_inliers_by_segment(
     counts = np.bincount(owner, minlength=n_segments)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     step = np.maximum(counts // sample, 1)
-    pick = np.flatnonzero((np.arange(len(owner)) - starts[owner]) % step[owner] == 0)
-    s_owner, s_depth = owner[pick], depth[pick]
-    s_counts = np.bincount(s_owner, minlength=n_segments)
-    s_starts = np.concatenate([[0], np.cumsum(s_counts)[:-1]])
+    if int(step.max(initial=1)) == 1:  # no segment has 2 x sample rays: all of them are the sample
+        s_owner, s_depth, s_counts, s_starts = owner, depth, counts, starts
+    else:
+        pick = np.flatnonzero((np.arange(len(owner)) - starts[owner]) % step[owner] == 0)
+        s_owner, s_depth = owner[pick], depth[pick]
+        s_counts = np.bincount(s_owner, minlength=n_segments)
+        s_starts = np.concatenate([[0], np.cumsum(s_counts)[:-1]])
     med = _grouped_median(s_depth, s_owner, s_counts, s_starts)
     mad = _grouped_median(np.abs(s_depth - med[s_owner]), s_owner, s_counts, s_starts)
     band = np.maximum(config.mad_k * 1.4826 * mad, config.depth_band_m)

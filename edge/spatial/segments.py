@@ -52,15 +52,19 @@ def find_segments(mask: npt.NDArray[np.int32], depth_m: FloatArray, config: Segm
     if sub.size == 0 or int(sub.max(initial=0)) <= 0:
         return Segmentation([], [])
     counts = np.bincount(sub.ravel())
-    boxes = ndimage.find_objects(sub)
+    # Instance ids are sparse (the sim's are geom ids, in the thousands): visit only the ids present,
+    # and find their boxes on ids renumbered 1..n, since find_objects lists every id up to the largest
+    # (190 µs for ids near 10k, against 20 µs for the renumbering and the search).
+    present = np.flatnonzero(counts[1:]) + 1
+    rank = np.zeros(len(counts), dtype=np.int32)
+    rank[present] = np.arange(1, len(present) + 1, dtype=np.int32)
+    boxes = ndimage.find_objects(rank[sub])
     h, w = mask.shape
     total = sub.size
     objects: list[Segment] = []
     background: list[Segment] = []
-    # Instance ids are sparse (the sim's are geom ids, in the thousands): visit only the ids present.
-    for label in np.flatnonzero(counts[1:]).tolist():
-        label += 1
-        box = boxes[label - 1]
+    for k, label in enumerate(present.tolist()):
+        box = boxes[k]
         if box is None:
             continue
         n_sub = int(counts[label])
