@@ -8,6 +8,8 @@ faster); a detection inside the held part's gate is a view of the part past the 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.envelopes import Envelope
@@ -16,6 +18,8 @@ from progvlm.edge.spatial.projection import project_to_pixels
 from progvlm.edge.spatial.segments import Segment, dilate_diamond
 
 FloatArray = npt.NDArray[np.float64]
+DepthArray = npt.NDArray[np.floating[Any]]
+"""A depth image in metres, float32 as cameras give it or float64."""
 
 BORDER_PX = 2
 """A segment whose box comes this close to the image edge is cut by it."""
@@ -33,7 +37,7 @@ def truncated(s: Segment, height: int, width: int, border_px: int = BORDER_PX) -
                 or s.rows.stop >= height - border_px or s.cols.stop >= width - border_px)
 
 
-def occluded(mask: npt.NDArray[np.int32], depth: FloatArray, s: Segment, pad: int = 3) -> bool:
+def occluded(mask: npt.NDArray[np.int32], depth: DepthArray, s: Segment, pad: int = 3) -> bool:
     """True when something in front cuts the segment's outline (a held bar over a slot): like a
     segment cut by the image border, it shows only part of its object."""
     h, w = mask.shape
@@ -59,7 +63,7 @@ def occluded(mask: npt.NDArray[np.int32], depth: FloatArray, s: Segment, pad: in
     return float(np.mean(closer[ring])) >= OCCLUDED_RING_FRACTION
 
 
-def in_view(K: FloatArray, T_base_cam: FloatArray, depth_m: FloatArray, p_base: FloatArray) -> bool:
+def in_view(K: FloatArray, T_base_cam: FloatArray, depth_m: DepthArray, p_base: FloatArray) -> bool:
     """``p_base`` projects into the image and is not hidden behind something nearer there."""
     h, w = depth_m.shape
     uv, z = project_to_pixels(K, T_base_cam, p_base)
