@@ -53,6 +53,13 @@ def lockstep_rig(port: int) -> Iterator[tuple[EdgeNode, Listener, Bus]]:
             node.close()
 
 
+def _first_observation(node: EdgeNode, cloud: Listener) -> None:
+    """Let the cloud session join, step once, and wait for the start-up scene the cloud plans on."""
+    time.sleep(0.3)
+    node.step()
+    cloud.wait(lambda: len(cloud.scenes) == 1)
+
+
 def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observed_once(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
     node, cloud, bus = lockstep_rig
     robot = node.robot
@@ -82,9 +89,7 @@ def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observe
 
 def test_lockstep_refusal_is_followed_by_exactly_one_observation(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
     node, cloud, bus = lockstep_rig
-    time.sleep(0.3)
-    node.step()
-    cloud.wait(lambda: len(cloud.scenes) == 1)
+    _first_observation(node, cloud)
     far = ActionGoal(goal_id="far", scene_seq=cloud.scenes[0].seq,
                      calls=[ActionCall(name="move_to", args={"x": 0.95, "y": 0.0, "z": 0.3})])
     assert not bus.query(KEYS.action_goal, far, GoalReply, timeout_s=5.0).accepted
@@ -97,9 +102,7 @@ def test_lockstep_refusal_is_followed_by_exactly_one_observation(lockstep_rig) -
 
 def test_lockstep_observe_folds_its_still_frames_on_the_stepping_thread(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
     node, cloud, bus = lockstep_rig
-    time.sleep(0.3)
-    node.step()
-    cloud.wait(lambda: len(cloud.scenes) == 1)
+    _first_observation(node, cloud)
     goal = ActionGoal(goal_id="look", scene_seq=cloud.scenes[0].seq,
                       calls=[ActionCall(name="observe", args={"hold_s": 0.2})])
     assert bus.query(KEYS.action_goal, goal, GoalReply, timeout_s=5.0).accepted
