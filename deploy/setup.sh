@@ -32,4 +32,4 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 echo "setup: installing progvlm[dev,sim] into .venv (editable)"
 .venv/bin/python -m pip install -q -e '.[dev,sim]'
-LITELLM_LOCAL_MODEL_COST_MAP=True .venv/bin/python -c "import open3d, mujoco, pinocchio, ruckig, zenoh, litellm; print('setup: imports ok')"
+LITELLM_LOCAL_MODEL_COST_MAP=True .venv/bin/python -c "import open3d, mujoco, pinocchio, ruckig, zenoh, litellm, numba; print('setup: imports ok')"

@@ -12,7 +12,8 @@ cubic elements), ``segments`` (instance masks, depth-clustering fallback),
 ``ellipsoid`` (Khachiyan MVEE), ``envelopes`` (Gaussian envelopes by zone),
 ``components`` (1 mm bores, keyways, slots), ``network`` (tracks over time),
 ``scene_graph`` (relations and the wire message), ``frames`` (bad-frame checks),
-``visibility`` (border cuts, occluders, in-view tests), ``pipeline`` (the stages in order).
+``visibility`` (border cuts, occluders, in-view tests), ``pipeline`` (the stages in order),
+``jit`` (numba kernels, cached on disk).
 ``config`` holds every setting and its default.
 """
 
