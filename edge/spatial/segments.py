@@ -160,23 +160,6 @@ def sample_pixels(mask: npt.NDArray[np.int32], segment: Segment, stride: int) ->
     return out
 
 
-def dilate_diamond(region: npt.NDArray[np.bool_], radius: int) -> npt.NDArray[np.bool_]:
-    """``ndimage.binary_dilation(region, iterations=radius)`` (the taxicab ball of ``radius``).
-
-    By hand: on a segment's small bounding box, four shifted ORs per step cost a third
-    of ``binary_dilation``'s per-call setup, and the edge runs this for every segment every frame.
-    """
-    out = region.copy()
-    for _ in range(radius):
-        grown = out.copy()
-        grown[1:] |= out[:-1]
-        grown[:-1] |= out[1:]
-        grown[:, 1:] |= out[:, :-1]
-        grown[:, :-1] |= out[:, 1:]
-        out = grown
-    return out
-
-
 def mask_from_depth(
     depth_m: DepthArray, K: FloatArray, config: SegmentConfig, cache: RayCache | None = None
 ) -> npt.NDArray[np.int32]:

@@ -1,4 +1,4 @@
-"""Segments: discovery on the subsampled mask keeps every member pixel; the by-hand dilation is ndimage's."""
+"""Segments: discovery on the subsampled mask keeps every member pixel."""
 
 from __future__ import annotations
 
@@ -6,15 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from progvlm.edge.spatial.config import SegmentConfig
-from progvlm.edge.spatial.segments import dilate_diamond, find_segments
-from scipy import ndimage
-
-
-@settings(max_examples=60, deadline=None)
-@given(st.integers(0, 10_000), st.integers(1, 4))
-def test_dilate_diamond_is_iterated_binary_dilation(seed: int, radius: int) -> None:
-    region = np.random.default_rng(seed).random((23, 17)) < 0.05
-    assert np.array_equal(dilate_diamond(region, radius), ndimage.binary_dilation(region, iterations=radius))
+from progvlm.edge.spatial.segments import find_segments
 
 
 @settings(max_examples=40, deadline=None)
