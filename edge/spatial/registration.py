@@ -26,17 +26,21 @@ from progvlm.edge.spatial.partition import (
     ELEMENT_KEY_BITS,
     KEY_BITS,
     Elements,
-    Zone,
     edges,
     element_indices,
-    sorted_runs,
 )
 from progvlm.edge.spatial.projection import DepthArray
+from progvlm.edge.spatial.registration_kernels import (
+    inlier_rays,
+    isolated_among,
+    kept_elements,
+    translate_and_zone,
+    valid_rays,
+)
 from progvlm.edge.spatial.segments import Segment
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
-_AXES = np.arange(3)[:, None]
 
 
 class Registration(NamedTuple):
@@ -104,46 +108,31 @@ _NEIGHBOURS_26 = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for
 _NEIGHBOURS_6 = np.array([(1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)])
 
 
+def _key_offsets(steps: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    """Packed-key offsets of the neighbour ``steps`` other than ±z (key ± 1), nearest first."""
+    offsets = (steps[:, 0] << (2 * KEY_BITS)) + (steps[:, 1] << KEY_BITS) + steps[:, 2]
+    rest = offsets[np.abs(offsets) != 1]
+    return np.ascontiguousarray(rest[np.argsort(np.abs(rest), kind="stable")], dtype=np.int64)
+
+
+_OFFSETS_26 = _key_offsets(_NEIGHBOURS_26)
+_OFFSETS_6 = _key_offsets(_NEIGHBOURS_6)
+
+
 def isolated(elements: Elements, config: RegistrationConfig) -> npt.NDArray[np.bool_]:
     """Elements with fewer than ``min_neighbours`` occupied neighbours (see :func:`isolated_keys`)."""
     return isolated_keys(elements.keys, config)
 
 
-def isolated_keys(keys: npt.NDArray[np.int64], config: RegistrationConfig) -> npt.NDArray[np.bool_]:
-    """Which of the sorted packed ``keys`` have fewer than ``min_neighbours`` occupied neighbours.
+def _neighbour_offsets(config: RegistrationConfig) -> npt.NDArray[np.int64]:
+    """``neighbour_radius`` ≥ √3 edges means the whole 26-neighbourhood; below that only the 6 face neighbours."""
+    return _OFFSETS_26 if config.neighbour_radius >= np.sqrt(3.0) else _OFFSETS_6
 
-    Neighbours are looked up by key: the packed key of the element one step along
-    x, y or z differs by a fixed offset (see :func:`~progvlm.edge.spatial.partition.element_keys`),
-    so one ``np.searchsorted`` over the sorted keys finds them all; segment bits above the
-    element key keep each segment's neighbourhoods apart. ``neighbour_radius``
-    ≥ √3 edges means the whole 26-neighbourhood; below that only the 6 face neighbours.
-    """
-    if config.min_neighbours == 0 or len(keys) == 0:
-        return np.zeros(len(keys), dtype=bool)
-    steps = _NEIGHBOURS_26 if config.neighbour_radius >= np.sqrt(3.0) else _NEIGHBOURS_6
-    offsets = (steps[:, 0] << (2 * KEY_BITS)) + (steps[:, 1] << KEY_BITS) + steps[:, 2]
-    found = np.zeros(len(keys), dtype=np.intp)
-    # The ±z neighbours (key ± 1) of a sorted key set are its neighbours in the array: one
-    # comparison settles most surface elements, with no search at all.
-    adjacent = keys[1:] == keys[:-1] + 1
-    found[:-1] += adjacent
-    found[1:] += adjacent
-    rest = offsets[np.abs(offsets) != 1]
-    rest = rest[np.argsort(np.abs(rest), kind="stable")]  # (-o, +o) pairs, ±y before ±x
-    todo = np.flatnonzero(found < config.min_neighbours)
-    top = len(keys) - 1
-    for k in range(0, len(rest), 2):
-        if len(todo) == 0:
-            break
-        # Only elements still short of neighbours are looked up, both directions of an axis at once;
-        # each row of ``wanted`` is ascending, which is what np.searchsorted is fastest on.
-        wanted = keys[todo] + rest[k:k + 2, None]
-        pos = np.searchsorted(keys, wanted.ravel())
-        np.minimum(pos, top, out=pos)
-        found[todo] += (keys[pos] == wanted.ravel()).reshape(wanted.shape).sum(axis=0)
-        todo = todo[found[todo] < config.min_neighbours]
-    out: npt.NDArray[np.bool_] = found < config.min_neighbours
-    return out
+
+def isolated_keys(keys: npt.NDArray[np.int64], config: RegistrationConfig) -> npt.NDArray[np.bool_]:
+    """Which of the sorted packed ``keys`` have fewer than ``min_neighbours`` occupied neighbours
+    (see :func:`isolated_among`)."""
+    return isolated_among(np.ascontiguousarray(keys, dtype=np.int64), _neighbour_offsets(config), config.min_neighbours)
 
 
 def select_pixels(mask: npt.NDArray[np.int32], segments: Sequence[Segment], strides: Sequence[int]) -> tuple[IntArray, IntArray]:
@@ -200,13 +189,6 @@ def register(
     return register_segments(pixels, owner, 1, depth_flat, rays, T_base_cam, focus, zones, config)[0]
 
 
-def _rows(axes: FloatArray) -> FloatArray:
-    """``(3, N)`` → ``(N, 3)`` C-ordered, a column at a time: 3x cheaper than ``ascontiguousarray(axes.T)``."""
-    out = np.empty((axes.shape[1], 3))
-    out[:, 0], out[:, 1], out[:, 2] = axes
-    return out
-
-
 def register_segments(
     pixels: IntArray,
     owner: IntArray,
@@ -222,90 +204,52 @@ def register_segments(
     """Register every segment's pixels at once; one :class:`Registration` per segment.
 
     ``owner[i]`` is the segment of ``pixels[i]`` (as :func:`select_pixels` returns them, grouped
-    by segment; other orders are grouped first). The work is
-    grouped, not looped: the robust depth band is a grouped median, the projection one
-    multiply through the cached rays, and elements are de-duplicated and their
-    neighbours looked up in one sort over keys that carry the segment above the element key,
-    so a frame costs the same few dozen numpy calls for 5 segments or 50.
+    by segment; other orders are grouped first). The work is grouped, not looped per segment: a
+    few compiled passes over the rays (:mod:`~progvlm.edge.spatial.registration_kernels`: valid
+    returns, inliers of the robust depth band, camera-frame hits, zones, then the elements with
+    the isolated ones dropped) around numpy's BLAS product and its sort of the element keys, which
+    carry the segment above the element key so one sort de-duplicates every segment's elements.
 
     Each point takes the zone of its own distance from ``focus`` (the paper's partition),
     except in the segments flagged in ``near_segments``: a near-zone object is voxelised at the
     near zone's edge l1 throughout (the paper's 1 mm V_i), including its points beyond r1.
 
-    At a few thousand rays a frame, numpy's per-call cost and memory layout dominate, not the
-    arithmetic: points stay axis by axis ``(3, N)`` until the end, 2-D gathers are ``np.take``
-    (3-5x cheaper than fancy indexing), per-segment counts are ``np.searchsorted`` bounds of the
-    grouped owners rather than ``np.bincount`` passes, and every segment's element keys come from
-    one :func:`~progvlm.edge.spatial.partition.element_indices` call and one sort. Keys, centres, points and counts are those of
-    :func:`~progvlm.edge.spatial.partition.partition` (tests hold them equal).
+    Keys, centres, points and counts are those of :func:`~progvlm.edge.spatial.partition.partition`
+    (tests hold them equal).
     """
     if n_segments >= 1 << (63 - ELEMENT_KEY_BITS):
         raise ValueError(f"at most {(1 << (63 - ELEMENT_KEY_BITS)) - 1} segments per frame, got {n_segments}")
+    pixels = np.ascontiguousarray(pixels, dtype=np.int64)
+    owner = np.ascontiguousarray(owner, dtype=np.int64)
     if len(owner) > 1 and (owner[1:] < owner[:-1]).any():
         order = np.argsort(owner, kind="stable")
         pixels, owner = pixels[order], owner[order]
     seg_ids = np.arange(n_segments + 1)
     b_all = np.searchsorted(owner, seg_ids)
-    d = depth_flat[pixels]
-    ok = (d > 0) & (d < np.inf)  # finite and positive: NaN fails both
-    if not ok.all():
-        pixels, owner, d = pixels[ok], owner[ok], d[ok]
+    pixels, owner, d = valid_rays(pixels, owner, depth_flat)
     b_valid = np.searchsorted(owner, seg_ids)
     inl = depth_inliers_in_bounds(d, b_valid, config)
-    if not inl.all():
-        pixels, owner, d = pixels[inl], owner[inl], d[inl]
+    pixels, owner, cam = inlier_rays(pixels, owner, d, inl, rays.reshape(-1, 3))
     b_inl = np.searchsorted(owner, seg_ids)
-    n = len(pixels)
-    # The rays' three components straight into (3, N): one gather from the flat table.
-    cam = np.take(rays.reshape(-1), 3 * pixels + _AXES)
-    cam *= d
-    p_axes = T_base_cam[:3, :3] @ cam
-    p_axes += T_base_cam[:3, 3:4]
-    off = p_axes - np.asarray(focus, dtype=np.float64).reshape(3, 1)
-    off *= off
-    dist = np.sqrt(off[0] + off[1] + off[2])  # ‖p − focus‖, summed as np.linalg.norm does
-    # zone_of's Z(d) (NEAR 0, MID 1, FAR 2) as two comparisons; distances here are finite.
-    zone = (dist >= zones.r1_m).view(np.int8) + (dist >= zones.r2_m).view(np.int8)
-    if near_segments is not None:
-        near = np.asarray(near_segments, dtype=bool)
-        if near.any():
-            zone[np.repeat(near, b_inl[1:] - b_inl[:-1])] = Zone.NEAR
-    edge_by_zone = edges(zones)
+    p_axes = T_base_cam[:3, :3] @ cam  # numpy's (BLAS) product: a compiled loop could round differently
+    near = np.zeros(n_segments, dtype=np.bool_) if near_segments is None else np.asarray(near_segments, dtype=np.bool_)
+    t = np.ascontiguousarray(T_base_cam[:3, 3])
+    zone = translate_and_zone(p_axes, t, np.asarray(focus, dtype=np.float64).reshape(3), zones.r1_m, zones.r2_m,
+                              owner, near)
     keys, q = element_indices(p_axes, zone, zones, segment=owner)
-    # The runs, not unique_keys: the inverse is written once, after the isolated elements are gone.
-    seg_keys, order, starts, counts = sorted_runs(keys)
-    first = order[starts]  # some member of each element: all have its centre and zone
-    lonely = isolated_keys(seg_keys, config)
-    inverse = np.empty(n, dtype=np.intp)
-    if lonely.any():
-        keep_el = ~lonely
-        keep_sorted = np.repeat(keep_el, counts)
-        seg_keys, first, counts = seg_keys[keep_el], first[keep_el], counts[keep_el]
-        inverse[order[keep_sorted]] = np.repeat(np.arange(len(counts)), counts)
-        keep = np.empty(n, dtype=bool)
-        keep[order] = keep_sorted
-        kept = np.flatnonzero(keep)
-        inverse, pixels, owner = inverse[kept], pixels[kept], owner[kept]
-        p_base = _rows(np.take(p_axes, kept, axis=1))
-    else:
-        inverse[order] = np.repeat(np.arange(len(counts)), counts)
-        p_base = _rows(p_axes)
-    b_kept = np.searchsorted(owner, seg_ids)
-    el_zone = ((seg_keys >> (3 * KEY_BITS)) & 3).astype(np.int8)
-    el_edge = np.take(edge_by_zone, el_zone)
-    c = np.take(q, first, axis=1)  # floor(p / l) of a member: the element's cube index
-    c += 0.5
-    c *= el_edge
-    centers = _rows(c)
-    el_keys = seg_keys & ((1 << ELEMENT_KEY_BITS) - 1)
-    # Points are grouped by segment (select_pixels' order) and elements by their key's segment bits.
-    eb = np.searchsorted(seg_keys >> ELEMENT_KEY_BITS, seg_ids).tolist()
-    pb, ba, bv, bi = b_kept.tolist(), b_all.tolist(), b_valid.tolist(), b_inl.tolist()
+    # Unstable: any member of an element has its centre and zone. numpy's sorts are several times
+    # faster than a compiled one.
+    order = np.argsort(keys)
+    p_base, pixels, inverse, centers, el_zone, el_edge, el_keys, counts, eb_arr, pb_arr = kept_elements(
+        keys, order, q, p_axes, pixels, owner, edges(zones), n_segments, _neighbour_offsets(config),
+        config.min_neighbours)
+    eb, pb = eb_arr.tolist(), pb_arr.tolist()
+    ba, bv, bi = b_all.tolist(), b_valid.tolist(), b_inl.tolist()
     out: list[Registration] = []
     for k in range(n_segments):
         a, z, ea, ez = pb[k], pb[k + 1], eb[k], eb[k + 1]
         elements = Elements(centers[ea:ez], el_zone[ea:ez], el_edge[ea:ez], el_keys[ea:ez], counts[ea:ez],
-                            inverse[a:z] - ea)
+                            inverse[a:z])
         n_valid, n_inl = bv[k + 1] - bv[k], bi[k + 1] - bi[k]
         out.append(Registration(p_base[a:z], pixels[a:z], elements, ba[k + 1] - ba[k] - n_valid, n_valid - n_inl,
                                 n_inl - (z - a)))

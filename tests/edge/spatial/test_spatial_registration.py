@@ -244,3 +244,23 @@ def test_registered_elements_are_the_partition_of_the_points(wrist_frame: RGBDFr
         assert np.array_equal(el.keys, uniq) and np.array_equal(el.counts, counts)
         assert np.array_equal(el.inverse, inverse) and np.array_equal(el.centers, centers[first])
         assert np.array_equal(el.edge_m, ZONES.l1_m * (el.zone == 0) + ZONES.l2_m * (el.zone == 1) + ZONES.l3_m * (el.zone == 2))
+
+
+
+def test_registering_no_rays_gives_empty_registrations(wrist_frame: RGBDFrame) -> None:
+    T_base_cam, rays, depth, focus, _ = _setup(wrist_frame)
+    none = np.zeros(0, dtype=np.intp)
+    assert register_segments(none, none, 0, depth, rays, T_base_cam, focus, ZONES, REG) == []
+    (reg,) = register_segments(none, none, 1, depth, rays, T_base_cam, focus, ZONES, REG)
+    assert reg.points.shape == (0, 3) and len(reg.elements.keys) == 0 and reg.n_invalid == 0
+    invalid = np.flatnonzero(~(depth > 0))[:5]  # rays with no return
+    if len(invalid):
+        (reg,) = register_segments(invalid, np.zeros(len(invalid), dtype=np.intp), 1, depth, rays, T_base_cam, focus,
+                                   ZONES, REG)
+        assert reg.n_invalid == len(invalid) and len(reg.points) == 0
+    lone = np.array([int(np.flatnonzero(depth > 0)[0])])
+    (reg,) = register_segments(lone, np.zeros(1, dtype=np.intp), 1, depth, rays, T_base_cam, focus, ZONES, REG)
+    assert reg.n_isolated == 1 and len(reg.points) == 0  # one element alone is isolated
+    (reg,) = register_segments(lone, np.zeros(1, dtype=np.intp), 1, depth, rays, T_base_cam, focus, ZONES,
+                               RegistrationConfig(min_neighbours=0))
+    assert len(reg.points) == 1 and reg.elements.inverse.tolist() == [0] and reg.elements.counts.tolist() == [1]

@@ -1,0 +1,217 @@
+"""Compiled kernels of ray registration (:mod:`progvlm.edge.spatial.registration`).
+
+Apart from the stage module to keep it readable, and together because some call others: numba's
+on-disk cache (``cache=True``) keys a kernel on its own file, so a kernel calling one from
+*another* file would keep running the callee's old machine code after the callee is edited. Each
+kernel loops over rays, points or elements once where numpy would make a call per step; sorts
+stay numpy's (its AVX-512 sorts are several times faster than numba's), done by the caller.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+from progvlm.edge.spatial.jit import njit
+from progvlm.edge.spatial.partition import ELEMENT_KEY_BITS, KEY_BITS
+from progvlm.edge.spatial.projection import DepthArray
+
+FloatArray = npt.NDArray[np.float64]
+Int64Array = npt.NDArray[np.int64]
+
+
+@njit
+def isolated_among(keys: Int64Array, offsets: Int64Array, min_neighbours: int) -> npt.NDArray[np.bool_]:
+    """For each of the sorted, distinct packed ``keys``: fewer than ``min_neighbours`` of its neighbours
+    (keys ± 1, the ±z neighbours, and ``key + offsets``) are among ``keys``.
+
+    The packed key of the element one step along x, y or z differs by a fixed offset (see
+    :func:`~progvlm.edge.spatial.partition.element_keys`), so neighbours are found by searching
+    the sorted keys; segment bits above the element key keep each segment's neighbourhoods apart.
+    The ±z neighbours of a sorted key set are its neighbours in the array, and the search for the
+    others gallops out from the element itself (a ±y neighbour is a few places away, a ±x one a
+    slab of the object away); it stops once an element has enough neighbours.
+    """
+    n = len(keys)
+    out = np.zeros(n, dtype=np.bool_)
+    if min_neighbours <= 0:
+        return out
+    for i in range(n):
+        key = keys[i]
+        found = 0
+        if i > 0 and keys[i - 1] == key - 1:
+            found += 1
+        if i + 1 < n and keys[i + 1] == key + 1:
+            found += 1
+        for o in offsets:
+            if found >= min_neighbours:
+                break
+            found += present_near(keys, i, key + o)
+        out[i] = found < min_neighbours
+    return out
+
+
+@njit
+def present_near(keys: Int64Array, i: int, want: int) -> int:
+    """1 if ``want`` is among the sorted ``keys``, 0 if not: an exponential search outwards from
+    ``keys[i]`` (``!= want``), then a binary search of the bracket it found."""
+    n = len(keys)
+    step = 1
+    if want > keys[i]:
+        lo, hi = i, i + 1  # keys[lo] < want; hi = n or keys[hi] >= want at the end
+        while hi < n and keys[hi] < want:
+            lo = hi
+            step *= 2
+            hi = i + step
+        hi = min(hi, n)
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if keys[mid] < want:
+                lo = mid
+            else:
+                hi = mid
+        return 1 if hi < n and keys[hi] == want else 0
+    lo, hi = i - 1, i  # keys[hi] > want; lo = -1 or keys[lo] <= want at the end
+    while lo >= 0 and keys[lo] > want:
+        hi = lo
+        step *= 2
+        lo = i - step
+    lo = max(lo, -1)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if keys[mid] > want:
+            hi = mid
+        else:
+            lo = mid
+    return 1 if lo >= 0 and keys[lo] == want else 0
+
+
+@njit
+def valid_rays(pixels: Int64Array, owner: Int64Array,
+                depth_flat: DepthArray) -> tuple[Int64Array, Int64Array, DepthArray]:
+    """The pixels whose depth is positive and finite (NaN is neither), their owners and depths, in order."""
+    n = len(pixels)
+    px, own = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    d = np.empty(n, dtype=depth_flat.dtype)
+    m = 0
+    for i in range(n):
+        v = depth_flat[pixels[i]]
+        if v > 0 and v < np.inf:
+            px[m], own[m], d[m] = pixels[i], owner[i], v
+            m += 1
+    return px[:m], own[:m], d[:m]
+
+
+@njit
+def inlier_rays(pixels: Int64Array, owner: Int64Array, d: DepthArray,
+                 inl: npt.NDArray[np.bool_], rays: FloatArray) -> tuple[Int64Array, Int64Array,
+                                                                        FloatArray]:
+    """The pixels flagged in ``inl``, their owners, and their camera-frame hits ``rays[p] · d``
+    axis by axis, ``(3, N)`` (the depth widened to float64 first)."""
+    n = len(pixels)
+    px, own = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+    cam = np.empty((3, n))
+    m = 0
+    for i in range(n):
+        if inl[i]:
+            p = pixels[i]
+            px[m], own[m] = p, owner[i]
+            t = np.float64(d[i])
+            for a in range(3):
+                cam[a, m] = rays[p, a] * t
+            m += 1
+    return px[:m], own[:m], np.ascontiguousarray(cam[:, :m])
+
+
+@njit
+def translate_and_zone(p_axes: FloatArray, t: FloatArray, focus: FloatArray, r1: float, r2: float, owner: Int64Array,
+           near: npt.NDArray[np.bool_]) -> npt.NDArray[np.int8]:
+    """Adds the translation ``t`` to the ``(3, N)`` points in place and returns each point's zone:
+    :func:`~progvlm.edge.spatial.partition.zone_of` of ``‖p − focus‖`` (summed x² + y² + z², as
+    ``np.linalg.norm`` does), or NEAR for the points of the segments flagged in ``near``."""
+    n = p_axes.shape[1]
+    zone = np.empty(n, dtype=np.int8)
+    for i in range(n):
+        s = 0.0
+        for a in range(3):
+            v = p_axes[a, i] + t[a]
+            p_axes[a, i] = v
+            o = v - focus[a]
+            s = s + o * o if a else o * o
+        dist = np.sqrt(s)
+        zone[i] = 0 if near[owner[i]] else (1 if dist >= r1 else 0) + (1 if dist >= r2 else 0)
+    return zone
+
+
+@njit
+def kept_elements(keys: Int64Array, order: Int64Array, q: FloatArray, p_axes: FloatArray,
+              pixels: Int64Array, owner: Int64Array, edge_by_zone: FloatArray, n_segments: int,
+              offsets: Int64Array, min_neighbours: int) -> tuple[
+        FloatArray, Int64Array, Int64Array, FloatArray, npt.NDArray[np.int8], FloatArray,
+        Int64Array, Int64Array, Int64Array, Int64Array]:
+    """The elements of the points with packed (segment-carrying) ``keys``, ``order`` sorting them,
+    cube indices ``q`` ``(3, N)``; isolated elements (:func:`isolated_among`) and their points dropped.
+
+    Returns the kept points ``(N', 3)``, their pixels, each one's element index within its
+    segment's elements, then per kept element (sorted by key, so by segment) its centre
+    ``(q + 0.5) · l``, zone, edge ``l``, key without the segment bits and point count, and the
+    segments' bounds in the elements and in the kept points (``n_segments + 1`` each).
+    """
+    n = len(keys)
+    # Runs of equal keys in sorted order: the distinct keys, a member of each and its size.
+    starts = np.empty(n + 1, dtype=np.int64)
+    m = 0
+    for j in range(n):
+        if j == 0 or keys[order[j]] != keys[order[j - 1]]:
+            starts[m] = j
+            m += 1
+    starts[m] = n
+    uniq = np.empty(m, dtype=np.int64)
+    for e in range(m):
+        uniq[e] = keys[order[starts[e]]]
+    lonely = isolated_among(uniq, offsets, min_neighbours)
+    n_kept_el = m - np.count_nonzero(lonely)
+    centers = np.empty((n_kept_el, 3))
+    el_zone = np.empty(n_kept_el, dtype=np.int8)
+    el_edge = np.empty(n_kept_el)
+    el_keys = np.empty(n_kept_el, dtype=np.int64)
+    counts = np.empty(n_kept_el, dtype=np.int64)
+    eb = np.zeros(n_segments + 1, dtype=np.int64)
+    element = np.full(n, -1, dtype=np.int64)  # kept element of each point, -1 if dropped
+    k = 0
+    for e in range(m):
+        if lonely[e]:
+            continue
+        key = uniq[e]
+        z = (key >> (3 * KEY_BITS)) & 3
+        edge = edge_by_zone[z]
+        first = order[starts[e]]
+        for a in range(3):
+            centers[k, a] = (q[a, first] + 0.5) * edge
+        el_zone[k], el_edge[k] = z, edge
+        el_keys[k] = key & ((1 << ELEMENT_KEY_BITS) - 1)
+        counts[k] = starts[e + 1] - starts[e]
+        eb[(key >> ELEMENT_KEY_BITS) + 1] += 1
+        for j in range(starts[e], starts[e + 1]):
+            element[order[j]] = k
+        k += 1
+    for s in range(n_segments):
+        eb[s + 1] += eb[s]
+    n_kept = n - np.count_nonzero(element < 0)
+    p_base = np.empty((n_kept, 3))
+    px = np.empty(n_kept, dtype=np.int64)
+    inverse = np.empty(n_kept, dtype=np.int64)
+    pb = np.zeros(n_segments + 1, dtype=np.int64)
+    i = 0
+    for j in range(n):
+        el = element[j]
+        if el < 0:
+            continue
+        for a in range(3):
+            p_base[i, a] = p_axes[a, j]
+        px[i] = pixels[j]
+        inverse[i] = el - eb[owner[j]]
+        pb[owner[j] + 1] += 1
+        i += 1
+    for s in range(n_segments):
+        pb[s + 1] += pb[s]
+    return p_base, px, inverse, centers, el_zone, el_edge, el_keys, counts, eb, pb
