@@ -31,6 +31,7 @@ from progvlm.edge.spatial.partition import (
 )
 from progvlm.edge.spatial.projection import DepthArray
 from progvlm.edge.spatial.registration_kernels import (
+    grid_pixels,
     inlier_rays,
     isolated_among,
     kept_elements,
@@ -137,42 +138,17 @@ def isolated_keys(keys: npt.NDArray[np.int64], config: RegistrationConfig) -> np
 
 def select_pixels(mask: npt.NDArray[np.int32], segments: Sequence[Segment], strides: Sequence[int]) -> tuple[IntArray, IntArray]:
     """Every segment's mask pixels on its own stride grid, chosen from the mask before anything
-    is projected: flat pixel indices and the index (into ``segments``) of the segment owning each.
+    is projected: flat pixel indices and the index (into ``segments``) of the segment owning each,
+    grouped by segment, each segment's in row-major order.
 
-    Segments sharing a stride are read together from one strided slice of the mask
-    over their joint bounding box, through a label → segment lookup table, so the cost is a
-    few slices per frame however many segments there are. The grid is anchored at the joint
-    box's corner (a segment alone gets :func:`~progvlm.edge.spatial.segments.sample_pixels`'s grid).
+    Segments sharing a stride are read together from one grid over their joint bounding box,
+    anchored at its corner (a segment alone gets
+    :func:`~progvlm.edge.spatial.segments.sample_pixels`'s grid), in one compiled pass
+    (:func:`~progvlm.edge.spatial.registration_kernels.grid_pixels`).
     """
-    h, w = mask.shape
-    lut = np.full(max((s.mask_id for s in segments), default=0) + 2, -1, dtype=np.intp)
-    px_parts: list[IntArray] = []
-    own_parts: list[IntArray] = []
-    stride_arr = np.asarray(strides, dtype=np.intp)
-    for stride in np.unique(stride_arr).tolist():
-        group: list[int] = np.flatnonzero(stride_arr == stride).tolist()
-        r0 = min(segments[k].rows.start for k in group)
-        r1 = max(segments[k].rows.stop for k in group)
-        c0 = min(segments[k].cols.start for k in group)
-        c1 = max(segments[k].cols.stop for k in group)
-        lut[:] = -1
-        for k in group:
-            lut[segments[k].mask_id] = k
-        sub = mask[r0:r1:stride, c0:c1:stride]
-        # mode="clip": ids beyond the table read its last entry, no segment of ours (nor is id 0);
-        # one call instead of np.clip and a fancy index, half the cost on a strided view.
-        owner = np.take(lut, sub, mode="clip").reshape(-1)
-        sel = np.flatnonzero(owner >= 0)
-        vv, uu = np.divmod(sel, sub.shape[1])
-        px_parts.append((vv * stride + r0) * w + uu * stride + c0)
-        own_parts.append(owner[sel])
-    if not px_parts:
-        return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
-    pixels, owner = np.concatenate(px_parts), np.concatenate(own_parts)
-    # Each segment's pixels together, in row-major order. Segment indices fit in 16 bits
-    # (register_segments allows 8191), and a stable sort of int16 is a radix sort: 5x faster.
-    order = np.argsort(owner.astype(np.int16), kind="stable")
-    return pixels[order], owner[order]
+    boxes = np.array([(s.mask_id, s.rows.start, s.rows.stop, s.cols.start, s.cols.stop) for s in segments],
+                     dtype=np.int64).reshape(-1, 5)
+    return grid_pixels(np.ascontiguousarray(mask, dtype=np.int32), boxes, np.asarray(strides, dtype=np.int64))
 
 
 def register(

@@ -215,3 +215,66 @@ def kept_elements(keys: Int64Array, order: Int64Array, q: FloatArray, p_axes: Fl
     for s in range(n_segments):
         pb[s + 1] += pb[s]
     return p_base, px, inverse, centers, el_zone, el_edge, el_keys, counts, eb, pb
+
+
+@njit
+def grid_pixels(mask: npt.NDArray[np.int32], boxes: Int64Array, strides: Int64Array) -> tuple[Int64Array, Int64Array]:
+    """Every segment's mask pixels on its stride's grid: flat pixel indices and the owning segment's
+    index, grouped by segment (ascending), each segment's in row-major order.
+
+    ``boxes[k]`` is segment ``k``'s ``(mask_id, row0, row1, col0, col1)``, ``strides[k]`` its stride.
+    Segments sharing a stride are read together from the grid of that stride over their joint
+    bounding box (clipped to the image), anchored at its corner, through a mask id → segment table;
+    so a pixel counts wherever it is in the joint box, and ids beyond the table (or below 0) read its
+    last (first) entry, which is no segment's unless one has id 0. The grouping by segment is a
+    stable counting sort.
+    """
+    h, w = mask.shape
+    n = len(strides)
+    size = (boxes[:, 0].max() if n else 0) + 2
+    lut = np.full(size, -1, dtype=np.int64)
+    groups = np.unique(strides)
+    joint = np.empty((len(groups), 4), dtype=np.int64)
+    total = 0
+    for g in range(len(groups)):
+        r0, r1, c0, c1 = h, 0, w, 0
+        for k in range(n):
+            if strides[k] == groups[g]:
+                r0, r1 = min(r0, boxes[k, 1]), max(r1, boxes[k, 2])
+                c0, c1 = min(c0, boxes[k, 3]), max(c1, boxes[k, 4])
+        r0, c0 = max(r0, 0), max(c0, 0)
+        r1, c1 = min(r1, h), min(c1, w)
+        joint[g] = (r0, r1, c0, c1)
+        s = groups[g]
+        total += max((r1 - r0 + s - 1) // s, 0) * max((c1 - c0 + s - 1) // s, 0)
+    px = np.empty(total, dtype=np.int64)
+    own = np.empty(total, dtype=np.int64)
+    m = 0
+    for g in range(len(groups)):
+        s = groups[g]
+        for k in range(n):
+            if strides[k] == s:
+                lut[boxes[k, 0]] = k
+        r0, r1, c0, c1 = joint[g]
+        for r in range(r0, r1, s):
+            for c in range(c0, c1, s):
+                v = mask[r, c]
+                o = lut[0 if v < 0 else (size - 1 if v >= size else v)]
+                if o >= 0:
+                    px[m], own[m] = r * w + c, o
+                    m += 1
+        for k in range(n):
+            if strides[k] == s:
+                lut[boxes[k, 0]] = -1
+    starts = np.zeros(n + 1, dtype=np.int64)
+    for i in range(m):
+        starts[own[i] + 1] += 1
+    for k in range(n):
+        starts[k + 1] += starts[k]
+    pixels = np.empty(m, dtype=np.int64)
+    owner = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        j = starts[own[i]]
+        pixels[j], owner[j] = px[i], own[i]
+        starts[own[i]] = j + 1
+    return pixels, owner

@@ -20,6 +20,7 @@ from progvlm.edge.spatial.partition import (
 )
 from progvlm.edge.spatial.registration import _neighbour_offsets, isolated_keys
 from progvlm.edge.spatial.registration_kernels import (
+    grid_pixels,
     inlier_rays,
     kept_elements,
     present_near,
@@ -114,3 +115,43 @@ def test_elements_kernel_is_the_unique_keys_less_the_isolated(seed: int, n: int,
     assert np.array_equal(eb, np.searchsorted(uniq[keep_el] >> ELEMENT_KEY_BITS, np.arange(n_seg + 1)))
     assert np.array_equal(pb, np.searchsorted(owner[keep], np.arange(n_seg + 1)))
     assert np.array_equal(inverse, renumber[inv[keep]] - eb[owner[keep]])
+
+
+def _grid_reference(mask: np.ndarray, boxes: np.ndarray, strides: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[type-arg]
+    """Each segment's pixels plainly: its id on the grid over its stride group's joint box."""
+    h, w = mask.shape
+    px, own = [], []
+    for k, (mask_id, *_) in enumerate(boxes.tolist()):
+        group = boxes[strides == strides[k]]
+        s = int(strides[k])
+        r0, r1 = max(int(group[:, 1].min()), 0), min(int(group[:, 2].max()), h)
+        c0, c1 = max(int(group[:, 3].min()), 0), min(int(group[:, 4].max()), w)
+        vv, uu = np.nonzero(mask[r0:r1:s, c0:c1:s] == mask_id)
+        px.append((vv * s + r0) * w + uu * s + c0)
+        own.append(np.full(len(vv), k))
+    if not px:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return np.concatenate(px), np.concatenate(own)
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 10_000), st.integers(0, 5), st.lists(st.integers(1, 4), min_size=5, max_size=5))
+def test_grid_pixels_are_each_segments_ids_on_its_groups_grid(seed: int, n: int, strides: list[int]) -> None:
+    rng = np.random.default_rng(seed)
+    mask = rng.integers(-1, 9, size=(30, 26)).astype(np.int32)  # 8 is beyond the table of ids 1-6 below
+    ids = rng.permutation(np.arange(1, 7))[:n]
+    r0, c0 = rng.integers(0, 25, size=n), rng.integers(0, 20, size=n)
+    boxes = np.column_stack([ids, r0, r0 + rng.integers(1, 12, size=n), c0, c0 + rng.integers(1, 12, size=n)])
+    boxes = boxes.astype(np.int64).reshape(-1, 5)
+    s = np.array(strides[:n], dtype=np.int64)
+    pixels, owner = grid_pixels(mask, boxes, s)
+    want_px, want_own = _grid_reference(mask, boxes, s)
+    assert np.array_equal(pixels, want_px) and np.array_equal(owner, want_own)
+
+
+def test_grid_pixels_of_no_segment_or_a_whole_image_one() -> None:
+    mask = np.full((4, 5), 3, dtype=np.int32)
+    pixels, owner = grid_pixels(mask, np.zeros((0, 5), dtype=np.int64), np.zeros(0, dtype=np.int64))
+    assert len(pixels) == 0 and len(owner) == 0
+    pixels, owner = grid_pixels(mask, np.array([[3, 0, 9, 0, 9]], dtype=np.int64), np.array([2], dtype=np.int64))
+    assert pixels.tolist() == [0, 2, 4, 10, 12, 14] and owner.tolist() == [0] * 6  # a box past the image is clipped
