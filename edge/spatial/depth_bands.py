@@ -49,8 +49,8 @@ def depth_bands(
     The median and MAD come from every ``max(n // sample, 1)``-th ray of each segment (a few
     hundred: robust statistics need no more, and the sorts are the costly part). The samples
     are laid out one segment a row in an ``inf``-padded table, so both order statistics are
-    one row-wise ``np.sort`` each, exact (the grouped float-key sort of
-    :func:`_grouped_median` could round a value by an ulp), and the sample is picked by
+    one row-wise ``np.sort`` each, exact (a sort of float keys
+    offset per segment could round a value by an ulp), and the sample is picked by
     multiplies, not a modulo over every ray (integer division is the slowest numpy loop).
     Up to ``_LOOP_SEGMENTS`` segments, a loop of two sorts per segment is cheaper than the
     table's two dozen calls, and gives the same values (:func:`_depth_bands_looped`).

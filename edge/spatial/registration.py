@@ -35,6 +35,7 @@ from progvlm.edge.spatial.registration_kernels import (
     inlier_rays,
     isolated_among,
     kept_elements,
+    medians_and_spreads,
     translate_and_zone,
     valid_rays,
 )
@@ -65,44 +66,20 @@ def pixel_stride(depth_m: float, fx: float, edge_m: float, config: RegistrationC
     return int(min(max(edge_m / (config.samples_per_element * footprint), 1), config.max_stride))
 
 
-def _grouped_median(values: FloatArray, owner: IntArray, counts: IntArray, starts: IntArray) -> FloatArray:
-    """Median of the non-negative ``values`` per owner (owners with none get 0).
-
-    One ``np.sort`` of ``owner · span + value`` (span above every value) orders each owner's
-    values in its own block; a sort of floats is several times cheaper than a lexsort.
-    """
-    if len(values) == 0:
-        return np.zeros(len(counts))
-    span = 2.0 * float(values.max()) + 1.0
-    sv = np.sort(owner * span + values) - np.repeat(np.arange(len(counts)) * span, counts)
-    lo = starts + np.maximum(counts - 1, 0) // 2
-    hi = starts + counts // 2
-    top = len(sv) - 1
-    out: FloatArray = np.where(counts > 0, 0.5 * (sv[np.minimum(lo, top)] + sv[np.minimum(hi, top)]), 0.0)
-    return out
-
-
 def element_spreads(regs: Sequence[Registration]) -> tuple[FloatArray, FloatArray]:
     """Each registration's robust centre (per-axis median of its element centres) and spread
-    (their covariance + 1e-6 I; 1e-6 I below two elements), all in grouped reductions."""
-    counts = np.array([len(r.elements.centers) for r in regs], dtype=np.intp)
+    (their covariance + 1e-6 I; 1e-6 I below two elements); ``(0, 0, 0)`` for one with no elements.
+
+    numpy sorts each registration's centres (its sorts are several times faster than a compiled
+    one); one compiled pass (:func:`~progvlm.edge.spatial.registration_kernels.medians_and_spreads`)
+    takes the medians and sums the covariances.
+    """
     if len(regs) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3, 3))
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    c = np.concatenate([r.elements.centers for r in regs])
-    owner = np.repeat(np.arange(len(regs)), counts)
-    shift = c.min(axis=0) if len(c) else np.zeros(3)  # the grouped median wants non-negative values
-    med = np.column_stack([_grouped_median(c[:, a] - shift[a], owner, counts, starts) for a in range(3)]) + shift
-    safe = np.maximum(counts, 1)
-    d = c - (np.add.reduceat(c, starts, axis=0) / safe[:, None])[owner] if len(c) else c
-    i, j = np.triu_indices(3)
-    upper = np.add.reduceat(d[:, i] * d[:, j], starts, axis=0) if len(c) else np.zeros((len(regs), 6))
-    spread = np.empty((len(regs), 3, 3))
-    spread[:, i, j] = upper
-    spread[:, j, i] = upper
-    spread /= np.maximum(counts - 1, 1)[:, None, None]
-    spread[counts < 2] = 0.0
-    return med, spread + np.eye(3) * 1e-6
+    centers = [r.elements.centers for r in regs]
+    bounds = np.zeros(len(regs) + 1, dtype=np.int64)
+    np.cumsum([len(c) for c in centers], out=bounds[1:])
+    return medians_and_spreads(np.concatenate(centers), np.concatenate([np.sort(c, axis=0) for c in centers]), bounds)
 
 
 _NEIGHBOURS_26 = np.array([(i, j, k) for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)])

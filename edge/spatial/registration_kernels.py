@@ -278,3 +278,41 @@ def grid_pixels(mask: npt.NDArray[np.int32], boxes: Int64Array, strides: Int64Ar
         pixels[j], owner[j] = px[i], own[i]
         starts[own[i]] = j + 1
     return pixels, owner
+
+
+@njit
+def medians_and_spreads(c: FloatArray, srt: FloatArray, bounds: Int64Array) -> tuple[FloatArray, FloatArray]:
+    """Per group ``k`` of the ``(N, 3)`` points ``c[bounds[k]:bounds[k + 1]]``, whose columns sorted
+    group by group are ``srt``: the per-axis median (the mean of the two middle values; 0 for an
+    empty group) and the covariance (``np.cov``'s, n − 1 in the denominator; 0 below two points)
+    plus 1e-6 I."""
+    n = len(bounds) - 1
+    med = np.zeros((n, 3))
+    spread = np.zeros((n, 3, 3))
+    for k in range(n):
+        a, b = bounds[k], bounds[k + 1]
+        m = b - a
+        if m > 0:
+            for ax in range(3):
+                med[k, ax] = 0.5 * (srt[a + (m - 1) // 2, ax] + srt[a + m // 2, ax])
+        if m >= 2:
+            mean = np.zeros(3)
+            for i in range(a, b):
+                for ax in range(3):
+                    mean[ax] += c[i, ax]
+            mean /= m
+            for i in range(a, b):
+                d0, d1, d2 = c[i, 0] - mean[0], c[i, 1] - mean[1], c[i, 2] - mean[2]
+                spread[k, 0, 0] += d0 * d0
+                spread[k, 0, 1] += d0 * d1
+                spread[k, 0, 2] += d0 * d2
+                spread[k, 1, 1] += d1 * d1
+                spread[k, 1, 2] += d1 * d2
+                spread[k, 2, 2] += d2 * d2
+            for i in range(3):
+                for j in range(i, 3):
+                    spread[k, i, j] /= m - 1
+                    spread[k, j, i] = spread[k, i, j]
+        for i in range(3):
+            spread[k, i, i] += 1e-6
+    return med, spread

@@ -17,10 +17,10 @@ from progvlm.edge.interfaces import RGBDFrame
 from progvlm.edge.spatial.config import EnvelopeConfig, RegistrationConfig, SegmentConfig, ZoneConfig
 from progvlm.edge.spatial.depth_bands import depth_bands, depth_inliers_by_segment
 from progvlm.edge.spatial.envelopes import fit
-from progvlm.edge.spatial.partition import Zone, element_keys, unique_keys, zone_of
+from progvlm.edge.spatial.partition import Elements, Zone, element_keys, unique_keys, zone_of
 from progvlm.edge.spatial.projection import RayCache, backproject_frame, compose_T_base_cam
 from progvlm.edge.spatial.registration import (
-    _grouped_median,
+    Registration,
     element_spreads,
     isolated_keys,
     register,
@@ -147,19 +147,26 @@ def test_a_near_segment_is_registered_at_l1_throughout(wrist_frame: RGBDFrame) -
             assert np.array_equal(both[k].elements.keys, others[k].elements.keys)
 
 
+def _with_centers(centers: np.ndarray) -> Registration:  # type: ignore[type-arg]
+    m = len(centers)
+    el = Elements(centers, np.zeros(m, np.int8), np.full(m, ZONES.l1_m), np.arange(m, dtype=np.int64),
+                  np.ones(m, dtype=np.intp), np.arange(m, dtype=np.intp))
+    return Registration(centers, np.arange(m, dtype=np.intp), el, 0, 0, 0)
+
+
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 4), st.floats(0.0, 3.0)), min_size=1, max_size=80))
-def test_grouped_median_is_the_median_of_each_group(rows: list[tuple[int, float]]) -> None:
-    owner = np.array([r[0] for r in rows], dtype=np.intp)
-    values = np.array([r[1] for r in rows])
-    order = np.argsort(owner, kind="stable")
-    owner, values = owner[order], values[order]
-    counts = np.bincount(owner, minlength=5)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    med = _grouped_median(values, owner, counts, starts)
-    for g in range(5):
-        expect = float(np.median(values[owner == g])) if counts[g] else 0.0
-        assert med[g] == pytest.approx(expect, abs=1e-9)
+@given(st.lists(st.integers(0, 40), max_size=6), st.integers(0, 10_000))
+def test_element_spreads_are_the_median_and_covariance_of_each(sizes: list[int], seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    # On a grid, as element centres are: many ties among the values.
+    regs = [_with_centers((rng.integers(-20, 20, size=(n, 3)) + 0.5) * ZONES.l2_m) for n in sizes]
+    med, spread = element_spreads(regs)
+    assert med.shape == (len(regs), 3) and spread.shape == (len(regs), 3, 3)
+    for k, reg in enumerate(regs):
+        c = reg.elements.centers
+        assert np.array_equal(med[k], np.median(c, axis=0) if len(c) else np.zeros(3))
+        want = (np.cov(c.T) if len(c) >= 2 else np.zeros((3, 3))) + np.eye(3) * 1e-6
+        assert np.allclose(spread[k], want, rtol=1e-12, atol=1e-18) and np.array_equal(spread[k], spread[k].T)
 
 
 @settings(max_examples=40, deadline=None)
