@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.config import ZoneConfig
+from progvlm.edge.spatial.jit import njit
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -90,26 +91,31 @@ def element_indices(
 ) -> tuple[IntArray, FloatArray]:
     """Packed keys and cube indices ``floor(p / l)`` ``(3, N)`` (as floats) for points given axis by
     axis, ``p_axes`` ``(3, N)``; ``segment`` (N,) goes above each key (from bit ``ELEMENT_KEY_BITS``),
-    so one sort de-duplicates many segments' elements and keeps them apart.
-
-    Axis by axis because numpy's elementwise loops run along the last axis: on ``(N, 3)``
-    rows each call is N loops of three, several times slower than three loops of N. The key is
-    packed in place, the zone (and segment) added above the x field before x is shifted: at a
-    few thousand points a frame numpy's per-call cost, not the arithmetic, is what counts.
+    so one sort de-duplicates many segments' elements and keeps them apart (see :func:`_pack_keys`).
     """
-    q = p_axes / np.take(edges(config), zone)
-    np.floor(q, out=q)
-    b = q.astype(np.int64)
-    b += _OFFSET
-    b &= _MASK
-    above = zone.astype(np.int64) if segment is None else np.left_shift(segment, 2, dtype=np.int64) + zone
-    above <<= _BITS
-    b[0] += above
-    b[0] <<= 2 * _BITS
-    b[1] <<= _BITS
-    keys = b[0]
-    keys |= b[1]
-    keys |= b[2]
+    seg = np.zeros(len(zone), dtype=np.int64) if segment is None else np.ascontiguousarray(segment, dtype=np.int64)
+    return _pack_keys(np.ascontiguousarray(p_axes, dtype=np.float64), np.ascontiguousarray(zone, dtype=np.int8),
+                      edges(config), seg)
+
+
+@njit
+def _pack_keys(p_axes: FloatArray, zone: npt.NDArray[np.int8], edge_by_zone: FloatArray,
+               segment: IntArray) -> tuple[IntArray, FloatArray]:
+    """Per point: ``q = floor(p / l)`` on each axis, ``l`` its zone's edge, and the packed key
+    ``segment << 50 | zone << 48 | x << 32 | y << 16 | z``, each cube index offset by 2**15 and
+    kept to its low 16 bits."""
+    n = p_axes.shape[1]
+    keys = np.empty(n, dtype=np.int64)
+    q = np.empty((3, n))
+    b = np.empty(3, dtype=np.int64)
+    for i in range(n):
+        edge = edge_by_zone[zone[i]]
+        for a in range(3):
+            f = np.floor(p_axes[a, i] / edge)
+            q[a, i] = f
+            b[a] = (np.int64(f) + _OFFSET) & _MASK
+        above = ((segment[i] << 2) + zone[i]) << _BITS
+        keys[i] = ((above + b[0]) << (2 * _BITS)) | (b[1] << _BITS) | b[2]
     return keys, q
 
 

@@ -7,7 +7,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from progvlm.edge.spatial.config import SpatialConfig, ZoneConfig
-from progvlm.edge.spatial.partition import Zone, edges, element_centers, partition, zone_of
+from progvlm.edge.spatial.partition import (
+    ELEMENT_KEY_BITS,
+    KEY_BITS,
+    Zone,
+    edges,
+    element_centers,
+    element_indices,
+    partition,
+    zone_of,
+)
 from pydantic import ValidationError
 
 coord = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
@@ -54,3 +63,29 @@ def test_config_errors_name_value_and_range() -> None:
         ZoneConfig(l1_m=0.01, l2_m=0.004)
     with pytest.raises(ValidationError, match=r"alpha must be in \[0, 1\), got 1.0"):
         SpatialConfig.model_validate({"envelopes": {"alpha": 1.0}})
+
+
+def _keys_plainly(p_axes: np.ndarray, zone: np.ndarray, segment: np.ndarray, config: ZoneConfig) -> np.ndarray:  # type: ignore[type-arg]
+    """The packed key written out field by field, in Python integers."""
+    out = []
+    for i in range(p_axes.shape[1]):
+        edge = float(edges(config)[zone[i]])
+        x, y, z = (int(np.floor(p_axes[a, i] / edge)) + (1 << (KEY_BITS - 1)) & ((1 << KEY_BITS) - 1) for a in range(3))
+        out.append((int(segment[i]) << ELEMENT_KEY_BITS) | (int(zone[i]) << (3 * KEY_BITS)) | (x << 32) | (y << 16) | z)
+    return np.array(out, dtype=np.int64)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(0, 50), st.booleans())
+def test_element_indices_pack_zone_segment_and_floored_indices(seed: int, n: int, with_segment: bool) -> None:
+    rng = np.random.default_rng(seed)
+    config = ZoneConfig()
+    p_axes = rng.normal(0.0, 2.0, size=(3, n))  # metres either side of the origin: negative indices too
+    p_axes[:, : n // 4] = np.round(p_axes[:, : n // 4] / config.l1_m) * config.l1_m  # exactly on cube faces
+    zone = rng.integers(0, 3, size=n).astype(np.int8)
+    segment = rng.integers(0, 8191, size=n).astype(np.intp)
+    keys, q = element_indices(p_axes, zone, config, segment=segment if with_segment else None)
+    assert keys.dtype == np.int64 and q.shape == (3, n)
+    assert np.array_equal(q, np.floor(p_axes / edges(config)[zone]))
+    expect = _keys_plainly(p_axes, zone, segment if with_segment else np.zeros(n, dtype=np.intp), config)
+    assert np.array_equal(keys, expect)
