@@ -157,13 +157,15 @@ def kept_elements(keys: Int64Array, order: Int64Array, q: FloatArray, p_axes: Fl
     segments' bounds in the elements and in the kept points (``n_segments + 1`` each).
     """
     n = len(keys)
-    # Runs of equal keys in sorted order: the distinct keys, a member of each and its size.
+    # Runs of equal keys in sorted order: the distinct keys, a member of each and its size. Branch-free
+    # counting (runs average under two points, so a branch on "new run" is mispredicted half the time).
     starts = np.empty(n + 1, dtype=np.int64)
+    run = np.empty(n, dtype=np.int64)  # run of sorted position j
     m = 0
     for j in range(n):
-        if j == 0 or keys[order[j]] != keys[order[j - 1]]:
-            starts[m] = j
-            m += 1
+        starts[m] = j
+        m += int(j == 0 or keys[order[j]] != keys[order[j - 1]])
+        run[j] = m - 1
     starts[m] = n
     uniq = np.empty(m, dtype=np.int64)
     for e in range(m):
@@ -176,7 +178,7 @@ def kept_elements(keys: Int64Array, order: Int64Array, q: FloatArray, p_axes: Fl
     el_keys = np.empty(n_kept_el, dtype=np.int64)
     counts = np.empty(n_kept_el, dtype=np.int64)
     eb = np.zeros(n_segments + 1, dtype=np.int64)
-    element = np.full(n, -1, dtype=np.int64)  # kept element of each point, -1 if dropped
+    renumber = np.full(m, -1, dtype=np.int64)  # kept element of each run, -1 if isolated
     k = 0
     for e in range(m):
         if lonely[e]:
@@ -191,11 +193,13 @@ def kept_elements(keys: Int64Array, order: Int64Array, q: FloatArray, p_axes: Fl
         el_keys[k] = key & ((1 << ELEMENT_KEY_BITS) - 1)
         counts[k] = starts[e + 1] - starts[e]
         eb[(key >> ELEMENT_KEY_BITS) + 1] += 1
-        for j in range(starts[e], starts[e + 1]):
-            element[order[j]] = k
+        renumber[e] = k
         k += 1
     for s in range(n_segments):
         eb[s + 1] += eb[s]
+    element = np.empty(n, dtype=np.int64)  # kept element of each point, -1 if dropped
+    for j in range(n):
+        element[order[j]] = renumber[run[j]]
     n_kept = n - np.count_nonzero(element < 0)
     p_base = np.empty((n_kept, 3))
     px = np.empty(n_kept, dtype=np.int64)
