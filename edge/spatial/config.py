@@ -135,7 +135,6 @@ class EnvelopeConfig(_Config):
     """Near zone: ‖ΔΣ‖_F / ‖Σ‖_F below this counts as converged."""
     gate_iterations: Annotated[int, bounded_int(1, 20)] = 6
     """Gate-fit rounds per frame so a new envelope can grow from the unit size to the object."""
-    max_hull_points: Annotated[int, bounded_int(16, 100_000)] = 4000
     support_completion: bool = True
     """Extend resting objects down to the support plane (a single view only sees their top)."""
     support_gap_m: Annotated[Finite, bounded(0.0, 0.5, "m")] = 0.08

@@ -11,10 +11,12 @@ semidefinite programme with no comparably cheap algorithm, so it is not offered.
 
 Written by hand rather than taken from a library: scipy and Open3D have no
 MVEE, and a general SDP solver is ~1000× slower than this. The solver is
-Khachiyan's algorithm with Todd–Yıldırım away steps, on the convex-hull
-vertices only (``scipy.spatial.ConvexHull``; the MVEE of a set equals the MVEE
-of its hull), and with rank-one (Sherman–Morrison) updates so an iteration
-costs one BLAS rank-one update (``dger``) of Q X⁻¹ Qᵀ.
+Khachiyan's algorithm with Todd–Yıldırım away steps, compiled with numba
+(:mod:`~progvlm.edge.spatial.jit`), with rank-one (Sherman–Morrison) updates and
+Harman–Pronzato elimination of points that cannot support the optimum. It runs on
+all the points: the MVEE of a set is that of its convex hull, but a qhull call
+(~1 µs a point) costs more than the compiled solver spends on the interior points
+it drops within a few steps.
 """
 
 from __future__ import annotations
@@ -24,13 +26,10 @@ from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg.blas import dger as _dger
-from scipy.spatial import ConvexHull, QhullError
+from progvlm.edge.spatial.jit import njit
 
 FloatArray = npt.NDArray[np.float64]
-GRAM_BELOW = 96
-"""Up to this many points the solver updates the n × n matrix Q X⁻¹ Qᵀ, whose diagonal is M: one BLAS
-rank-one update a step. Above, Q X⁻¹ (n × (d+1)) and M apart, which costs three more numpy calls."""
+IntArray = npt.NDArray[np.intp]
 
 
 class Ellipsoid(NamedTuple):
@@ -43,160 +42,218 @@ class Ellipsoid(NamedTuple):
     """Final duality gap ε: S is a (1 + ε)^{d/2} volume approximation before the containment rescale."""
 
 
-def hull_vertices(points: FloatArray) -> FloatArray:
-    """The convex-hull vertices of ``points``; all points if the hull is degenerate."""
-    if len(points) <= 4:
-        return points
-    try:
-        out: FloatArray = points[ConvexHull(points).vertices]
-        return out
-    except (QhullError, ValueError):
-        return points
-
-
 def khachiyan(points: FloatArray, tol: float = 1e-3, max_iter: int = 5000) -> Ellipsoid:
-    """MVEE of ``points`` (n, d) by Khachiyan / Todd–Yıldırım with away steps.
+    """MVEE of ``points`` (n, 3) by Khachiyan / Todd–Yıldırım with away steps.
 
     Stops when the duality gap ``max(ε+, ε−) ≤ tol``; the returned ellipsoid is then
     scaled to contain every point exactly.
     """
-    P = np.asarray(points, dtype=np.float64)
-    n, d = P.shape
-    if n < d + 1:
-        raise ValueError(f"need at least {d + 1} points for a {d}-D ellipsoid, got {n}")
-    Q = np.hstack([P, np.ones((n, 1))])  # lifted points q_i = [p_i; 1], (n, d+1)
-    u, X = _kumar_yildirim_start(P, Q)
-    m = float(d + 1)
-    gram = n <= GRAM_BELOW
-    A, N = _anchor(Q, X, gram)
-    # X⁻¹ = c Y with A built on Y, and u = a v: the scale a step puts on X⁻¹ and on u goes into
-    # two scalars instead of array passes. Scalars are Python floats: at n ~ 50 hull vertices
-    # an iteration's cost is numpy call overhead, so it is kept to a few calls.
-    c, a, v = 1.0, 1.0, u
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"need (n, 3) points, got shape {P.shape}")
+    if len(P) < 4:
+        raise ValueError(f"need at least 4 points for a 3-D ellipsoid, got {len(P)}")
+    center, S, it, gap = _khachiyan_kernel(P, float(tol), int(max_iter))
+    return Ellipsoid(center=center, shape=S, iterations=int(it), gap=float(gap))
+
+
+@njit
+def _khachiyan_kernel(P: FloatArray, tol: float, max_iter: int) -> tuple[FloatArray, FloatArray, int, float]:
+    """The solver's loop, compiled (:mod:`~progvlm.edge.spatial.jit`): centre, S, iterations, gap.
+
+    Lifted points ``q_i = [p_i; 1]``; weights ``u`` start on the Kumar–Yıldırım extremes. Each step
+    moves weight onto the most outlying point ``argmax M`` (towards) or off the least outlying
+    support point (away), ``M_i = q_iᵀ X⁻¹ q_i`` with ``X = Σ u_i q_i q_iᵀ``. X⁻¹ and M follow by a
+    Sherman–Morrison rank-one update, in one pass over the points that also finds the next step's
+    two candidates; they are re-anchored from u every 64 steps against round-off. ``u = a v``: the
+    scale a step puts on every weight goes into the scalar ``a``.
+    """
+    n = P.shape[0]
+    m = 4.0
+    Q = np.ones((n, 4))
+    Q[:, :3] = P
+    v = _kumar_yildirim_weights(P, Q)
+    a = 1.0
+    Xi = _moment_inverse(Q, v)
+    N = _lifted_norms(Q, Xi)
+    j_plus, j_minus = _candidates(N, v, np.arange(n))
+    w = np.empty(4)
+    active = np.arange(n)  # the points not yet ruled out of the optimum's support
+    n_active = n
     it = 0
     gap = np.inf
-    pen = np.where(v > 0.0, 0.0, np.inf)  # 0 on the support, inf off it: argmin(N + pen) is the away point
-    buf = np.empty(n)
     for it in range(1, max_iter + 1):  # noqa: B007 - it is reported
-        j_plus = int(N.argmax())
-        M_plus = c * float(N[j_plus])
-        j_minus = int(np.add(N, pen, out=buf).argmin())
-        M_minus = c * float(N[j_minus])
-        eps_plus = M_plus / m - 1.0
-        eps_minus = 1.0 - M_minus / m
+        eps_plus = N[j_plus] / m - 1.0
+        eps_minus = 1.0 - N[j_minus] / m
         gap = max(eps_plus, eps_minus)
         if gap <= tol:
             break
-        if eps_plus >= eps_minus:  # towards step: move weight onto the most outlying point
-            j, Mj = j_plus, M_plus
+        if eps_plus >= eps_minus:  # towards: u ← (1 − β) u + β e_j
+            j = j_plus
+            Mj = N[j]
             beta = (Mj - m) / (m * (Mj - 1.0))
-            scale, kappa = 1.0 / (1.0 - beta), beta / (1.0 - beta)
-            a *= 1.0 - beta  # u ← (1 − β) u + β e_j
+            a *= 1.0 - beta
             v[j] += beta / a
-            pen[j] = 0.0
-        else:  # away step: take weight off the least outlying support point
-            j, Mj = j_minus, M_minus
-            uj = a * float(v[j])
+            scale, kappa = 1.0 / (1.0 - beta), beta / (1.0 - beta)
+        else:  # away: u ← (1 + β) u − β e_j
+            j = j_minus
+            Mj = N[j]
+            uj = a * v[j]
             beta = min((m - Mj) / (m * (Mj - 1.0)), uj / (1.0 - uj))
-            scale, kappa = 1.0 / (1.0 + beta), -beta / (1.0 + beta)
-            a *= 1.0 + beta  # u ← (1 + β) u − β e_j
+            a *= 1.0 + beta
             v[j] -= beta / a
             if a * v[j] < 1e-14:
                 v[j] = 0.0
-                pen[j] = np.inf
-        # X' = (X + kappa q_j q_jᵀ) / scale, so by Sherman–Morrison X'⁻¹ = scale (X⁻¹ − f w wᵀ) with
-        # w = X⁻¹ q_j, f = kappa / (1 + kappa M_j); in the scaled terms Y' = Y − f c y yᵀ (y = Y q_j),
-        # so Q Y takes −f c s yᵀ (s = Q Y q_j) and Q Y Qᵀ takes −f c s sᵀ (s its column j).
-        g = c * kappa / (1.0 + kappa * Mj)
-        if gram:
-            s = A[:, j].copy()  # dger reads s while it writes A: a copy, not a view
-            _dger(-g, s, s, a=A, overwrite_a=1)
-        else:
-            s = A @ Q[j]
-            _dger(-g, s, A[j].copy(), a=A, overwrite_a=1)
-            s *= s
-            s *= g
-            N -= s
-        c *= scale
-        if it % 64 == 0:  # re-anchor the rank-one updates against round-off
+            scale, kappa = 1.0 / (1.0 + beta), -beta / (1.0 + beta)
+        # X' = (X + κ q_j q_jᵀ) / scale: X'⁻¹ = scale (X⁻¹ − f w wᵀ), w = X⁻¹ q_j, f = κ / (1 + κ M_j),
+        # and M'_i = scale (M_i − f (q_i · w)²).
+        f = kappa / (1.0 + kappa * Mj)
+        for r in range(4):
+            w[r] = Xi[r, 0] * Q[j, 0] + Xi[r, 1] * Q[j, 1] + Xi[r, 2] * Q[j, 2] + Xi[r, 3]
+        for r in range(4):
+            for c in range(4):
+                Xi[r, c] = scale * (Xi[r, c] - f * w[r] * w[c])
+        if it % 64 == 0:
             v *= a
-            a, c = 1.0, 1.0
-            A, N = _anchor(Q, (Q * v[:, None]).T @ Q, gram)
+            a = 1.0
+            Xi = _moment_inverse(Q, v)
+            N = _lifted_norms(Q, Xi)
+            j_plus, j_minus = _candidates(N, v, active[:n_active])
+            continue
+        # Harman & Pronzato (2007): under any weights, a point with M_i below this bound (ε = ε+) is
+        # not in the support of the optimum, so it can be dropped for good. Only points without
+        # weight are dropped; the final containment scale still checks every point.
+        bound = m * (1.0 + 0.5 * eps_plus - 0.5 * math.sqrt(eps_plus * (4.0 + eps_plus - 4.0 / m)))
+        w0, w1, w2, w3 = w[0], w[1], w[2], w[3]
+        j_plus, j_minus = -1, -1
+        best, least = -np.inf, np.inf
+        kept = 0
+        for k in range(n_active):
+            i = active[k]
+            s = Q[i, 0] * w0 + Q[i, 1] * w1 + Q[i, 2] * w2 + w3
+            Ni = scale * (N[i] - f * s * s)
+            N[i] = Ni
+            if v[i] > 0.0:
+                if Ni < least:
+                    least, j_minus = Ni, i
+            elif Ni < bound:
+                continue
+            if Ni > best:
+                best, j_plus = Ni, i
+            active[kept] = i
+            kept += 1
+        n_active = kept
     u = a * v
     center = u @ P
-    S = d * ((P * u[:, None]).T @ P - np.outer(center, center))
+    S = 3.0 * ((P * u.reshape(-1, 1)).T @ P - np.outer(center, center))
     S = 0.5 * (S + S.T)
-    diff = P - center
-    maha = np.einsum("ij,ij->i", diff @ np.linalg.inv(S), diff)
-    S *= max(1.0, float(maha.max()))
-    return Ellipsoid(center=center, shape=S, iterations=it, gap=float(gap))
+    Si = np.linalg.inv(S)
+    worst = 1.0
+    for i in range(n):
+        x, y, z = P[i, 0] - center[0], P[i, 1] - center[1], P[i, 2] - center[2]
+        s = (x * (Si[0, 0] * x + Si[0, 1] * y + Si[0, 2] * z) + y * (Si[1, 0] * x + Si[1, 1] * y + Si[1, 2] * z)
+             + z * (Si[2, 0] * x + Si[2, 1] * y + Si[2, 2] * z))
+        worst = max(worst, s)
+    return center, S * worst, it, gap
 
 
-def _anchor(Q: FloatArray, X: FloatArray, gram: bool) -> tuple[FloatArray, FloatArray]:
-    """``A`` in Fortran order (BLAS ``dger`` updates it in place) and ``N = diag(Q X⁻¹ Qᵀ)``:
-    ``A = Q X⁻¹`` (n × (d+1)), or with ``gram`` all of ``Q X⁻¹ Qᵀ`` (n × n), ``N`` a view of its diagonal."""
-    G = Q @ np.linalg.inv(X)
-    if gram:
-        K = np.asfortranarray(G @ Q.T)
-        return K, K.reshape(-1, order="F")[:: len(Q) + 1]
-    return np.asfortranarray(G), np.einsum("ij,ij->i", G, Q)
+@njit
+def _candidates(N: FloatArray, v: FloatArray, among: IntArray) -> tuple[int, int]:
+    """``argmax M`` and ``argmin M`` over the support (``v > 0``), both among the indices ``among``."""
+    j_plus, j_minus = among[0], -1
+    for i in among:
+        if N[i] > N[j_plus]:
+            j_plus = i
+        if v[i] > 0.0 and (j_minus < 0 or N[i] < N[j_minus]):
+            j_minus = i
+    return j_plus, j_minus
 
 
-def _kumar_yildirim_start(P: FloatArray, Q: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Initial weights on the 2d extreme points along d directions (Kumar & Yıldırım, 2005),
-    and the moment matrix ``X = Σ u_i q_i q_iᵀ`` of the lifted points ``Q`` under them.
+@njit
+def _moment_inverse(Q: FloatArray, v: FloatArray) -> FloatArray:
+    """``X⁻¹`` with ``X = Σ v_i q_i q_iᵀ``."""
+    return np.linalg.inv(Q.T @ (Q * v.reshape(-1, 1))).astype(np.float64)
 
-    Fewer iterations than uniform weights; falls back to uniform if the extremes
-    do not span the space.
-    """
-    n, d = P.shape
-    centred = P - P.mean(axis=0)
-    _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    proj = centred @ vt.T
-    picks = np.unique(np.concatenate([proj.argmax(axis=0), proj.argmin(axis=0)]))
+
+@njit
+def _lifted_norms(Q: FloatArray, Xi: FloatArray) -> FloatArray:
+    """``M_i = q_iᵀ X⁻¹ q_i`` for every row of Q (n, 4), written out: four independent dot products."""
+    N = np.empty(len(Q))
+    for i in range(len(Q)):
+        x, y, z = Q[i, 0], Q[i, 1], Q[i, 2]
+        t0 = Xi[0, 0] * x + Xi[0, 1] * y + Xi[0, 2] * z + Xi[0, 3]
+        t1 = Xi[1, 0] * x + Xi[1, 1] * y + Xi[1, 2] * z + Xi[1, 3]
+        t2 = Xi[2, 0] * x + Xi[2, 1] * y + Xi[2, 2] * z + Xi[2, 3]
+        t3 = Xi[3, 0] * x + Xi[3, 1] * y + Xi[3, 2] * z + Xi[3, 3]
+        N[i] = x * t0 + y * t1 + z * t2 + t3
+    return N
+
+
+@njit
+def _kumar_yildirim_weights(P: FloatArray, Q: FloatArray) -> FloatArray:
+    """Initial weights, uniform on the 6 extreme points along the 3 principal directions
+    (Kumar & Yıldırım, 2005): fewer iterations than uniform weights on all points, which is the
+    fallback when the extremes do not span the space (their moment matrix is near singular)."""
+    n = len(P)
+    mx, my, mz = P[:, 0].mean(), P[:, 1].mean(), P[:, 2].mean()
+    cxx = cxy = cxz = cyy = cyz = czz = 0.0  # scalar accumulators: no store-to-load chains
+    for i in range(n):
+        x, y, z = P[i, 0] - mx, P[i, 1] - my, P[i, 2] - mz
+        cxx += x * x
+        cxy += x * y
+        cxz += x * z
+        cyy += y * y
+        cyz += y * z
+        czz += z * z
+    C = np.array([[cxx, cxy, cxz], [cxy, cyy, cyz], [cxz, cyz, czz]])
+    _, V = np.linalg.eigh(C)  # the right singular vectors of the centred set
+    arg_hi = np.zeros(3, dtype=np.intp)
+    arg_lo = np.zeros(3, dtype=np.intp)
+    for k in range(3):
+        vx, vy, vz = V[0, k], V[1, k], V[2, k]
+        hi, lo = -np.inf, np.inf
+        for i in range(n):
+            t = (P[i, 0] - mx) * vx + (P[i, 1] - my) * vy + (P[i, 2] - mz) * vz
+            if t > hi:
+                hi, arg_hi[k] = t, i
+            if t < lo:
+                lo, arg_lo[k] = t, i
+    picked = np.unique(np.concatenate((arg_hi, arg_lo)))
     u = np.zeros(n)
-    if len(picks) >= d + 1:
-        Qp = Q[picks]
-        X = Qp.T @ Qp / len(picks)
-        # X is symmetric positive semi-definite, so its 2-norm condition number is the ratio of
-        # its extreme eigenvalues: eigvalsh, not an SVD (np.linalg.cond).
-        ev = np.linalg.eigvalsh(X)
+    if len(picked) >= 4:
+        Qp = Q[picked]
+        ev = np.linalg.eigvalsh(Qp.T @ Qp / len(picked))
         if ev[0] > 0.0 and ev[-1] <= 1e12 * ev[0]:
-            u[picks] = 1.0 / len(picks)
-            return u, X
+            u[picked] = 1.0 / len(picked)
+            return u
     u[:] = 1.0 / n
-    return u, Q.T @ Q / n
+    return u
 
 
-def enclosing_ellipsoid(
-    points: FloatArray, tol: float = 1e-3, min_semi_axis_m: float = 0.0, vertices: bool = False
-) -> Ellipsoid:
-    """MVEE of a 3-D point set via its hull, robust to flat and tiny sets.
+def enclosing_ellipsoid(points: FloatArray, tol: float = 1e-3, min_semi_axis_m: float = 0.0) -> Ellipsoid:
+    """MVEE of a 3-D point set, robust to flat and tiny sets.
 
     A flat set (one view of a planar face) has a zero-volume MVEE; it is
-    thickened by ``min_semi_axis_m`` along its thinnest direction first, and every
+    thickened by ``min_semi_axis_m`` along its thin principal directions first, and every
     semi-axis of the result is at least ``min_semi_axis_m`` (a point is only known
     to lie within its space element, so half an element edge is the right floor).
-    ``vertices``: ``points`` are already their hull's vertices (in qhull's order), so
-    unless the set is thickened no second hull is taken.
     """
-    P = np.asarray(points, dtype=np.float64)
+    P = np.ascontiguousarray(points, dtype=np.float64)
     if len(P) == 0:
         raise ValueError("cannot enclose an empty point set")
-    centred = P - P.mean(axis=0)
-    _, sv, vt = np.linalg.svd(centred, full_matrices=False) if len(P) > 1 else (None, np.zeros(3), np.eye(3))
     floor = max(min_semi_axis_m, 1e-6)
-    sv_full = np.zeros(3)
-    sv_full[: len(sv)] = sv
-    thin = sv_full / np.sqrt(max(len(P), 1)) < 0.5 * floor
-    if len(P) < 4 or thin.any():
-        axes = vt if vt.shape[0] == 3 else np.eye(3)
+    if len(P) >= 4:
+        centred = P - P.mean(axis=0)
+        spread, axes = np.linalg.eigh(centred.T @ centred)  # columns: the centred set's singular vectors
+        thin = np.sqrt(np.maximum(spread, 0.0) / len(P)) < 0.5 * floor
+    else:
+        axes, thin = np.eye(3), np.ones(3, dtype=bool)
+    if thin.any():
         offsets = [np.zeros(3)]
-        for k in np.flatnonzero(thin) if len(P) >= 4 else range(3):
-            offsets += [floor * axes[k], -floor * axes[k]]
+        for k in np.flatnonzero(thin):
+            offsets += [floor * axes[:, k], -floor * axes[:, k]]
         P = (P[:, None, :] + np.asarray(offsets)[None, :, :]).reshape(-1, 3)
-        vertices = False
-    ell = khachiyan(P if vertices else hull_vertices(P), tol=tol)
+    ell = khachiyan(P, tol=tol)
     if min_semi_axis_m > 0.0:
         evals, evecs = np.linalg.eigh(ell.shape)
         evals = np.maximum(evals, min_semi_axis_m**2)

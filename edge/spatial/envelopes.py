@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.config import EnvelopeConfig
-from progvlm.edge.spatial.ellipsoid import eigvals_sym_3x3, enclosing_ellipsoid, hull_vertices, mahalanobis_sq
+from progvlm.edge.spatial.ellipsoid import eigvals_sym_3x3, enclosing_ellipsoid, mahalanobis_sq
 from progvlm.edge.spatial.partition import Zone
 
 FloatArray = npt.NDArray[np.float64]
@@ -73,29 +73,20 @@ def gate(points: FloatArray, envelope: Envelope, gamma: float) -> BoolArray:
 
 
 def complete_to_support(points: FloatArray, plane: SupportPlane | None, gap_m: float) -> FloatArray:
-    """The vertices of the hull of the points and their shadow on the support plane, for an object
-    resting on it (else ``points`` unchanged).
+    """The points and their shadow on the support plane, for an object resting on it (else
+    ``points`` unchanged).
 
     One view sees the top and the camera-facing sides of an object; an object
     whose lowest visible point is within ``gap_m`` of the support fills the space
     down to it. Adding the points projected onto the plane encloses that
     space, which removes the half-height bias a one-sided envelope has.
     """
-    return _complete(points, plane, gap_m)[0]
-
-
-def _complete(points: FloatArray, plane: SupportPlane | None, gap_m: float) -> tuple[FloatArray, bool]:
-    """:func:`complete_to_support`, and whether the result is a hull's vertices."""
     if plane is None or len(points) < 4:
-        return points, False
+        return points
     h = plane.height(points)
     if float(h.min()) > gap_m or float(h.max()) <= 0.0:
-        return points, False
-    # One hull of the points and all their shadows: the same vertices, in the same order (for distinct
-    # points, as element centres and element means are), as the hull of the points' hull vertices and
-    # their shadows (a projection maps a hull onto the hull of the projections), for one qhull call
-    # instead of two; the solver then skips its own.
-    return hull_vertices(np.vstack([points, points - np.outer(h, plane.normal)])), True
+        return points
+    return np.vstack([points, points - np.outer(h, plane.normal)])
 
 
 def _tol(zone: Zone, config: EnvelopeConfig) -> float:
@@ -182,10 +173,10 @@ def fit(
         if n_in < 4 or n_in == count:
             break
         count = n_in
-        pts, hulled = points[inside], False
+        pts = points[inside]
         if config.support_completion:
-            pts, hulled = _complete(pts, plane, config.support_gap_m)
-        ell = enclosing_ellipsoid(pts, tol=_tol(zone, config), min_semi_axis_m=0.5 * element_edge_m, vertices=hulled)
+            pts = complete_to_support(pts, plane, config.support_gap_m)
+        ell = enclosing_ellipsoid(pts, tol=_tol(zone, config), min_semi_axis_m=0.5 * element_edge_m)
         refits += 1
         center, cov = ell.center, ell.shape / k2
         inside = gate(points, Envelope(center, cov, zone), config.gamma)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import cvxpy as cp
 import numpy as np
 import pytest
-from progvlm.edge.spatial.ellipsoid import enclosing_ellipsoid, hull_vertices, mahalanobis_sq, volume
+from progvlm.edge.spatial.ellipsoid import enclosing_ellipsoid, mahalanobis_sq, volume
+from scipy.spatial import ConvexHull
 
 
 def _cvxpy_mvee_volume(points: np.ndarray) -> float:
@@ -24,7 +25,7 @@ def test_mvee_contains_points_and_matches_sdp_volume(seed: int) -> None:
     pts = (rng.normal(size=(400, 3)) * [0.05, 0.012, 0.004]) @ R.T + rng.uniform(-1, 1, 3)
     ell = enclosing_ellipsoid(pts, tol=1e-4)
     assert mahalanobis_sq(pts, ell.center, ell.shape).max() <= 1.0 + 1e-9
-    ratio = volume(ell.shape) / _cvxpy_mvee_volume(hull_vertices(pts))
+    ratio = volume(ell.shape) / _cvxpy_mvee_volume(pts[ConvexHull(pts).vertices])  # the hull: fewer constraints
     assert 0.99 <= ratio <= 1.01
 
 
@@ -38,20 +39,50 @@ def test_flat_and_tiny_sets_get_a_floor() -> None:
     assert np.allclose(one.center, [0.1, 0.2, 0.3], atol=1e-9)
 
 
-def test_gram_and_row_forms_of_the_update_give_the_same_ellipsoid(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The solver updates Q X⁻¹ Qᵀ for small sets and Q X⁻¹ for large ones: the same iterates either way
-    (tol small enough that the 64-step re-anchor runs too)."""
-    from progvlm.edge.spatial import ellipsoid
+def _reference_khachiyan(P: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Plain Khachiyan (towards steps only, uniform start, no updates or elimination), numpy."""
+    n = len(P)
+    Q = np.column_stack([P, np.ones(n)])
+    u = np.full(n, 1.0 / n)
+    for _ in range(200_000):
+        M = np.einsum("ij,ij->i", Q @ np.linalg.inv(Q.T @ (Q * u[:, None])), Q)
+        j = int(M.argmax())
+        if M[j] / 4.0 - 1.0 <= tol:
+            break
+        beta = (M[j] - 4.0) / (4.0 * (M[j] - 1.0))
+        u *= 1.0 - beta
+        u[j] += beta
+    c = u @ P
+    S = 3.0 * ((P * u[:, None]).T @ P - np.outer(c, c))
+    return c, S * mahalanobis_sq(P, c, S).max()
 
-    rng = np.random.default_rng(4)
-    pts = hull_vertices(rng.normal(size=(300, 3)) * [0.03, 0.01, 0.005])
-    out = []
-    for below in (0, 10_000):
-        monkeypatch.setattr(ellipsoid, "GRAM_BELOW", below)
-        out.append(ellipsoid.khachiyan(pts, tol=1e-6))
-    assert out[0].iterations == out[1].iterations > 64
-    assert out[0].gap <= 1e-6 and out[1].gap <= 1e-6
-    assert np.allclose(out[0].center, out[1].center, atol=1e-12) and np.allclose(out[0].shape, out[1].shape, atol=1e-14)
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_solver_agrees_with_plain_khachiyan_and_keeps_its_gap(seed: int) -> None:
+    """The compiled solver (away steps, rank-one updates re-anchored every 64 steps, elimination of
+    points off the optimum's support) against the textbook iteration, both near the optimum."""
+    from progvlm.edge.spatial.ellipsoid import khachiyan
+
+    rng = np.random.default_rng(seed)
+    pts = rng.normal(size=(300 + 300 * seed, 3)) * [0.03, 0.01, 0.005] + rng.uniform(-1, 1, 3)
+    ell = khachiyan(pts, tol=1e-6)
+    assert ell.iterations > 64 and ell.gap <= 1e-6  # the re-anchor ran and the gap was met
+    c, S = _reference_khachiyan(pts[ConvexHull(pts).vertices], 1e-4)  # the same MVEE, fewer points
+    assert np.allclose(ell.center, c, atol=2e-4 * 0.03) and np.allclose(ell.shape, S, rtol=0, atol=2e-4 * np.abs(S).max())
+    assert mahalanobis_sq(pts, ell.center, ell.shape).max() <= 1.0 + 1e-9
+    # the away steps need weight to take away; on a regular simplex the answer is known
+    simplex = np.array([[1.0, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]])
+    tet = khachiyan(np.vstack([simplex, 0.1 * rng.normal(size=(50, 3))]), tol=1e-9)
+    assert np.allclose(tet.center, 0.0, atol=1e-6) and np.allclose(tet.shape, 3.0 * np.eye(3), atol=1e-5)
+
+
+def test_solver_refuses_too_few_points_or_another_dimension() -> None:
+    from progvlm.edge.spatial.ellipsoid import khachiyan
+
+    with pytest.raises(ValueError, match="at least 4"):
+        khachiyan(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=r"\(n, 3\)"):
+        khachiyan(np.zeros((10, 2)))
 
 
 def test_closed_form_3x3_inverse_and_eigenvalues_match_lapack() -> None:

@@ -70,20 +70,17 @@ def test_transform_moves_mean_and_rotates_cov() -> None:
     assert unit_envelope(out.mean, Zone.FAR, CFG).cov[0, 0] == CFG.unit_sigma_m**2
 
 
-def test_support_completion_is_one_hull_of_the_points_and_their_shadows() -> None:
-    """One qhull of the points and all their shadows gives the vertices, in input order, that the hull of
-    the points' hull vertices and their shadows gives (a projection maps a hull onto its projections' hull)."""
-    from progvlm.edge.spatial.ellipsoid import hull_vertices
+def test_support_completion_adds_each_points_shadow_on_the_plane() -> None:
     from progvlm.edge.spatial.envelopes import SupportPlane, complete_to_support
 
     normal = np.array([0.01, -0.02, 1.0]) / np.linalg.norm([0.01, -0.02, 1.0])
     plane = SupportPlane(normal=normal, offset=-0.001)
-    for k in range(5):
-        pts = _box_points(np.array([0.5, 0.0, 0.02]), np.array([0.03, 0.01, 0.015]), 400, seed=k)
-        # element centres (distinct, on a grid) and scattered points
-        pts = np.unique(np.round(pts / 0.004), axis=0) * 0.004 if k % 2 else pts
-        hull = hull_vertices(pts)
-        two_step = hull_vertices(np.vstack([hull, hull - np.outer(plane.height(hull), normal)]))
-        assert np.array_equal(complete_to_support(pts, plane, 0.08), two_step)
+    pts = _box_points(np.array([0.5, 0.0, 0.02]), np.array([0.03, 0.01, 0.015]), 400, seed=0)
+    out = complete_to_support(pts, plane, 0.08)
+    assert out.shape == (2 * len(pts), 3) and np.array_equal(out[: len(pts)], pts)
+    assert np.allclose(plane.height(out[len(pts):]), 0.0, atol=1e-15)  # on the plane ...
+    shift = out[len(pts):] - pts
+    assert np.allclose(np.cross(shift, normal), 0.0, atol=1e-15)  # ... straight below each point
     lifted = pts + [0.0, 0.0, 0.2]  # far above the support: not completed
     assert np.array_equal(complete_to_support(lifted, plane, 0.08), lifted)
+    assert complete_to_support(pts, None, 0.08) is pts
