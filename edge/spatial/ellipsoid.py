@@ -239,59 +239,66 @@ def enclosing_ellipsoid(points: FloatArray, tol: float = 1e-3, min_semi_axis_m: 
     to lie within its space element, so half an element edge is the right floor).
     """
     P = np.ascontiguousarray(points, dtype=np.float64)
-    if len(P) == 0:
-        raise ValueError("cannot enclose an empty point set")
+    if P.ndim != 2 or P.shape[1] != 3 or len(P) == 0:
+        raise ValueError(f"need a non-empty (n, 3) point set, got shape {P.shape}")
+    center, S, it, gap = enclose_kernel(P, float(tol), float(min_semi_axis_m))
+    return Ellipsoid(center=center, shape=S, iterations=int(it), gap=float(gap))
+
+
+@njit
+def enclose_kernel(P: FloatArray, tol: float, min_semi_axis_m: float) -> tuple[FloatArray, FloatArray, int, float]:
+    """:func:`enclosing_ellipsoid`'s work, compiled, for kernels that call it in a loop."""
+    n = len(P)
     floor = max(min_semi_axis_m, 1e-6)
-    if len(P) >= 4:
-        centred = P - P.mean(axis=0)
+    thin = np.ones(3, dtype=np.bool_)
+    axes = np.eye(3)
+    if n >= 4:
+        centred = P - P.sum(axis=0) / n
         spread, axes = np.linalg.eigh(centred.T @ centred)  # columns: the centred set's singular vectors
-        thin = np.sqrt(np.maximum(spread, 0.0) / len(P)) < 0.5 * floor
-    else:
-        axes, thin = np.eye(3), np.ones(3, dtype=bool)
-    if thin.any():
-        offsets = [np.zeros(3)]
-        for k in np.flatnonzero(thin):
-            offsets += [floor * axes[:, k], -floor * axes[:, k]]
-        P = (P[:, None, :] + np.asarray(offsets)[None, :, :]).reshape(-1, 3)
-    ell = khachiyan(P, tol=tol)
+        for k in range(3):
+            thin[k] = math.sqrt(max(spread[k], 0.0) / n) < 0.5 * floor
+    n_thin = thin.sum()
+    if n_thin > 0:
+        grown = np.empty((n * (1 + 2 * n_thin), 3))
+        grown[:n] = P
+        row = n
+        for k in range(3):
+            if thin[k]:
+                for sign in (1.0, -1.0):
+                    grown[row:row + n] = P + sign * floor * axes[:, k]
+                    row += n
+        P = grown
+    center, S, it, gap = _khachiyan_kernel(P, tol, 5000)
     if min_semi_axis_m > 0.0:
-        evals, evecs = np.linalg.eigh(ell.shape)
+        evals, evecs = np.linalg.eigh(S)
         evals = np.maximum(evals, min_semi_axis_m**2)
-        ell = ell._replace(shape=(evecs * evals) @ evecs.T)
-    return ell
+        S = (evecs * evals) @ evecs.T
+    return center, S, it, gap
 
 
 def mahalanobis_sq(points: FloatArray, center: FloatArray, matrix: FloatArray) -> FloatArray:
-    """``(p − c)ᵀ M⁻¹ (p − c)`` for each row of ``points``."""
-    diff = np.atleast_2d(points) - center
-    inv = inverse_3x3(matrix) if matrix.shape == (3, 3) else np.linalg.inv(matrix)
-    out: FloatArray = np.einsum("ij,ij->i", diff @ inv, diff)
+    """``(p − c)ᵀ M⁻¹ (p − c)`` for each row of ``points`` (3-D)."""
+    return mahalanobis_sq_kernel(np.ascontiguousarray(np.atleast_2d(points), dtype=np.float64),
+                                 np.asarray(center, dtype=np.float64), np.asarray(matrix, dtype=np.float64))
+
+
+@njit
+def mahalanobis_sq_kernel(P: FloatArray, c: FloatArray, M: FloatArray) -> FloatArray:
+    """:func:`mahalanobis_sq`, compiled: M⁻¹ once, then one pass over the points."""
+    Mi = np.linalg.inv(M)
+    out = np.empty(len(P))
+    for i in range(len(P)):
+        x, y, z = P[i, 0] - c[0], P[i, 1] - c[1], P[i, 2] - c[2]
+        out[i] = (x * (Mi[0, 0] * x + Mi[0, 1] * y + Mi[0, 2] * z) + y * (Mi[1, 0] * x + Mi[1, 1] * y + Mi[1, 2] * z)
+                  + z * (Mi[2, 0] * x + Mi[2, 1] * y + Mi[2, 2] * z))
     return out
-
-
-def inverse_3x3(M: FloatArray) -> FloatArray:
-    """``M⁻¹`` of a 3 × 3 matrix by cofactors (Cramer's rule).
-
-    Hand-written: ``np.linalg.inv`` costs ~12 µs of LAPACK call overhead for 9 numbers and the
-    envelopes invert a few per object per frame; this is ~3 µs. A singular M goes to numpy (which raises).
-    """
-    (a, b, c), (d, e, f), (g, h, i) = M.tolist()
-    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
-    det = a * A + b * B + c * C
-    if det == 0.0 or not math.isfinite(det):
-        out: FloatArray = np.linalg.inv(M).astype(np.float64)
-        return out
-    r = 1.0 / det
-    return np.array([[A * r, (c * h - b * i) * r, (b * f - c * e) * r],
-                     [B * r, (a * i - c * g) * r, (c * d - a * f) * r],
-                     [C * r, (b * g - a * h) * r, (a * e - b * d) * r]])
 
 
 def eigvals_sym_3x3(M: FloatArray) -> tuple[float, float, float]:
     """Eigenvalues of a symmetric 3 × 3 matrix, ascending, in closed form (Smith, 1961).
 
-    Hand-written for the same reason as :func:`inverse_3x3`: ``np.linalg.eigvalsh`` is ~11 µs of
-    call overhead, this ~3 µs. Accurate to ~1e-8 of the largest eigenvalue (the arccos keeps about
+    Hand-written: ``np.linalg.eigvalsh`` is ~11 µs of call overhead for 9 numbers and the envelope
+    checks take a few per object per frame, this ~3 µs. Accurate to ~1e-8 of the largest eigenvalue (the arccos keeps about
     half the digits where two eigenvalues coincide), far finer than the envelope checks' thresholds.
     """
     (a, b, c), (_, e, f), (_, _, i) = M.tolist()

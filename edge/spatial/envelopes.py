@@ -27,7 +27,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.config import EnvelopeConfig
-from progvlm.edge.spatial.ellipsoid import eigvals_sym_3x3, enclosing_ellipsoid, mahalanobis_sq
+from progvlm.edge.spatial.ellipsoid import eigvals_sym_3x3, enclose_kernel, mahalanobis_sq, mahalanobis_sq_kernel
+from progvlm.edge.spatial.jit import njit
 from progvlm.edge.spatial.partition import Zone
 
 FloatArray = npt.NDArray[np.float64]
@@ -81,12 +82,53 @@ def complete_to_support(points: FloatArray, plane: SupportPlane | None, gap_m: f
     down to it. Adding the points projected onto the plane encloses that
     space, which removes the half-height bias a one-sided envelope has.
     """
-    if plane is None or len(points) < 4:
+    if plane is None:
         return points
-    h = plane.height(points)
-    if float(h.min()) > gap_m or float(h.max()) <= 0.0:
-        return points
-    return np.vstack([points, points - np.outer(h, plane.normal)])
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    out = _with_shadows(P, np.asarray(plane.normal, dtype=np.float64), float(plane.offset), float(gap_m))
+    return points if out is P else out
+
+
+@njit
+def _with_shadows(P: FloatArray, normal: FloatArray, offset: float, gap_m: float) -> FloatArray:
+    """:func:`complete_to_support`, compiled: ``P`` itself when it is not completed."""
+    n = len(P)
+    if n < 4:
+        return P
+    h = P @ normal + offset
+    if h.min() > gap_m or h.max() <= 0.0:
+        return P
+    out = np.empty((2 * n, 3))
+    out[:n] = P
+    out[n:] = P - np.outer(h, normal)
+    return out
+
+
+@njit
+def _gate_and_enclose(points: FloatArray, inside: BoolArray, gamma: float, k2: float, rounds: int, complete: bool,
+                      normal: FloatArray, offset: float, gap_m: float, tol: float, min_semi_axis_m: float
+                      ) -> tuple[FloatArray, FloatArray, BoolArray, int, int]:
+    """Gate-fit rounds, compiled: enclose the gated points (and their shadows with ``complete``), gate
+    again under the new envelope, until the gated count repeats; ``inside`` is the first gate.
+
+    Returns the last fit's centre and Σ (shape / k²), the gate under it, the count of points the last
+    fit enclosed (−1, or below 4: no fit) and the number of solves.
+    """
+    center, cov = np.zeros(3), np.eye(3)
+    count, solves = -1, 0
+    for _ in range(rounds):
+        n_in = int(inside.sum())
+        if n_in < 4 or n_in == count:
+            break
+        count = n_in
+        pts = points[inside]
+        if complete:
+            pts = _with_shadows(pts, normal, offset, gap_m)
+        center, S, _, _ = enclose_kernel(pts, tol, min_semi_axis_m)
+        solves += 1
+        cov = S / k2
+        inside = mahalanobis_sq_kernel(points, center, cov) <= gamma
+    return center, cov, inside, count, solves
 
 
 def _tol(zone: Zone, config: EnvelopeConfig) -> float:
@@ -164,22 +206,14 @@ def fit(
         # prior is previous here, so the gate's Mahalanobis² are the containment check's too.
         if still_fits(previous, points[inside], config, element_edge_m, maha_sq[inside]):
             return replace(previous, n_points=int(inside.sum())), inside
-    k2 = config.sigma_scale**2
-    center, cov = prior.mean, prior.cov
-    refits = 0 if previous is None else previous.refits
-    count = -1
-    for _ in range(config.gate_iterations):
-        n_in = int(inside.sum())
-        if n_in < 4 or n_in == count:
-            break
-        count = n_in
-        pts = points[inside]
-        if config.support_completion:
-            pts = complete_to_support(pts, plane, config.support_gap_m)
-        ell = enclosing_ellipsoid(pts, tol=_tol(zone, config), min_semi_axis_m=0.5 * element_edge_m)
-        refits += 1
-        center, cov = ell.center, ell.shape / k2
-        inside = gate(points, Envelope(center, cov, zone), config.gamma)
+    plane_on = config.support_completion and plane is not None
+    normal = plane.normal if plane is not None else np.zeros(3)
+    offset = plane.offset if plane is not None else 0.0
+    center, cov, inside, count, solves = _gate_and_enclose(
+        np.ascontiguousarray(points, dtype=np.float64), inside, float(config.gamma), float(config.sigma_scale**2),
+        int(config.gate_iterations), plane_on, np.asarray(normal, dtype=np.float64), float(offset),
+        float(config.support_gap_m), _tol(zone, config), 0.5 * element_edge_m)
+    refits = solves + (0 if previous is None else previous.refits)
     if count < 4:
         return replace(prior, zone=zone, n_points=int(inside.sum())), inside
     if previous is not None and previous.zone != Zone.FAR:

@@ -85,8 +85,8 @@ def test_solver_refuses_too_few_points_or_another_dimension() -> None:
         khachiyan(np.zeros((10, 2)))
 
 
-def test_closed_form_3x3_inverse_and_eigenvalues_match_lapack() -> None:
-    from progvlm.edge.spatial.ellipsoid import eigvals_sym_3x3, inverse_3x3
+def test_closed_form_eigenvalues_and_compiled_mahalanobis_match_numpy() -> None:
+    from progvlm.edge.spatial.ellipsoid import eigvals_sym_3x3
 
     rng = np.random.default_rng(5)
     for k in range(200):
@@ -94,9 +94,11 @@ def test_closed_form_3x3_inverse_and_eigenvalues_match_lapack() -> None:
         lam = np.sort(rng.uniform(1e-8, 1e-3, 3)) if k % 4 else np.array([2e-6, 2e-6, 2e-6 + 1e-6 * (k % 8 == 0)])
         S = (R * lam) @ R.T
         S = 0.5 * (S + S.T)
-        assert np.allclose(inverse_3x3(S) @ S, np.eye(3), atol=1e-6)
+        pts = rng.normal(size=(20, 3)) * 0.01
+        diff = pts - pts[0]
+        assert np.allclose(mahalanobis_sq(pts, pts[0], S), np.einsum("ij,ij->i", diff @ np.linalg.inv(S), diff), rtol=1e-9)
         # The trigonometric form keeps ~half the digits where two eigenvalues coincide: 1e-7 of the largest.
         assert np.allclose(eigvals_sym_3x3(S), np.linalg.eigvalsh(S), rtol=0.0, atol=1e-7 * lam.max())
         assert np.allclose(eigvals_sym_3x3(S), np.linalg.eigvalsh(S), rtol=1e-7) or k % 4 == 0
     with pytest.raises(np.linalg.LinAlgError):
-        inverse_3x3(np.zeros((3, 3)))
+        mahalanobis_sq(np.ones((2, 3)), np.zeros(3), np.zeros((3, 3)))
