@@ -93,6 +93,8 @@ def element_indices(
     axis, ``p_axes`` ``(3, N)``; ``segment`` (N,) goes above each key (from bit ``ELEMENT_KEY_BITS``),
     so one sort de-duplicates many segments' elements and keeps them apart (see :func:`_pack_keys`).
     """
+    if len(zone) and (zone.min() < 0 or zone.max() > Zone.FAR):  # the kernel indexes without bounds checks
+        raise ValueError(f"zones must be {int(Zone.NEAR)}-{int(Zone.FAR)}, got {zone.min()}-{zone.max()}")
     seg = np.zeros(len(zone), dtype=np.int64) if segment is None else np.ascontiguousarray(segment, dtype=np.int64)
     return _pack_keys(np.ascontiguousarray(p_axes, dtype=np.float64), np.ascontiguousarray(zone, dtype=np.int8),
                       edges(config), seg)

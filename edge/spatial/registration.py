@@ -177,6 +177,9 @@ def register_segments(
     if len(owner) > 1 and (owner[1:] < owner[:-1]).any():
         order = np.argsort(owner, kind="stable")
         pixels, owner = pixels[order], owner[order]
+    # The kernels index without bounds checks: refuse what numpy's indexing would have refused.
+    if len(owner) and (owner[0] < 0 or owner[-1] >= n_segments or pixels.min() < 0 or pixels.max() >= len(depth_flat)):
+        raise ValueError(f"owners must be in [0, {n_segments}) and pixels in [0, {len(depth_flat)})")
     seg_ids = np.arange(n_segments + 1)
     b_all = np.searchsorted(owner, seg_ids)
     pixels, owner, d = valid_rays(pixels, owner, depth_flat)

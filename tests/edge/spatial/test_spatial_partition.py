@@ -89,3 +89,8 @@ def test_element_indices_pack_zone_segment_and_floored_indices(seed: int, n: int
     assert np.array_equal(q, np.floor(p_axes / edges(config)[zone]))
     expect = _keys_plainly(p_axes, zone, segment if with_segment else np.zeros(n, dtype=np.intp), config)
     assert np.array_equal(keys, expect)
+
+
+def test_element_indices_refuse_an_unknown_zone() -> None:
+    with pytest.raises(ValueError):
+        element_indices(np.zeros((3, 2)), np.array([0, 3], dtype=np.int8), ZoneConfig())

@@ -271,3 +271,15 @@ def test_registering_no_rays_gives_empty_registrations(wrist_frame: RGBDFrame) -
     (reg,) = register_segments(lone, np.zeros(1, dtype=np.intp), 1, depth, rays, T_base_cam, focus, ZONES,
                                RegistrationConfig(min_neighbours=0))
     assert len(reg.points) == 1 and reg.elements.inverse.tolist() == [0] and reg.elements.counts.tolist() == [1]
+
+
+def test_owners_or_pixels_out_of_range_are_refused(wrist_frame: RGBDFrame) -> None:
+    T_base_cam, rays, depth, focus, _ = _setup(wrist_frame)
+    px = np.array([0, 1, 2], dtype=np.intp)
+    with pytest.raises(ValueError):
+        register_segments(px, np.array([0, 0, 2]), 2, depth, rays, T_base_cam, focus, ZONES, REG)
+    with pytest.raises(ValueError):
+        register_segments(px, np.array([-1, 0, 0]), 2, depth, rays, T_base_cam, focus, ZONES, REG)
+    with pytest.raises(ValueError):
+        register_segments(np.array([0, 1, len(depth)]), np.zeros(3, dtype=np.intp), 1, depth, rays, T_base_cam, focus,
+                          ZONES, REG)
