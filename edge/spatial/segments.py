@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.config import SegmentConfig
+from progvlm.edge.spatial.jit import njit
 from progvlm.edge.spatial.projection import DepthArray, RayCache
 from progvlm.edge.spatial.support import ransac_plane_model
 from scipy import ndimage
@@ -51,36 +52,12 @@ def find_segments(mask: npt.NDArray[np.int32], depth_m: DepthArray, config: Segm
     sub = np.ascontiguousarray(mask[::s, ::s])
     if sub.size == 0 or int(sub.max(initial=0)) <= 0:
         return Segmentation([], [])
-    counts = np.bincount(sub.ravel())
-    # Instance ids are sparse (the sim's are geom ids, in the thousands): visit only the ids present,
-    # and find their boxes on ids renumbered 1..n, since find_objects lists every id up to the largest
-    # (190 µs for ids near 10k, against 20 µs for the renumbering and the search).
-    present = np.flatnonzero(counts[1:]) + 1
-    rank = np.zeros(len(counts), dtype=np.int32)
-    rank[present] = np.arange(1, len(present) + 1, dtype=np.int32)
-    boxes = ndimage.find_objects(rank[sub])
-    h, w = mask.shape
+    min_sub = -(-int(config.min_pixels) // (s * s))  # n_sub * s² ≥ min_pixels
+    stats = _segment_stats(sub, np.ascontiguousarray(mask), np.ascontiguousarray(depth_m), s, min_sub)
     total = sub.size
-    found: list[tuple[int, int, int, int, int, int, float, float]] = []  # label, n_sub, box, centroid
-    for k, label in enumerate(present.tolist()):
-        box = boxes[k]
-        if box is None:
-            continue
-        n_sub = int(counts[label])
-        if n_sub * s * s < config.min_pixels:
-            continue
-        # Members may sit in the s - 1 skipped rows (columns) before the first sampled one.
-        r0, r1 = max(box[0].start * s - (s - 1), 0), min(box[0].stop * s, h)
-        c0, c1 = max(box[1].start * s - (s - 1), 0), min(box[1].stop * s, w)
-        member = sub[box] == label
-        vv, uu = np.nonzero(member)
-        cv = (vv.mean() + box[0].start) * s
-        cu = (uu.mean() + box[1].start) * s
-        found.append((label, n_sub, r0, r1, c0, c1, float(cu), float(cv)))
-    centroids = _members_near(mask, depth_m, found)
     objects: list[Segment] = []
     background: list[Segment] = []
-    for (label, n_sub, r0, r1, c0, c1, cu, cv), centroid in zip(found, centroids, strict=True):
+    for label, n_sub, r0, r1, c0, c1, centroid, cu, cv in zip(*(col.tolist() for col in stats), strict=True):
         if centroid < 0:
             continue
         seg = Segment(label, n_sub * s * s, slice(r0, r1), slice(c0, c1), (cu, cv), centroid)
@@ -88,66 +65,88 @@ def find_segments(mask: npt.NDArray[np.int32], depth_m: DepthArray, config: Segm
     return Segmentation(objects, background)
 
 
-_NEAR_HALF = 2
-_NEAR_STEPS = np.arange(2 * _NEAR_HALF + 1)
+@njit
+def _segment_stats(sub: npt.NDArray[np.int32], mask: npt.NDArray[np.int32], depth: DepthArray, s: int, min_sub: int
+                   ) -> tuple[IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, IntArray, FloatArray, FloatArray]:
+    """Per instance id in ``sub`` (the mask at stride ``s``) with at least ``min_sub`` samples, in id order:
+    id, sample count, full-resolution box rows [r0, r1) and columns [c0, c1), the member pixel with valid
+    depth nearest the centroid (:func:`_member_near`, −1 if none) and the centroid (u, v).
 
-
-def _members_near(mask: npt.NDArray[np.int32], depth_m: DepthArray,
-                  found: list[tuple[int, int, int, int, int, int, float, float]]) -> list[int]:
-    """:func:`_member_near` for every segment at once: the first, 5 x 5 window around each
-    centroid is searched for all segments in a dozen numpy calls (per segment they were a dozen
-    each, on 25 pixels); the few segments with no valid member there search the wider windows.
-    Same pixel as the per-segment search: squared distances are computed alike and the first
-    minimum in row-major window order wins."""
-    if not found:
-        return []
+    Compiled: two passes over the subsampled mask replace a bincount, ``ndimage.find_objects`` and a
+    dozen numpy calls per segment. Ids are sparse (the sim's are geom ids, in the thousands), so the
+    second pass works on ids renumbered 1..n.
+    """
+    hs, ws = sub.shape
     h, w = mask.shape
-    label, _, r0, r1, c0, c1, cu, cv = (np.array(col) for col in zip(*found, strict=True))
-    v0 = np.maximum(cv.astype(np.intp) - _NEAR_HALF, r0)
-    v1 = np.minimum(cv.astype(np.intp) + _NEAR_HALF + 1, r1)
-    u0 = np.maximum(cu.astype(np.intp) - _NEAR_HALF, c0)
-    u1 = np.minimum(cu.astype(np.intp) + _NEAR_HALF + 1, c1)
-    rows = v0[:, None] + _NEAR_STEPS  # (K, 5); cells past v1 (u1) are masked off
-    cols = u0[:, None] + _NEAR_STEPS
-    inside = (rows < v1[:, None])[:, :, None] & (cols < u1[:, None])[:, None, :]
-    flat = np.minimum(rows, h - 1)[:, :, None] * w + np.minimum(cols, w - 1)[:, None, :]
-    d = depth_m.reshape(-1)[flat]
-    ok = inside & (mask.reshape(-1)[flat] == label[:, None, None]) & (d > 0) & (d < np.inf)
-    d2 = ((rows - cv[:, None]) ** 2)[:, :, None] + ((cols - cu[:, None]) ** 2)[:, None, :]
-    d2 = np.where(ok, d2, np.inf).reshape(len(found), -1)
-    best = np.argmin(d2, axis=1)
-    hit = ok.reshape(len(found), -1).any(axis=1)
-    picked = flat.reshape(len(found), -1)[np.arange(len(found)), best].tolist()
-    return [picked[k] if hit[k] else _member_near(mask, depth_m, f[0], f[6], f[7], f[2], f[3], f[4], f[5], (6, 20))
-            for k, f in enumerate(found)]
+    counts = np.zeros(sub.max() + 1, dtype=np.intp)
+    for i in range(hs):
+        for j in range(ws):
+            counts[sub[i, j]] += 1
+    rank = np.zeros(len(counts), dtype=np.intp)
+    ids = np.empty(len(counts), dtype=np.intp)
+    n = 0
+    for label in range(1, len(counts)):
+        if counts[label] >= min_sub and counts[label] > 0:
+            n += 1
+            rank[label] = n
+            ids[n - 1] = label
+    lo_r = np.full(n, hs)
+    hi_r = np.zeros(n, dtype=np.intp)
+    lo_c = np.full(n, ws)
+    hi_c = np.zeros(n, dtype=np.intp)
+    sum_r = np.zeros(n, dtype=np.intp)
+    sum_c = np.zeros(n, dtype=np.intp)
+    for i in range(hs):
+        for j in range(ws):
+            k = rank[sub[i, j]] - 1
+            if k < 0:
+                continue
+            lo_r[k] = min(lo_r[k], i)
+            hi_r[k] = max(hi_r[k], i + 1)
+            lo_c[k] = min(lo_c[k], j)
+            hi_c[k] = max(hi_c[k], j + 1)
+            sum_r[k] += i
+            sum_c[k] += j
+    n_sub = np.empty(n, dtype=np.intp)
+    r0, r1 = np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
+    c0, c1 = np.empty(n, dtype=np.intp), np.empty(n, dtype=np.intp)
+    near = np.empty(n, dtype=np.intp)
+    cu, cv = np.empty(n), np.empty(n)
+    for k in range(n):
+        n_sub[k] = counts[ids[k]]
+        # Members may sit in the s - 1 skipped rows (columns) before the first sampled one.
+        r0[k], r1[k] = max(lo_r[k] * s - (s - 1), 0), min(hi_r[k] * s, h)
+        c0[k], c1[k] = max(lo_c[k] * s - (s - 1), 0), min(hi_c[k] * s, w)
+        # the mean over the box's members plus the box's corner, as a mean of offsets in the box
+        cv[k] = ((sum_r[k] - lo_r[k] * n_sub[k]) / n_sub[k] + lo_r[k]) * s
+        cu[k] = ((sum_c[k] - lo_c[k] * n_sub[k]) / n_sub[k] + lo_c[k]) * s
+        near[k] = _member_near(mask, depth, ids[k], cu[k], cv[k], r0[k], r1[k], c0[k], c1[k])
+    return ids[:n].copy(), n_sub, r0, r1, c0, c1, near, cu, cv
 
 
-def _member_near(
-    mask: npt.NDArray[np.int32], depth_m: DepthArray, label: int, cu: float, cv: float, r0: int, r1: int, c0: int, c1: int,
-    halves: tuple[int, ...] = (2, 6, 20),
-) -> int:
-    """Flat index of the member pixel with valid depth nearest (cu, cv); -1 if none."""
+@njit
+def _member_near(mask: npt.NDArray[np.int32], depth: DepthArray, label: int, cu: float, cv: float,
+                 r0: int, r1: int, c0: int, c1: int) -> int:
+    """Flat index of the member pixel with valid depth nearest (cu, cv), searched in windows of
+    half-width 2, 6 and 20 around it and then the whole box (first minimum in row-major order); −1 if none."""
     w = mask.shape[1]
-
-    def valid_at(rows: slice, cols: slice) -> npt.NDArray[np.bool_]:
-        d = depth_m[rows, cols]
-        out: npt.NDArray[np.bool_] = np.isfinite(d) & (d > 0)
-        return out
-
-    for half in halves:
-        v0, v1 = max(int(cv) - half, r0), min(int(cv) + half + 1, r1)
-        u0, u1 = max(int(cu) - half, c0), min(int(cu) + half + 1, c1)
-        ok = (mask[v0:v1, u0:u1] == label) & valid_at(slice(v0, v1), slice(u0, u1))
-        if ok.any():
-            vv, uu = np.nonzero(ok)
-            k = int(np.argmin((vv + v0 - cv) ** 2 + (uu + u0 - cu) ** 2))
-            return int((vv[k] + v0) * w + uu[k] + u0)
-    ok = (mask[r0:r1, c0:c1] == label) & valid_at(slice(r0, r1), slice(c0, c1))
-    if not ok.any():
-        return -1
-    vv, uu = np.nonzero(ok)
-    k = int(np.argmin((vv + r0 - cv) ** 2 + (uu + c0 - cu) ** 2))
-    return int((vv[k] + r0) * w + uu[k] + c0)
+    for half in (2, 6, 20, -1):
+        if half < 0:
+            v0, v1, u0, u1 = r0, r1, c0, c1
+        else:
+            v0, v1 = max(int(cv) - half, r0), min(int(cv) + half + 1, r1)
+            u0, u1 = max(int(cu) - half, c0), min(int(cu) + half + 1, c1)
+        best, at = np.inf, -1
+        for v in range(v0, v1):
+            for u in range(u0, u1):
+                d = depth[v, u]
+                if mask[v, u] == label and d > 0 and d < np.inf:
+                    d2 = (v - cv) ** 2 + (u - cu) ** 2
+                    if d2 < best:
+                        best, at = d2, v * w + u
+        if at >= 0:
+            return at
+    return -1
 
 
 def sample_pixels(mask: npt.NDArray[np.int32], segment: Segment, stride: int) -> IntArray:
