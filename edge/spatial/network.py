@@ -30,6 +30,7 @@ import numpy.typing as npt
 from progvlm.common.messages import Component
 from progvlm.edge.spatial.config import NetworkConfig
 from progvlm.edge.spatial.envelopes import Envelope, transform_envelope
+from progvlm.edge.spatial.jit import njit
 from scipy.optimize import linear_sum_assignment
 
 FloatArray = npt.NDArray[np.float64]
@@ -128,20 +129,14 @@ class SpatialNetwork:
         if not ids or not candidates:
             return out
         big = 1e9
-        mu = np.array([self.tracks[t].envelope.mean for t in ids])  # (T, 3)
-        cov = np.array([self.tracks[t].envelope.cov for t in ids])  # (T, 3, 3)
-        # A part seen whole, then cut by the image border, moves its visible centre
-        # along itself: the hard gate grows with the part's own extent.
-        reach = np.maximum(self.config.assoc_max_m, 2.0 * np.sqrt(np.linalg.eigvalsh(cov)[:, -1]))
-        centers = np.array([c.center for c in candidates])  # (C, 3)
-        spread = np.array([c.spread for c in candidates])  # (C, 3, 3)
-        diff = centers[:, None, :] - mu[None, :, :]  # (C, T, 3)
-        S = cov[None, :, :, :] + spread[:, None, :, :] + np.eye(3) * 1e-8
-        maha = np.einsum("ctk,ctk->ct", diff, np.linalg.solve(S, diff[..., None])[..., 0])
-        cats = np.array([self.tracks[t].category for t in ids], dtype=object)
-        mismatch = np.array([[c.category != k for k in cats] for c in candidates])
-        cost = maha + 0.5 * self.config.assoc_gamma * mismatch
-        cost[(np.linalg.norm(diff, axis=2) > reach[None, :]) | (cost > self.config.assoc_gamma)] = big
+        mu = np.array([self.tracks[t].envelope.mean for t in ids], dtype=np.float64)  # (T, 3)
+        cov = np.array([self.tracks[t].envelope.cov for t in ids], dtype=np.float64)  # (T, 3, 3)
+        centers = np.array([c.center for c in candidates], dtype=np.float64)  # (C, 3)
+        spread = np.array([c.spread for c in candidates], dtype=np.float64)  # (C, 3, 3)
+        cats = [self.tracks[t].category for t in ids]
+        mismatch = np.array([[c.category != k for k in cats] for c in candidates], dtype=np.bool_)
+        cost = _association_costs(centers, spread, mu, cov, mismatch, float(self.config.assoc_gamma),
+                                  float(self.config.assoc_max_m), big)
         rows, cols = linear_sum_assignment(cost)
         for r, c in zip(rows, cols, strict=True):
             if cost[r, c] < big:
@@ -199,3 +194,29 @@ class SpatialNetwork:
 
     def snapshot(self) -> list[Track]:
         return [replace(t) for t in sorted(self.tracks.values(), key=lambda t: t.id)]
+
+
+@njit
+def _association_costs(centers: FloatArray, spread: FloatArray, mu: FloatArray, cov: FloatArray,
+                       mismatch: npt.NDArray[np.bool_], gamma: float, max_m: float, big: float) -> FloatArray:
+    """The (C, T) assignment costs of the module docstring, compiled (a dozen batched numpy calls on a
+    few tracks cost more than the arithmetic); ``big`` where the hard gates fail.
+
+    A part seen whole, then cut by the image border, moves its visible centre along itself: the
+    hard gate ``reach`` grows with the track's own extent.
+    """
+    n_c, n_t = len(centers), len(mu)
+    cost = np.empty((n_c, n_t))
+    reach = np.empty(n_t)
+    for t in range(n_t):
+        reach[t] = max(max_m, 2.0 * np.sqrt(np.linalg.eigvalsh(cov[t])[-1]))
+    for c in range(n_c):
+        for t in range(n_t):
+            diff = centers[c] - mu[t]
+            S = cov[t] + spread[c] + np.eye(3) * 1e-8
+            maha = diff @ np.linalg.solve(S, diff)
+            value = maha + 0.5 * gamma * mismatch[c, t]
+            if np.sqrt(diff @ diff) > reach[t] or value > gamma:
+                value = big
+            cost[c, t] = value
+    return cost
