@@ -139,9 +139,8 @@ def _eps(zone: Zone, config: EnvelopeConfig) -> float:
     return float(config.eps_max if zone == Zone.NEAR else config.eps_mid)
 
 
-def still_fits(
-    envelope: Envelope, points: FloatArray, config: EnvelopeConfig, element_edge_m: float, maha_sq: FloatArray | None = None
-) -> bool:
+def still_fits(envelope: Envelope, max_maha_sq: float, points_mean: FloatArray, config: EnvelopeConfig,
+               element_edge_m: float) -> bool:
     """A converged envelope is kept while it still encloses the new points.
 
     Containment allows one element edge of slack on the smallest semi-axis: points
@@ -149,16 +148,33 @@ def still_fits(
     the hull by up to one edge without the object moving. The view must still reach
     ¾ of the envelope (else the part shrank or was swapped) and the visible points'
     mean may wander by the larger of δ_mid and a third of the smallest semi-axis: a
-    moving camera sees other faces of a part that has not moved. ``maha_sq``: the points'
-    Mahalanobis² under the envelope, when the caller has them (the gate just computed them).
+    moving camera sees other faces of a part that has not moved. The points are given by
+    their largest Mahalanobis² under the envelope and their mean (:func:`_gate_summary`).
     """
     k = config.sigma_scale
-    r = np.sqrt(mahalanobis_sq(points, envelope.mean, envelope.cov) if maha_sq is None else maha_sq) / k
+    r_max = math.sqrt(max_maha_sq) / k
     a_min = k * math.sqrt(max(eigvals_sym_3x3(envelope.cov)[0], 1e-12))
     slack = element_edge_m / a_min + 2.0 * _tol(envelope.zone, config)
     reference = envelope.mean if envelope.points_mean is None else envelope.points_mean
-    drift = float(np.linalg.norm(points.mean(axis=0) - reference))
-    return bool(0.75 <= r.max() <= 1.0 + slack) and drift <= max(config.delta_mid_m, a_min / 3.0)
+    drift = float(np.linalg.norm(points_mean - reference))
+    return 0.75 <= r_max <= 1.0 + slack and drift <= max(config.delta_mid_m, a_min / 3.0)
+
+
+@njit
+def _gate_summary(points: FloatArray, mean: FloatArray, cov: FloatArray, gamma: float
+                  ) -> tuple[BoolArray, int, float, FloatArray]:
+    """The gate (Mahalanobis² ≤ γ) in one pass: its mask, count, largest Mahalanobis² and mean of the
+    points it admits."""
+    maha = mahalanobis_sq_kernel(points, mean, cov)
+    inside = maha <= gamma
+    count, worst = 0, 0.0
+    total = np.zeros(3)
+    for i in range(len(points)):
+        if inside[i]:
+            count += 1
+            worst = max(worst, maha[i])
+            total += points[i]
+    return inside, count, worst, total / max(count, 1)
 
 
 def converged_between(old: Envelope, mean: FloatArray, cov: FloatArray, config: EnvelopeConfig, element_edge_m: float) -> bool:
@@ -200,17 +216,17 @@ def fit(
     if previous is not None and previous.zone == Zone.FAR:
         # Coming in from the far zone: the unit size is a guess, the position is not.
         prior = unit_envelope(previous.mean, zone, config)
-    maha_sq = mahalanobis_sq(points, prior.mean, prior.cov)
-    inside = maha_sq <= config.gamma
-    if previous is not None and previous.converged and previous.zone == zone and inside.sum() >= 4:
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    inside, n_in, worst, points_mean = _gate_summary(points, prior.mean, prior.cov, float(config.gamma))
+    if previous is not None and previous.converged and previous.zone == zone and n_in >= 4:
         # prior is previous here, so the gate's Mahalanobis² are the containment check's too.
-        if still_fits(previous, points[inside], config, element_edge_m, maha_sq[inside]):
-            return replace(previous, n_points=int(inside.sum())), inside
+        if still_fits(previous, worst, points_mean, config, element_edge_m):
+            return replace(previous, n_points=n_in), inside
     plane_on = config.support_completion and plane is not None
     normal = plane.normal if plane is not None else np.zeros(3)
     offset = plane.offset if plane is not None else 0.0
     center, cov, inside, count, solves = _gate_and_enclose(
-        np.ascontiguousarray(points, dtype=np.float64), inside, float(config.gamma), float(config.sigma_scale**2),
+        points, inside, float(config.gamma), float(config.sigma_scale**2),
         int(config.gate_iterations), plane_on, np.asarray(normal, dtype=np.float64), float(offset),
         float(config.support_gap_m), _tol(zone, config), 0.5 * element_edge_m)
     refits = solves + (0 if previous is None else previous.refits)
@@ -223,8 +239,8 @@ def fit(
         converged = converged_between(previous, center, cov, config, element_edge_m)
     else:
         converged = False
-    points_mean = points[inside].mean(axis=0) if converged else None
-    env = Envelope(center, cov, zone, int(inside.sum()), converged, refits, points_mean)
+    reference = points[inside].mean(axis=0) if converged else None
+    env = Envelope(center, cov, zone, int(inside.sum()), converged, refits, reference)
     return env, inside
 
 
