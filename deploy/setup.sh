@@ -33,3 +33,6 @@ fi
 echo "setup: installing progvlm[dev,sim] into .venv (editable)"
 .venv/bin/python -m pip install -q -e '.[dev,sim]'
 LITELLM_LOCAL_MODEL_COST_MAP=True .venv/bin/python -c "import open3d, mujoco, pinocchio, ruckig, zenoh, litellm, numba; print('setup: imports ok')"
+# Compile the perception kernels once (numba caches them beside the source): without this the first
+# frame any process perceives waits ~45 s for the compiler.
+.venv/bin/python -m progvlm.edge.spatial.warmup | sed 's/^/setup: /'

@@ -25,6 +25,7 @@ from progvlm.edge.interfaces import CAMERAS, ROBOTS
 from progvlm.edge.node import EdgeNode
 from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.pipeline import SpatialPipeline
+from progvlm.edge.spatial.warmup import warm_up
 
 log = logging.getLogger("progvlm.edge")
 
@@ -84,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
+    # Compile or load the perception kernels now, not on the first frame the control loop waits for.
+    log.info("spatial kernels ready in %.1f s", warm_up())
     with robot, camera, Bus(session_settings(args), clock=camera.now_ns) as bus:
         pipeline = SpatialPipeline(SpatialConfig(dual_layer=not args.no_dual_layer), instruction=instruction)
         node = EdgeNode(bus, args.name, robot, camera, pipeline, Executor(robot),
