@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 from progvlm.common.messages import Relation, RelationType, SceneGraph, SceneObject
 from progvlm.edge.spatial.config import ZoneConfig
+from progvlm.edge.spatial.jit import njit
 from progvlm.edge.spatial.network import SpatialNetwork, Track
 from progvlm.edge.spatial.partition import Zone, zone_of
 
@@ -47,22 +48,28 @@ def classify(d_ij: float) -> RelationType:
 
 def normalized_distances(means: FloatArray, covs: FloatArray, metric: RelationMetric = "lambda_max") -> FloatArray:
     """``(n, n)`` matrix of d_ij for ``means (n, 3)`` and ``covs (n, 3, 3)``; diagonal 0."""
-    n = len(means)
-    if n == 0:
+    if len(means) == 0:
         return np.zeros((0, 0))
-    iu, ju = np.triu_indices(n, k=1)
-    diff = means[iu] - means[ju]
-    dist = np.linalg.norm(diff, axis=1)
-    combined = covs[iu] + covs[ju]
-    if metric == "directional":
-        u = diff / np.maximum(dist, 1e-12)[:, None]
-        lam = np.einsum("ni,nij,nj->n", u, combined, u)
-    else:
-        lam = np.linalg.eigvalsh(combined)[:, -1]
+    return _distances(np.ascontiguousarray(means, dtype=np.float64), np.ascontiguousarray(covs, dtype=np.float64),
+                      metric == "directional")
+
+
+@njit
+def _distances(means: FloatArray, covs: FloatArray, directional: bool) -> FloatArray:
+    """:func:`normalized_distances`, compiled: a loop over the pairs instead of a dozen batched numpy calls."""
+    n = len(means)
     out = np.zeros((n, n))
-    d = dist / np.sqrt(np.maximum(lam, 1e-12))
-    out[iu, ju] = d
-    out[ju, iu] = d
+    for i in range(n):
+        for j in range(i + 1, n):
+            diff = means[i] - means[j]
+            dist = np.sqrt(diff @ diff)
+            combined = covs[i] + covs[j]
+            if directional:
+                u = diff / max(dist, 1e-12)
+                lam = u @ combined @ u
+            else:
+                lam = np.linalg.eigvalsh(combined)[-1]
+            out[i, j] = out[j, i] = dist / np.sqrt(max(lam, 1e-12))
     return out
 
 
