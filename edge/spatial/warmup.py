@@ -20,7 +20,9 @@ import time
 import numpy as np
 from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.pipeline import SpatialPipeline
+from progvlm.edge.spatial.segments import Segment
 from progvlm.edge.spatial.synthetic import T_EE_CAM, Box, Cylinder, ee_looking_down, frame_and_state
+from progvlm.edge.spatial.visibility import occluded
 
 _SCENE: list[Box | Cylinder] = [
     Cylinder((0.48, 0.0), 0.008, 0.0, 0.03, (200, 200, 205)),
@@ -43,7 +45,19 @@ def warm_up(instruction: str = "Dock the plug into the green receptacle.") -> fl
             frame, state = frame_and_state(_SCENE, T, T_ee_cam, 320, 240, seq=k + 1, stamp_ns=(k + 1) * 33_333_333,
                                            noise_m=0.0005, with_mask=with_mask, grasped=k == len(_VIEWS))
             pipe.update(frame, state)
+    _occlusion_ring()
     return time.perf_counter() - t0
+
+
+def _occlusion_ring() -> None:
+    """The occlusion test's ring pass runs only when something in a segment's box is nearer than
+    the segment, which no view above has: one segment with a nearer bar across its outline."""
+    mask = np.zeros((40, 40), dtype=np.int32)
+    depth = np.full(mask.shape, 0.50, dtype=np.float32)
+    mask[10:30, 10:30] = 1
+    depth[10:30, 10:30] = 0.45
+    depth[7:10, 5:35] = 0.30
+    occluded(mask, depth, Segment(1, 400, slice(10, 30), slice(10, 30), (20.0, 20.0), 20 * 40 + 20))
 
 
 if __name__ == "__main__":

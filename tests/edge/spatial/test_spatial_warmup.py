@@ -47,3 +47,21 @@ def test_after_warm_up_a_new_scene_needs_no_new_kernel() -> None:
     assert not compiled, f"compiled on a live frame: {compiled}"
     grown = sorted(name for name, sigs in _overloads().items() if sigs != before[name])
     assert not grown, f"kernels first loaded on a live frame: {grown}"
+
+
+def test_after_warm_up_an_occluded_segment_needs_no_new_kernel() -> None:
+    """The occlusion ring pass runs only when something nearer is in a segment's box."""
+    from progvlm.edge.spatial.segments import Segment
+    from progvlm.edge.spatial.visibility import occluded
+
+    warm_up()
+    before = _overloads()
+    mask = np.zeros((60, 80), dtype=np.int32)
+    depth = np.full(mask.shape, 0.6, dtype=np.float32)
+    mask[20:40, 30:60] = 7
+    depth[20:40, 30:60] = 0.5
+    depth[17:20, :] = 0.2  # a nearer bar along the top edge
+    with event.install_recorder("numba:compile") as rec:
+        assert occluded(mask, depth, Segment(7, 600, slice(20, 40), slice(30, 60), (45.0, 30.0), 30 * 80 + 45))
+    assert not [e for e in rec.buffer if e.is_start]
+    assert all(sigs == before[name] for name, sigs in _overloads().items())
