@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 from progvlm.edge.spatial.config import RegistrationConfig, ZoneConfig
-from progvlm.edge.spatial.depth_bands import depth_inliers_in_bounds
+from progvlm.edge.spatial.depth_bands import depth_bands
 from progvlm.edge.spatial.partition import (
     ELEMENT_KEY_BITS,
     KEY_BITS,
@@ -184,8 +184,8 @@ def register_segments(
     b_all = np.searchsorted(owner, seg_ids)
     pixels, owner, d = valid_rays(pixels, owner, depth_flat)
     b_valid = np.searchsorted(owner, seg_ids)
-    inl = depth_inliers_in_bounds(d, b_valid, config)
-    pixels, owner, cam = inlier_rays(pixels, owner, d, inl, rays.reshape(-1, 3))
+    med, band = depth_bands(d, b_valid, config)
+    pixels, owner, cam = inlier_rays(pixels, owner, d, med, band, rays.reshape(-1, 3))
     b_inl = np.searchsorted(owner, seg_ids)
     p_axes = T_base_cam[:3, :3] @ cam  # numpy's (BLAS) product: a compiled loop could round differently
     near = np.zeros(n_segments, dtype=np.bool_) if near_segments is None else np.asarray(near_segments, dtype=np.bool_)

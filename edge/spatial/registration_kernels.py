@@ -102,20 +102,21 @@ def valid_rays(pixels: Int64Array, owner: Int64Array,
 
 
 @njit
-def inlier_rays(pixels: Int64Array, owner: Int64Array, d: DepthArray,
-                 inl: npt.NDArray[np.bool_], rays: FloatArray) -> tuple[Int64Array, Int64Array,
-                                                                        FloatArray]:
-    """The pixels flagged in ``inl``, their owners, and their camera-frame hits ``rays[p] · d``
-    axis by axis, ``(3, N)`` (the depth widened to float64 first)."""
+def inlier_rays(pixels: Int64Array, owner: Int64Array, d: DepthArray, med: FloatArray, band: FloatArray,
+                rays: FloatArray) -> tuple[Int64Array, Int64Array, FloatArray]:
+    """The rays within their segment's depth band, ``|d − med[owner]| ≤ band[owner]`` (in float64),
+    their owners, and their camera-frame hits ``rays[p] · d`` axis by axis, ``(3, N)`` (the depth
+    widened to float64 first)."""
     n = len(pixels)
     px, own = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
     cam = np.empty((3, n))
     m = 0
     for i in range(n):
-        if inl[i]:
+        o = owner[i]
+        t = np.float64(d[i])
+        if abs(t - med[o]) <= band[o]:
             p = pixels[i]
-            px[m], own[m] = p, owner[i]
-            t = np.float64(d[i])
+            px[m], own[m] = p, o
             for a in range(3):
                 cam[a, m] = rays[p, a] * t
             m += 1

@@ -75,8 +75,12 @@ def test_ray_kernels_are_the_numpy_filters_and_products(seed: int, n: int, n_seg
     ok = (depth[pixels] > 0) & np.isfinite(depth[pixels])
     assert np.array_equal(px, pixels[ok]) and np.array_equal(own, owner[ok]) and np.array_equal(d, depth[pixels][ok])
     assert d.dtype == np.float32
-    inl = rng.random(len(px)) < 0.7
-    px2, own2, cam = inlier_rays(px, own, d, inl, rays)
+    med = rng.uniform(0.3, 0.7, size=n_seg)
+    band = rng.choice([0.0, 0.05, 0.2], size=n_seg)
+    if len(d):  # a ray exactly at its segment's median
+        med[own[0]] = float(d[0])
+    inl = np.abs(d.astype(np.float64) - med[own]) <= band[own]
+    px2, own2, cam = inlier_rays(px, own, d, med, band, rays)
     assert np.array_equal(px2, px[inl]) and np.array_equal(own2, own[inl])
     assert np.array_equal(cam, (rays[px[inl]] * d[inl].astype(np.float64)[:, None]).T)
     p_axes = rng.normal(0.0, 0.3, size=(3, len(px2)))
