@@ -14,6 +14,7 @@ from __future__ import annotations
 import abc
 import colorsys
 import functools
+import math
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -21,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from progvlm.common.registry import Registry
+from progvlm.edge.spatial.jit import njit
 from scipy.optimize import linear_sum_assignment
 
 FloatArray = npt.NDArray[np.float64]
@@ -219,28 +221,13 @@ def parse_instruction(instruction: str) -> list[Phrase]:
 # --- segment attributes -------------------------------------------------------------
 
 
+_SHAPES = {"bar": 0, "slot": 1, "receptacle": 2, "cylinder": 3, "box": 3}
+"""Shape class -> the kernel's code (any other: 4, an even 0.5)."""
+
+
 def colour_similarity(rgb: tuple[float, float, float], name: str) -> float:
     """1 for a close match, towards 0 for a different hue or lightness (HSV comparison)."""
-    return float(colour_similarities([rgb], name)[0])
-
-
-def colour_similarities(rgbs: Sequence[tuple[float, float, float]], name: str) -> FloatArray:
-    """:func:`colour_similarity` of each colour, with one ``np.exp`` for all of them."""
-    h2, s2, v2 = colorsys.rgb_to_hsv(*COLOURS[name])
-    d = np.empty(len(rgbs))
-    for k, (r, g, b) in enumerate(rgbs):
-        h1, s1, v1 = colorsys.rgb_to_hsv(r / 255.0, g / 255.0, b / 255.0)
-        if s2 < 0.15 or s1 < 0.15:  # achromatic on either side: compare saturation and value only
-            d[k] = abs(s1 - s2) * 1.5 + abs(v1 - v2)
-        else:
-            d[k] = min(abs(h1 - h2), 1.0 - abs(h1 - h2)) * 6.0 + 0.5 * abs(s1 - s2)
-    out: FloatArray = np.exp(-((d / 0.35) ** 2))
-    return out
-
-
-def _above(x: FloatArray, edge: float, soft: float) -> FloatArray:
-    out: FloatArray = 1.0 / (1.0 + np.exp(-(x - edge) / soft))
-    return out
+    return float(_colour_score(*rgb, *_hsv(name)))
 
 
 def shape_likelihood(f: SegmentFeatures, shape: str) -> float:
@@ -250,41 +237,95 @@ def shape_likelihood(f: SegmentFeatures, shape: str) -> float:
     narrow; a slot or a receptacle is a low, wide fixture; a cylinder or a box is a
     compact part about as long as it is wide.
     """
-    return float(shape_likelihoods(np.array([f.length_m]), np.array([f.width_m]), np.array([f.height_m]), shape)[0])
+    return float(_shape_score(f.length_m, f.width_m, f.height_m, _SHAPES.get(shape, 4)))
 
 
-def shape_likelihoods(length_m: FloatArray, width_m: FloatArray, height_m: FloatArray, shape: str) -> FloatArray:
-    """:func:`shape_likelihood` of many segments at once (arrays of their footprint and height)."""
-    e, w, h = length_m / np.maximum(width_m, 1e-4), width_m, height_m
-    if shape == "bar":
-        out: FloatArray = _above(e, 2.5, 0.3) * (1.0 - _above(w, 0.03, 0.003))
-    elif shape == "slot":
-        out = _above(e, 1.8, 0.3) * _above(w, 0.026, 0.003) * (1.0 - _above(h, 0.03, 0.003))
-    elif shape == "receptacle":
-        out = (1.0 - _above(e, 1.6, 0.15)) * _above(w, 0.025, 0.003) * (1.0 - _above(h, 0.035, 0.003))
-    elif shape in ("cylinder", "box"):
-        out = (1.0 - _above(e, 1.6, 0.15)) * (1.0 - _above(length_m, 0.06, 0.005)) * _above(h, 0.012, 0.003)
+def _hsv(name: str | None) -> tuple[float, float, float]:
+    """The colour word's HSV; hue −1 for no colour word."""
+    return colorsys.rgb_to_hsv(*COLOURS[name]) if name is not None else (-1.0, 0.0, 0.0)
+
+
+def _table(features: Sequence[SegmentFeatures]) -> FloatArray:
+    """The features the scores read, one row per segment: r, g, b (0-255), length, width, height, y, cut."""
+    return np.array([(*f.mean_rgb, f.length_m, f.width_m, f.height_m, f.center[1], float(f.truncated)) for f in features],
+                    dtype=np.float64).reshape(-1, 8)
+
+
+@njit
+def _above(x: float, edge: float, soft: float) -> float:
+    return 1.0 / (1.0 + math.exp(-(x - edge) / soft))
+
+
+@njit
+def _shape_score(length: float, width: float, height: float, shape: int) -> float:
+    e = length / max(width, 1e-4)
+    if shape == 0:  # bar: long and narrow
+        return _above(e, 2.5, 0.3) * (1.0 - _above(width, 0.03, 0.003))
+    if shape == 1:  # slot: a low, wide, elongated fixture
+        return _above(e, 1.8, 0.3) * _above(width, 0.026, 0.003) * (1.0 - _above(height, 0.03, 0.003))
+    if shape == 2:  # receptacle: a low, wide, compact fixture
+        return (1.0 - _above(e, 1.6, 0.15)) * _above(width, 0.025, 0.003) * (1.0 - _above(height, 0.035, 0.003))
+    if shape == 3:  # cylinder or box: a compact part about as long as it is wide
+        return (1.0 - _above(e, 1.6, 0.15)) * (1.0 - _above(length, 0.06, 0.005)) * _above(height, 0.012, 0.003)
+    return 0.5
+
+
+@njit
+def _colour_score(r: float, g: float, b: float, h2: float, s2: float, v2: float) -> float:
+    """HSV comparison of a 0-255 colour with a colour word's (h2, s2, v2); ``colorsys.rgb_to_hsv``'s formulas."""
+    r, g, b = r / 255.0, g / 255.0, b / 255.0
+    hi, lo = max(r, g, b), min(r, g, b)
+    h1, s1, v1 = 0.0, 0.0, hi
+    if hi != lo:
+        s1 = (hi - lo) / hi
+        rc, gc, bc = (hi - r) / (hi - lo), (hi - g) / (hi - lo), (hi - b) / (hi - lo)
+        h1 = bc - gc if r == hi else (2.0 + rc - bc if g == hi else 4.0 + gc - rc)
+        h1 = (h1 / 6.0) % 1.0
+    if s2 < 0.15 or s1 < 0.15:  # achromatic on either side: compare saturation and value only
+        d = abs(s1 - s2) * 1.5 + abs(v1 - v2)
     else:
-        out = np.full(len(e), 0.5)
+        d = min(abs(h1 - h2), 1.0 - abs(h1 - h2)) * 6.0 + 0.5 * abs(s1 - s2)
+    return math.exp(-((d / 0.35) ** 2))
+
+
+@njit
+def _attribute_scores(table: FloatArray, shape: int, h2: float, s2: float, v2: float, size: int, side: int,
+                      min_score: float) -> FloatArray:
+    """One phrase's score for each segment (a row of :func:`_table`): shape class (code 4: any, 0.5),
+    colour word (``h2`` < 0: none), then "long"/"short" (``size``) and "left"/"right" (``side``) among
+    the plausible segments (score above ``min_score``).
+
+    Compiled: a phrase's score is ~40 numpy calls on arrays of ~10 segments.
+    """
+    n = len(table)
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = _shape_score(table[k, 3], table[k, 4], table[k, 5], shape)
+        if h2 >= 0.0:
+            out[k] *= max(_colour_score(table[k, 0], table[k, 1], table[k, 2], h2, s2, v2), 0.01)
+    length, y, cut = table[:, 3], table[:, 6], table[:, 7] > 0.0
+    if size != 0 and n > 1:
+        # "long"/"short" compare the plausible parts in view; a part cut by the image border is
+        # at least as long as it looks, so it sets no reference and cannot look short.
+        plausible = out > min_score
+        whole = plausible & ~cut
+        if plausible.sum() > 1 and whole.any():
+            ref_len = np.median(length[whole])
+            for k in range(n):
+                rel = min(max(size * (length[k] - ref_len) / max(ref_len, 1e-3) * 4.0, -3.0), 3.0)
+                if cut[k]:
+                    rel = max(rel, 0.0) if size > 0 else min(rel, 0.0)
+                out[k] *= 1.0 / (1.0 + math.exp(-rel))
+    if side != 0:
+        # "left"/"right" (the robot's: base +y is left) compare the plausible parts in view; a
+        # lone one is judged by its own side of the robot, not promoted by having no rival.
+        plausible = out > min_score
+        many = plausible.sum() > 1
+        ref_y = np.median(y[plausible]) if many else 0.0
+        scale = 0.02 if many else 0.05
+        for k in range(n):
+            out[k] *= 1.0 / (1.0 + math.exp(-min(max(side * (y[k] - ref_y) / scale, -30.0), 30.0)))
     return out
-
-
-@dataclass(frozen=True)
-class _Columns:
-    """The features the attribute scores read, as arrays over the segments."""
-
-    length_m: FloatArray
-    width_m: FloatArray
-    height_m: FloatArray
-    y_m: FloatArray
-    mean_rgb: list[tuple[float, float, float]]
-    truncated: npt.NDArray[np.bool_]
-
-    @classmethod
-    def of(cls, features: Sequence[SegmentFeatures]) -> _Columns:
-        return cls(np.array([f.length_m for f in features]), np.array([f.width_m for f in features]),
-                   np.array([f.height_m for f in features]), np.array([f.center[1] for f in features]),
-                   [f.mean_rgb for f in features], np.array([f.truncated for f in features], dtype=bool))
 
 
 @functools.lru_cache(maxsize=16)
@@ -302,31 +343,12 @@ class AttributeLabeler(Labeler):
         self.min_score = min_score
 
     def score(self, features: Sequence[SegmentFeatures], phrase: Phrase) -> FloatArray:
-        return self._score(_Columns.of(features), phrase)
+        """The phrase's score (0-1) for each segment: shape class, colour, size and side words."""
+        return self._score(_table(features), phrase)
 
-    def _score(self, table: _Columns, phrase: Phrase) -> FloatArray:
-        out = shape_likelihoods(table.length_m, table.width_m, table.height_m, phrase.shape)
-        if phrase.colour is not None:
-            out *= np.maximum(colour_similarities(table.mean_rgb, phrase.colour), 0.01)
-        if phrase.size != 0 and len(out) > 1:
-            # "long"/"short" compare the plausible parts in view; a part cut by the image border is
-            # at least as long as it looks, so it sets no reference and cannot look short.
-            plausible = out > self.min_score
-            cut = table.truncated
-            whole = plausible & ~cut
-            if plausible.sum() > 1 and whole.any():
-                ref_len = np.median(table.length_m[whole])
-                rel = np.clip(phrase.size * (table.length_m - ref_len) / max(ref_len, 1e-3) * 4.0, -3.0, 3.0)
-                rel = np.where(cut, np.maximum(rel, 0.0) if phrase.size > 0 else np.minimum(rel, 0.0), rel)
-                out *= 1.0 / (1.0 + np.exp(-rel))
-        if phrase.side != 0:
-            # "left"/"right" (the robot's: base +y is left) compare the plausible parts in view; a
-            # lone one is judged by its own side of the robot, not promoted by having no rival.
-            plausible = out > self.min_score
-            ref_y = float(np.median(table.y_m[plausible])) if plausible.sum() > 1 else 0.0
-            scale = 0.02 if plausible.sum() > 1 else 0.05
-            out *= 1.0 / (1.0 + np.exp(-np.clip(phrase.side * (table.y_m - ref_y) / scale, -30, 30)))
-        return out
+    def _score(self, table: FloatArray, phrase: Phrase) -> FloatArray:
+        return _attribute_scores(table, _SHAPES.get(phrase.shape, 4), *_hsv(phrase.colour), phrase.size, phrase.side,
+                                 float(self.min_score))
 
     def label(self, features: Sequence[SegmentFeatures], instruction: str) -> list[Label]:
         labels = [Label(DISTRACTOR, False, 1.0) for _ in features]
@@ -334,7 +356,7 @@ class AttributeLabeler(Labeler):
         if not features or not phrases:
             return labels
         slots = [p for p in phrases for _ in range(p.count)]
-        table = _Columns.of(features)
+        table = _table(features)
         by_phrase = {p.words: self._score(table, p) for p in phrases}  # a phrase's slots share its scores
         scores = np.stack([by_phrase[p.words] for p in slots], axis=1)  # (segments, slots)
         # A segment cut by the image border is no evidence of being a distractor (its shape is not

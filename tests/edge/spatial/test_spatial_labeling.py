@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from progvlm.edge.spatial.labeling import describe, describe_segments
+from progvlm.edge.spatial.labeling import COLOURS, colour_similarity, describe, describe_segments
 
 
 @settings(max_examples=50, deadline=None)
@@ -28,3 +28,18 @@ def test_describe_segments_equals_describe(seed: int, sizes: list[int], with_pla
         assert got[k].height_m == pytest.approx(want.height_m, abs=1e-12)
         assert got[k].length_m == pytest.approx(want.length_m, rel=1e-6, abs=1e-9)
         assert got[k].width_m == pytest.approx(want.width_m, rel=1e-6, abs=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.tuples(*[st.integers(0, 255)] * 3), st.sampled_from(sorted(COLOURS)))
+def test_compiled_colour_score_is_the_colorsys_hsv_comparison(rgb: tuple[int, int, int], name: str) -> None:
+    import colorsys
+    import math
+
+    h1, s1, v1 = colorsys.rgb_to_hsv(*(c / 255.0 for c in rgb))
+    h2, s2, v2 = colorsys.rgb_to_hsv(*COLOURS[name])
+    if s2 < 0.15 or s1 < 0.15:
+        d = abs(s1 - s2) * 1.5 + abs(v1 - v2)
+    else:
+        d = min(abs(h1 - h2), 1.0 - abs(h1 - h2)) * 6.0 + 0.5 * abs(s1 - s2)
+    assert abs(colour_similarity(tuple(float(c) for c in rgb), name) - math.exp(-((d / 0.35) ** 2))) <= 1e-12
