@@ -73,52 +73,59 @@ def describe(
     )
 
 
-_UPPER_I, _UPPER_J = np.triu_indices(3)
-"""The 6 distinct products of a 3x3 scatter (a constant: ``np.triu_indices`` costs ~10 µs a call)."""
-
-
 def describe_segments(
     points: FloatArray, rgb: npt.NDArray[np.uint8], bounds: npt.NDArray[np.intp], up: FloatArray,
     up_offset: float | None, n_pixels: Sequence[int], first_index: int = 0, truncated: Sequence[bool] | None = None,
 ) -> list[SegmentFeatures]:
     """:func:`describe` for many segments at once: segment ``k`` is ``points[bounds[k]:bounds[k+1]]``
-    (each with at least 3 points). Grouped reductions (``np.add.reduceat`` and a batched ``eigh``)
-    replace a Python loop of a dozen numpy calls per segment; per-segment values are spread back
-    to the points with ``np.repeat`` (a row gather of a 2-D array is several times slower, same
-    values) and the features leave as Python floats in one ``tolist`` each. ``truncated[k]``
-    fills the feature's flag (so the caller need not ``dataclasses.replace`` each one)."""
-    starts = bounds[:-1]
-    counts = np.diff(bounds)
-    mean_rgb = np.add.reduceat(rgb.astype(np.float64), starts, axis=0) / counts[:, None]
-    up_h = points @ up
-    h = up_h + (up_offset if up_offset is not None else -np.repeat(np.minimum.reduceat(up_h, starts), counts))
-    flat = points - np.outer(up_h, up)
-    centred = flat - np.repeat(np.add.reduceat(flat, starts, axis=0) / counts[:, None], counts, axis=0)
-    i, j = _UPPER_I, _UPPER_J
-    upper = np.add.reduceat(centred[:, i] * centred[:, j], starts, axis=0)
-    scatter = np.empty((len(counts), 3, 3))
-    scatter[:, i, j] = upper
-    scatter[:, j, i] = upper
-    _, vecs = np.linalg.eigh(scatter)  # in-plane principal axes: the two largest
-    # One small product per segment (O(N) in all): gathering each point's axes, or projecting every
-    # point on every segment's axes (O(N S)), costs more once a frame holds tens of thousands of points.
-    # Axis by axis, (2, 3) @ (3, n): the max and min then run along rows, not down two columns,
-    # which is 5x faster than (n, 3) @ (3, 2) and gives the same products.
-    centred_axes = np.ascontiguousarray(centred.T)
-    in_plane = np.ascontiguousarray(vecs[:, :, 1:].transpose(0, 2, 1))
-    ext = np.zeros((len(counts), 2))
-    for k, (a, b) in enumerate(zip(starts.tolist(), bounds[1:].tolist(), strict=True)):
-        q = in_plane[k] @ centred_axes[:, a:b]
-        ext[k] = q.max(axis=1) - q.min(axis=1)
-    top = np.maximum.reduceat(h, starts).tolist()
-    centre = (np.add.reduceat(points, starts, axis=0) / counts[:, None]).tolist()
-    length, width = ext.max(axis=1).tolist(), ext.min(axis=1).tolist()
-    cut = [False] * len(counts) if truncated is None else [bool(t) for t in truncated]
+    (each with at least 3 points), in one compiled pass a segment (:func:`_segment_features`); the
+    features leave as Python floats in one ``tolist`` each. ``truncated[k]`` fills the feature's flag
+    (so the caller need not ``dataclasses.replace`` each one)."""
+    mean_rgb, length, width, top, centre = (col.tolist() for col in _segment_features(
+        np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(rgb, dtype=np.uint8),
+        np.ascontiguousarray(bounds, dtype=np.intp), np.asarray(up, dtype=np.float64),
+        0.0 if up_offset is None else float(up_offset), up_offset is not None))
+    cut = [False] * len(length) if truncated is None else [bool(t) for t in truncated]
     return [
         SegmentFeatures(first_index + k, tuple(rgb_k), length[k], width[k], top[k], tuple(centre[k]),
                         int(n_pixels[k]), cut[k])
-        for k, rgb_k in enumerate(mean_rgb.tolist())
+        for k, rgb_k in enumerate(mean_rgb)
     ]
+
+
+@njit
+def _segment_features(points: FloatArray, rgb: npt.NDArray[np.uint8], bounds: npt.NDArray[np.intp], up: FloatArray,
+                      up_offset: float, on_plane: bool
+                      ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Per segment: mean colour, footprint length and width (extents along the two largest principal
+    axes of the points flattened onto the plane normal to ``up``), top height (above the plane with
+    ``on_plane``, else above the segment's lowest point) and centre."""
+    n_seg = len(bounds) - 1
+    mean_rgb, centre = np.zeros((n_seg, 3)), np.zeros((n_seg, 3))
+    length, width, top = np.zeros(n_seg), np.zeros(n_seg), np.zeros(n_seg)
+    for k in range(n_seg):
+        a, b = bounds[k], bounds[k + 1]
+        n = b - a
+        up_h = points[a:b] @ up
+        flat = points[a:b] - np.outer(up_h, up)
+        mean_flat = np.zeros(3)
+        for i in range(a, b):
+            for c in range(3):
+                mean_rgb[k, c] += rgb[i, c]
+                centre[k, c] += points[i, c]
+                mean_flat[c] += flat[i - a, c]
+        mean_rgb[k] /= n
+        centre[k] /= n
+        mean_flat /= n
+        centred = flat - mean_flat
+        _, vecs = np.linalg.eigh(centred.T @ centred)  # in-plane principal axes: the two largest
+        ext = np.empty(2)
+        for axis in range(2):
+            q = centred @ vecs[:, axis + 1]
+            ext[axis] = q.max() - q.min()
+        length[k], width[k] = ext.max(), ext.min()
+        top[k] = (up_h + up_offset).max() if on_plane else (up_h - up_h.min()).max()
+    return mean_rgb, length, width, top, centre
 
 
 @dataclass(frozen=True)
