@@ -103,28 +103,54 @@ def _segment_features(points: FloatArray, rgb: npt.NDArray[np.uint8], bounds: np
     n_seg = len(bounds) - 1
     mean_rgb, centre = np.zeros((n_seg, 3)), np.zeros((n_seg, 3))
     length, width, top = np.zeros(n_seg), np.zeros(n_seg), np.zeros(n_seg)
+    ux, uy, uz = up[0], up[1], up[2]
     for k in range(n_seg):
         a, b = bounds[k], bounds[k + 1]
         n = b - a
-        up_h = points[a:b] @ up
-        flat = points[a:b] - np.outer(up_h, up)
-        mean_flat = np.zeros(3)
+        # pass 1: sums, the flattened points' mean, the height range (scalars: no temporaries)
+        sr = sg = sb = sx = sy = sz = fx = fy = fz = 0.0
+        h_lo, h_hi = np.inf, -np.inf
         for i in range(a, b):
-            for c in range(3):
-                mean_rgb[k, c] += rgb[i, c]
-                centre[k, c] += points[i, c]
-                mean_flat[c] += flat[i - a, c]
-        mean_rgb[k] /= n
-        centre[k] /= n
-        mean_flat /= n
-        centred = flat - mean_flat
-        _, vecs = np.linalg.eigh(centred.T @ centred)  # in-plane principal axes: the two largest
-        ext = np.empty(2)
-        for axis in range(2):
-            q = centred @ vecs[:, axis + 1]
-            ext[axis] = q.max() - q.min()
-        length[k], width[k] = ext.max(), ext.min()
-        top[k] = (up_h + up_offset).max() if on_plane else (up_h - up_h.min()).max()
+            x, y, z = points[i, 0], points[i, 1], points[i, 2]
+            h = x * ux + y * uy + z * uz
+            sr += rgb[i, 0]
+            sg += rgb[i, 1]
+            sb += rgb[i, 2]
+            sx += x
+            sy += y
+            sz += z
+            fx += x - h * ux
+            fy += y - h * uy
+            fz += z - h * uz
+            h_lo, h_hi = min(h_lo, h), max(h_hi, h)
+        mean_rgb[k, 0], mean_rgb[k, 1], mean_rgb[k, 2] = sr / n, sg / n, sb / n
+        centre[k, 0], centre[k, 1], centre[k, 2] = sx / n, sy / n, sz / n
+        mx, my, mz = fx / n, fy / n, fz / n
+        top[k] = h_hi + up_offset if on_plane else h_hi - h_lo
+        # pass 2: the flattened points' scatter
+        cxx = cxy = cxz = cyy = cyz = czz = 0.0
+        for i in range(a, b):
+            x, y, z = points[i, 0], points[i, 1], points[i, 2]
+            h = x * ux + y * uy + z * uz
+            dx, dy, dz = x - h * ux - mx, y - h * uy - my, z - h * uz - mz
+            cxx += dx * dx
+            cxy += dx * dy
+            cxz += dx * dz
+            cyy += dy * dy
+            cyz += dy * dz
+            czz += dz * dz
+        _, V = np.linalg.eigh(np.array([[cxx, cxy, cxz], [cxy, cyy, cyz], [cxz, cyz, czz]]))
+        # pass 3: extents along the two largest axes (in-plane: the flattening zeroes the third)
+        lo1 = lo2 = np.inf
+        hi1 = hi2 = -np.inf
+        for i in range(a, b):
+            x, y, z = points[i, 0], points[i, 1], points[i, 2]
+            h = x * ux + y * uy + z * uz
+            dx, dy, dz = x - h * ux - mx, y - h * uy - my, z - h * uz - mz
+            q1 = dx * V[0, 1] + dy * V[1, 1] + dz * V[2, 1]
+            q2 = dx * V[0, 2] + dy * V[1, 2] + dz * V[2, 2]
+            lo1, hi1, lo2, hi2 = min(lo1, q1), max(hi1, q1), min(lo2, q2), max(hi2, q2)
+        length[k], width[k] = max(hi1 - lo1, hi2 - lo2), min(hi1 - lo1, hi2 - lo2)
     return mean_rgb, length, width, top, centre
 
 
