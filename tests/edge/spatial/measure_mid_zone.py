@@ -1,0 +1,78 @@
+"""Mid-zone figures over seeds, scored against sim truth: SLPC, envelope centre error, relation classes.
+
+    MUJOCO_GL=egl nice -n 5 .venv/bin/python tests/edge/spatial/measure_mid_zone.py --seeds 0-9
+
+The protocol is ``test_spatial_sim.py::test_slpc_and_mid_zone_centres``'s, per seed and task: the
+survey (``sim_survey.survey``), then SLPC (1 cm), the centre error of every matched object whose
+track is in the mid zone, and whether each pair's relation class (directional metric) agrees with
+the simulator's contact state. Ground truth is read only after the survey, to score.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from progvlm.common.errors import ConfigError
+from progvlm.edge.spatial.pipeline import SpatialPipeline
+from progvlm.edge.spatial.scene_graph import classify, normalized_distances
+from progvlm.sim import scoring
+from progvlm.sim.devices import make_sim
+from sim_survey import survey
+from sim_truth import contact_pairs, envelope_centre, match_objects
+
+
+def measure(task: str, seed: int) -> tuple[float, list[float], int, int]:
+    """SLPC, mid-zone centre errors (m), relation pairs that agree, pairs."""
+    robot, camera = make_sim(task, seed)
+    with robot, camera:
+        pipe = SpatialPipeline(instruction=robot.world.scene.instruction)
+        graph = survey(robot, camera, pipe)
+        pred = [(o.category, o.mean) for o in graph.objects if o.task_relevant]
+        slpc = scoring.score_slpc(pred, scoring.slpc_ground_truth(robot.world), tol_m=0.01)
+        ids = match_objects(robot.world, graph)
+        objs = {o.id: o for o in graph.objects}
+        errs = [float(np.linalg.norm(objs[oid].mean - envelope_centre(robot.world, name)))
+                for name, oid in ids.items() if objs[oid].zone == "mid" and objs[oid].n_points > 0]
+        contacts = contact_pairs(robot.world)
+        names = list(ids)
+        D = normalized_distances(np.array([objs[ids[n]].mean for n in names]).reshape(-1, 3),
+                                 np.array([objs[ids[n]].cov for n in names]).reshape(-1, 3, 3), "directional")
+        agree = total = 0
+        for a in range(len(names)):
+            for b in range(a + 1, len(names)):
+                touching = frozenset((names[a], names[b])) in contacts
+                agree += (classify(float(D[a, b])) in ("containing", "contact")) == touching
+                total += 1
+        return slpc, errs, agree, total
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", default="0-9", help="a range a-b or a comma list")
+    ap.add_argument("--tasks", default="connector-docking,truss-assembly")
+    args = ap.parse_args()
+    lo, _, hi = args.seeds.partition("-")
+    seeds = list(range(int(lo), int(hi) + 1)) if hi else [int(s) for s in args.seeds.split(",")]
+    t0 = time.perf_counter()
+    for task in args.tasks.split(","):
+        slpcs, errs, agree, total = [], [], 0, 0
+        for seed in seeds:
+            try:
+                s, e, a, t = measure(task, seed)
+            except ConfigError:  # the sim could not place this seed's clutter
+                print(f"{task} seed {seed}: not placed")
+                continue
+            slpcs.append(s)
+            errs += e
+            agree, total = agree + a, total + t
+            print(f"{task} seed {seed}: SLPC {s:.2f}, mid-zone centres {', '.join(f'{1e3 * x:.2f}' for x in e)} mm")
+        print(f"{task}: SLPC mean {np.mean(slpcs):.3f} over {len(slpcs)} seeds; mid-zone centre mean "
+              f"{1e3 * np.mean(errs):.2f} mm, max {1e3 * np.max(errs):.2f} mm ({len(errs)} objects); "
+              f"relation classes agree {agree}/{total}")
+    print(f"{time.perf_counter() - t0:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
