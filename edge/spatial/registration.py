@@ -97,11 +97,6 @@ _OFFSETS_26 = _key_offsets(_NEIGHBOURS_26)
 _OFFSETS_6 = _key_offsets(_NEIGHBOURS_6)
 
 
-def isolated(elements: Elements, config: RegistrationConfig) -> npt.NDArray[np.bool_]:
-    """Elements with fewer than ``min_neighbours`` occupied neighbours (see :func:`isolated_keys`)."""
-    return isolated_keys(elements.keys, config)
-
-
 def _neighbour_offsets(config: RegistrationConfig) -> npt.NDArray[np.int64]:
     """``neighbour_radius`` ≥ √3 edges means the whole 26-neighbourhood; below that only the 6 face neighbours."""
     return _OFFSETS_26 if config.neighbour_radius >= np.sqrt(3.0) else _OFFSETS_6

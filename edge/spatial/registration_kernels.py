@@ -1,8 +1,7 @@
 """Compiled kernels of ray registration (:mod:`progvlm.edge.spatial.registration`).
 
-Apart from the stage module to keep it readable, and together because some call others: numba's
-on-disk cache (``cache=True``) keys a kernel on its own file, so a kernel calling one from
-*another* file would keep running the callee's old machine code after the callee is edited. Each
+Apart from the stage module to keep it readable (that a kernel calling one in another file stays
+fresh in numba's disk cache is :mod:`~progvlm.edge.spatial.jit`'s package stamp's job). Each
 kernel loops over rays, points or elements once where numpy would make a call per step; sorts
 stay numpy's (its AVX-512 sorts are several times faster than numba's), done by the caller.
 """
