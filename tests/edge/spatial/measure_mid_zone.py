@@ -16,11 +16,10 @@ import time
 import numpy as np
 from progvlm.common.errors import ConfigError
 from progvlm.edge.spatial.pipeline import SpatialPipeline
-from progvlm.edge.spatial.scene_graph import classify, normalized_distances
 from progvlm.sim import scoring
 from progvlm.sim.devices import make_sim
 from sim_survey import survey
-from sim_truth import contact_pairs, envelope_centre, match_objects
+from sim_truth import envelope_centre, match_objects, relation_agreement
 
 
 def measure(task: str, seed: int) -> tuple[float, list[float], int, int]:
@@ -35,16 +34,7 @@ def measure(task: str, seed: int) -> tuple[float, list[float], int, int]:
         objs = {o.id: o for o in graph.objects}
         errs = [float(np.linalg.norm(objs[oid].mean - envelope_centre(robot.world, name)))
                 for name, oid in ids.items() if objs[oid].zone == "mid" and objs[oid].n_points > 0]
-        contacts = contact_pairs(robot.world)
-        names = list(ids)
-        D = normalized_distances(np.array([objs[ids[n]].mean for n in names]).reshape(-1, 3),
-                                 np.array([objs[ids[n]].cov for n in names]).reshape(-1, 3, 3), "directional")
-        agree = total = 0
-        for a in range(len(names)):
-            for b in range(a + 1, len(names)):
-                touching = frozenset((names[a], names[b])) in contacts
-                agree += (classify(float(D[a, b])) in ("containing", "contact")) == touching
-                total += 1
+        agree, total = relation_agreement(robot.world, graph, ids)
         return slpc, errs, agree, total
 
 

@@ -64,3 +64,21 @@ def contact_pairs(world: World) -> set[frozenset[str]]:
         if b1 in names and b2 in names and b1 != b2:
             out.add(frozenset((names[b1], names[b2])))
     return out
+
+
+def relation_agreement(world: World, graph: SceneGraph, ids: dict[str, int]) -> tuple[int, int]:
+    """Pairs of matched objects whose relation class (directional metric: containing or contact, or
+    not) agrees with whether the simulator has them touching; and the number of pairs."""
+    from progvlm.edge.spatial.scene_graph import classify, normalized_distances
+
+    objs = {o.id: o for o in graph.objects}
+    contacts = contact_pairs(world)
+    names = list(ids)
+    D = normalized_distances(np.array([objs[ids[n]].mean for n in names]).reshape(-1, 3),
+                             np.array([objs[ids[n]].cov for n in names]).reshape(-1, 3, 3), "directional")
+    agree = total = 0
+    for a, b in itertools.combinations(range(len(names)), 2):
+        touching = frozenset((names[a], names[b])) in contacts
+        agree += (classify(float(D[a, b])) in ("containing", "contact")) == touching
+        total += 1
+    return agree, total

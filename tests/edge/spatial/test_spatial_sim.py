@@ -11,11 +11,10 @@ import pytest
 from progvlm.common.errors import ConfigError
 from progvlm.edge.control.kinematics import Fr3Kinematics
 from progvlm.edge.spatial.pipeline import SpatialPipeline
-from progvlm.edge.spatial.scene_graph import classify, normalized_distances
 from progvlm.sim import scoring
 from progvlm.sim.devices import make_sim
 from sim_survey import NEAR_VIEW_YAWS, SURVEY, frames_along, look_near, move_to, survey, tool_down
-from sim_truth import contact_pairs, envelope_centre, match_objects
+from sim_truth import envelope_centre, match_objects, relation_agreement
 
 
 def _slpc(task: str, seed: int) -> float:
@@ -42,17 +41,7 @@ def test_slpc_and_mid_zone_centres(task: str) -> None:
                 err = np.linalg.norm(objs[oid].mean - envelope_centre(robot.world, name))
                 assert err <= 0.005, (name, err)
         # Relation classes against contact states: nothing touches before the task starts.
-        contacts = contact_pairs(robot.world)
-        names = list(ids)
-        means = np.array([objs[ids[n]].mean for n in names])
-        covs = np.array([objs[ids[n]].cov for n in names])
-        D = normalized_distances(means, covs, "directional")
-        agree = total = 0
-        for a in range(len(names)):
-            for b in range(a + 1, len(names)):
-                touching = frozenset((names[a], names[b])) in contacts
-                agree += (classify(float(D[a, b])) in ("containing", "contact")) == touching
-                total += 1
+        agree, total = relation_agreement(robot.world, graph, ids)
         assert agree / total >= 0.95
 
 
