@@ -30,6 +30,17 @@ BENCHES: dict[str, tuple[str, str]] = {
 }
 
 
+def version() -> str:
+    """The installed distribution's version (what figures in docs/ are stated at)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("progvlm")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def _load(target: str) -> Callable[[list[str]], int]:
     module, _, func = target.partition(":")
     fn: Callable[[list[str]], int] = getattr(importlib.import_module(module), func)
@@ -38,7 +49,7 @@ def _load(target: str) -> Callable[[list[str]], int]:
 
 def _usage(table: dict[str, tuple[str, str]], prog: str) -> str:
     width = max(len(n) for n in table)
-    lines = [f"usage: {prog} <command> [options]", "", "commands:"]
+    lines = [f"usage: {prog} [--version] <command> [options]", "", "commands:"]
     lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in sorted(table.items())]
     return "\n".join(lines)
 
@@ -50,6 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         table["bench"] = ("", "benchmarks: " + ", ".join(sorted(BENCHES)))
     if not args or args[0] in {"-h", "--help"}:
         print(_usage(table, "progvlm"))
+        return 0
+    if args[0] == "--version":
+        print(f"progvlm {version()}")
         return 0
     name, rest = args[0], args[1:]
     if name == "bench":
