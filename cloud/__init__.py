@@ -6,9 +6,10 @@ Imports only :mod:`progvlm.common`; sees only what crosses Zenoh.
 
 from progvlm.cloud.config import PlannerConfig
 from progvlm.cloud.decompose import Decomposer, RuleDecomposer, VLMDecomposer
+from progvlm.cloud.link import EdgeLink
 from progvlm.cloud.memory import Outcome, TaskMemory
 from progvlm.cloud.parsing import Plan, SceneCheck, parse_response, request_plan
-from progvlm.cloud.planner import EdgeLink, Planner, RunReport
+from progvlm.cloud.planner import Planner, RunReport
 from progvlm.cloud.prompts import Prompt, build_prompt, count_tokens
 from progvlm.cloud.store import MemoryStore
 from progvlm.cloud.topology import SemanticRelation, TopologyGraph, validate_geometry

@@ -19,19 +19,16 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import numpy as np
 from progvlm.cloud import outcomes
 from progvlm.cloud.config import PlannerConfig
+from progvlm.cloud.link import EdgeLink
 from progvlm.cloud.memory import Outcome, TaskMemory
 from progvlm.cloud.parsing import Plan
 from progvlm.cloud.store import InflightRow, SubtaskRow
 from progvlm.common.errors import QueryTimeoutError
 from progvlm.common.messages import ActionGoal, ActionResult, SceneGraph
-
-if TYPE_CHECKING:
-    from progvlm.cloud.planner import EdgeLink
 
 log = logging.getLogger(__name__)
 TRANSIENT_REFUSALS = frozenset({"stale_scene", "no_scene", "busy", "holding"})

@@ -50,7 +50,7 @@ from progvlm.cloud.decompose import RuleDecomposer, VLMDecomposer
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.planner import Planner
 from progvlm.cloud.store import MemoryStore
-from progvlm.cloud.vlm.base import VLMS, make_vlm
+from progvlm.cloud.vlm.registry import VLMS, make_vlm
 from progvlm.common import keys
 from progvlm.common.bus import Bus
 from progvlm.common.cliargs import add_session_args, session_settings
@@ -72,7 +72,7 @@ log = logging.getLogger("progvlm.cloud")
 
 
 class ZenohEdgeLink:
-    """The planner's :class:`~progvlm.cloud.planner.EdgeLink` over a :class:`Bus`."""
+    """The planner's :class:`~progvlm.cloud.link.EdgeLink` over a :class:`Bus`."""
 
     def __init__(self, bus: Bus, robot: str, camera: str | None = None, keep_results: int = 256) -> None:
         self.bus, self.k = bus, keys.RobotKeys(robot)

@@ -7,7 +7,7 @@
               every attempt, until the subtask succeeds or its attempt limit is reached
         M <- Update(M, R_t, S_t)
 
-The planner talks to the edge only through :class:`EdgeLink` (the cloud node
+The planner talks to the edge only through :class:`~progvlm.cloud.link.EdgeLink` (the cloud node
 implements it over Zenoh; tests use an in-process edge), and sends goals through
 the crash-safe protocol of :mod:`progvlm.cloud.goals`.
 
@@ -25,7 +25,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from progvlm.cloud import outcomes
@@ -33,6 +33,7 @@ from progvlm.cloud import sections as sec
 from progvlm.cloud.config import PlannerConfig
 from progvlm.cloud.decompose import Decomposer, RuleDecomposer
 from progvlm.cloud.goals import GoalRunner
+from progvlm.cloud.link import EdgeLink
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.parsing import Plan, SceneCheck, request_plan
 from progvlm.cloud.prompts import Prompt, build_prompt, crop_jpeg
@@ -44,33 +45,11 @@ from progvlm.common.messages import (
     ActionCall,
     ActionGoal,
     ActionResult,
-    GoalReply,
     SceneGraph,
     SceneObject,
-    TaskMemorySnapshot,
 )
 
 log = logging.getLogger(__name__)
-
-
-class EdgeLink(Protocol):
-    """What the planner needs from the edge."""
-
-    def wait_scene(self, newer_than_seq: int, timeout_s: float) -> SceneGraph | None:
-        """The newest scene with ``seq > newer_than_seq``, or None on timeout."""
-
-    def wait_scene_after(self, result: ActionResult, timeout_s: float) -> SceneGraph | None:
-        """The first scene observed after ``result``: stamped no earlier than it, or published after it
-        arrived (a scene sent right after a goal may carry the last camera frame's older stamp)."""
-
-    def send_goal(self, goal: ActionGoal, timeout_s: float) -> GoalReply:
-        """Send a goal; the edge accepts or rejects at once. Raise QueryTimeoutError without a reply."""
-
-    def wait_result(self, goal_id: str, timeout_s: float) -> ActionResult | None: ...
-
-    def publish_memory(self, snapshot: TaskMemorySnapshot) -> None: ...
-
-    def latest_image(self) -> bytes | None: ...
 
 
 @dataclass

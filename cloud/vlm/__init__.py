@@ -4,6 +4,7 @@
 Backends import lazily: the offline path never imports litellm.
 """
 
-from progvlm.cloud.vlm.base import VLM, VLMS, ToolCall, VLMResponse, make_vlm, prompt_hash
+from progvlm.cloud.vlm.base import VLM, ToolCall, VLMResponse, prompt_hash
+from progvlm.cloud.vlm.registry import VLMS, make_vlm
 
 __all__ = ["VLM", "VLMS", "ToolCall", "VLMResponse", "make_vlm", "prompt_hash"]

@@ -6,9 +6,8 @@ OpenAI-style chat messages (``content`` a string, or a list of ``text`` and
 either ``tool_calls`` or ``text`` (JSON or function-call text); the parser in
 :mod:`progvlm.cloud.parsing` treats every backend alike.
 
-Backends are named ``offline`` (default), ``litellm:<provider/model>``,
-``replay:<file.jsonl>``; :func:`make_vlm` builds one from that name and wraps
-it in :class:`~progvlm.cloud.vlm.faults.FaultyVLM` when a fault rate is given.
+Backends are chosen by name through :mod:`progvlm.cloud.vlm.registry`
+(``offline``, ``litellm:<provider/model>``, ``replay:<file.jsonl>``).
 """
 
 from __future__ import annotations
@@ -18,8 +17,6 @@ import json
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any
-
-from progvlm.common.registry import Registry
 
 Messages = list[dict[str, Any]]
 
@@ -68,21 +65,3 @@ def prompt_hash(messages: Messages, tools: list[dict[str, Any]] | None = None) -
     """A stable key for a prompt: SHA-256 of its canonical JSON."""
     blob = json.dumps({"messages": messages, "tools": tools or []}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(blob.encode()).hexdigest()
-
-
-VLMS: Registry[VLM] = Registry("vlm", VLM)
-VLMS.register("offline", "progvlm.cloud.vlm.offline:OfflineVLM")
-VLMS.register("litellm", "progvlm.cloud.vlm.litellm_backend:LiteLLMVLM")
-VLMS.register("replay", "progvlm.cloud.vlm.replay:ReplayVLM")
-
-
-def make_vlm(spec: str = "offline", *, fault_rate: float = 0.0, fault_seed: int = 0, **options: Any) -> VLM:
-    """Build a backend from ``name[:argument]`` (``litellm:openai/gpt-4o``, ``replay:run.jsonl``)."""
-    name, _, arg = spec.partition(":")
-    cls = VLMS.resolve(name)
-    vlm = cls(arg, **options) if arg else cls(**options)  # type: ignore[call-arg]
-    if fault_rate > 0.0:
-        from progvlm.cloud.vlm.faults import FaultyVLM
-
-        vlm = FaultyVLM(vlm, rate=fault_rate, seed=fault_seed)
-    return vlm

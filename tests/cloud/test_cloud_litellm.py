@@ -20,7 +20,7 @@ from cloud_stub_edge import InProcessLink, StubWorld, load_fixture  # noqa: E402
 from progvlm.cloud.memory import TaskMemory  # noqa: E402
 from progvlm.cloud.planner import Planner, PlannerConfig  # noqa: E402
 from progvlm.cloud.store import MemoryStore  # noqa: E402
-from progvlm.cloud.vlm.base import make_vlm  # noqa: E402
+from progvlm.cloud.vlm.registry import make_vlm  # noqa: E402
 from progvlm.common.errors import VLMError, VLMTimeoutError  # noqa: E402
 
 

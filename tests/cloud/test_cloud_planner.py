@@ -10,9 +10,10 @@ from cloud_stub_edge import InProcessLink, StubWorld, load_fixture
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.planner import Planner, PlannerConfig, RunReport
 from progvlm.cloud.store import MemoryStore
-from progvlm.cloud.vlm.base import VLM, make_vlm
+from progvlm.cloud.vlm.base import VLM
 from progvlm.cloud.vlm.faults import FaultyVLM
 from progvlm.cloud.vlm.offline import OfflineVLM
+from progvlm.cloud.vlm.registry import make_vlm
 from progvlm.cloud.vlm.replay import RecordingVLM, ReplayVLM
 from progvlm.common.actions import validate_call
 from progvlm.common.errors import ConfigError

@@ -9,9 +9,10 @@ from pathlib import Path
 
 import pytest
 from progvlm.cloud.parsing import SceneCheck, parse_response
-from progvlm.cloud.vlm.base import VLMS, VLMResponse, make_vlm
+from progvlm.cloud.vlm.base import VLMResponse
 from progvlm.cloud.vlm.faults import FAULTS, FaultyVLM
 from progvlm.cloud.vlm.offline import OfflineVLM
+from progvlm.cloud.vlm.registry import VLMS, make_vlm
 from progvlm.cloud.vlm.replay import ReplayVLM
 from progvlm.common.errors import UnknownBackendError, VLMError
 
