@@ -26,7 +26,7 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
 
-from progvlm.cloud.store import SubtaskRow
+from progvlm.cloud.state import SubtaskRow
 from progvlm.common.errors import DecompositionError, VLMError
 from progvlm.common.messages import SceneGraph, SceneObject
 
@@ -78,10 +78,10 @@ def ttp_from_placements(placements: list[Placement], scene: SceneGraph, instruct
         cats = [objs[p.held].category, objs[p.target].category]
         g = f"g{k}"
         goal = f"insert {cats[0]} {p.held} into {cats[1]} {p.target}"
-        rows.append(SubtaskRow(f"{g}.pick", "pick", [p.held], g, [prev] if prev else [],
-                               {"categories": cats[:1], "goal": f"pick up {cats[0]} {p.held}"}))
-        rows.append(SubtaskRow(f"{g}.insert", "insert", [p.held, p.target], g, [f"{g}.pick"],
-                               {"categories": cats, "goal": goal}))
+        rows.append(SubtaskRow(f"{g}.pick", "pick", (p.held,), g, (prev,) if prev else (),
+                               categories=tuple(cats[:1]), goal=f"pick up {cats[0]} {p.held}"))
+        rows.append(SubtaskRow(f"{g}.insert", "insert", (p.held, p.target), g, (f"{g}.pick",),
+                               categories=tuple(cats), goal=goal))
         prev = f"{g}.insert"
     return rows
 

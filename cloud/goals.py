@@ -26,7 +26,7 @@ from progvlm.cloud.config import PlannerConfig
 from progvlm.cloud.link import EdgeLink
 from progvlm.cloud.memory import Outcome, TaskMemory
 from progvlm.cloud.parsing import Plan
-from progvlm.cloud.store import InflightRow, SubtaskRow
+from progvlm.cloud.state import InflightRow, SubtaskRow
 from progvlm.common.errors import QueryTimeoutError
 from progvlm.common.messages import ActionGoal, ActionResult, SceneGraph
 
@@ -55,7 +55,7 @@ class GoalRunner:
         if not reply.accepted:
             self.memory.bump("goals_refused")
             if reply.reason_code in TRANSIENT_REFUSALS:  # not the plan's fault: re-observe, count no failure
-                self.memory.resolve_goal(inflight, "refused", {}, Outcome(sub.status, {}, True),
+                self.memory.resolve_goal(inflight, "refused", {}, Outcome(sub.status, None, True),
                                          f"{reply.reason_code}: {reply.reason}")
                 fresh = self.link.wait_scene(scene.seq, min(1.0, self.config.scene_timeout_s))
                 if fresh is not None:  # an idle edge may publish no new scene; then plan again on this one
@@ -100,7 +100,7 @@ class GoalRunner:
             scene = self.take_scene(fresh)
         sub = self.memory.get(inflight.subtask_id)
         done = scene is not None and outcomes.observed_done(sub, scene)
-        progress = outcomes.observed_progress(sub, scene) if scene is not None and not done else {}
+        progress = outcomes.observed_progress(sub, scene) if scene is not None and not done else None
         self.memory.resolve_goal(inflight, "unknown", {}, Outcome("done" if done else sub.status, progress, False),
                                  "result not received; outcome taken from the scene")
         return None

@@ -3,7 +3,8 @@
 * TTP: the hierarchical subtask graph. Each subtask has a ``parent`` (its group,
   e.g. "dock the plug") and ``depends_on``; the order is the decomposer's.
 * SS: per-subtask ``status`` (pending, active, done, failed), ``attempts`` (goals
-  sent for it) and ``failures`` (goals that did not succeed).
+  sent for it), ``failures`` (goals that did not succeed) and its
+  :class:`~progvlm.cloud.state.Progress` (seated, unseen steps, failure counts by cause).
 * MSH: the stack of executed motions with their calls, outcome and the edge's
   measured feedback, queryable by subtask kind and object category.
 
@@ -17,22 +18,21 @@ planner reconciles the in-flight goal by waiting for its result or observing.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, replace
 
-from progvlm.cloud.store import InflightRow, MemoryStore, MotionRow, SubtaskRow
+from progvlm.cloud.state import STATUSES, InflightRow, MotionRow, MotionStatus, Progress, SubtaskRow
+from progvlm.cloud.store import MemoryStore
 from progvlm.common.errors import MemoryStoreError
-from progvlm.common.messages import ActionCall, ActionGoal, MotionRecord, SubtaskEntry, TaskMemorySnapshot
-
-STATUSES = ("pending", "active", "done", "failed")
+from progvlm.common.messages import ActionGoal, Measured, MotionRecord, SubtaskEntry, SubtaskStatus, TaskMemorySnapshot
 
 
 @dataclass(frozen=True)
 class Outcome:
-    """What a result means for its subtask: the new status and parameters to remember."""
+    """What a result means for its subtask: the new status, its progress (None: unchanged) and whether
+    the motion counts as a success."""
 
-    status: str
-    params: dict[str, Any] = field(default_factory=dict)
+    status: SubtaskStatus
+    progress: Progress | None = None
     success: bool = False
 
     def __post_init__(self) -> None:
@@ -110,27 +110,27 @@ class TaskMemory:
     def mark_active(self, sid: str) -> SubtaskRow:
         row = self.get(sid)
         if row.status == "pending":
-            row.status = "active"
+            row = replace(row, status="active")
             self.store.update_subtask(row)
         return row
 
-    def set_status(self, sid: str, status: str, params: dict[str, Any] | None = None) -> SubtaskRow:
+    def set_status(self, sid: str, status: SubtaskStatus, progress: Progress | None = None) -> SubtaskRow:
+        """Set a subtask's status and, if given, its progress (derived by the caller from the row it read)."""
         if status not in STATUSES:
             raise ValueError(f"status must be one of {STATUSES}, got {status!r}")
         row = self.get(sid)
-        row.status = status
-        row.params.update(params or {})
+        row = replace(row, status=status, progress=row.progress if progress is None else progress)
         self.store.update_subtask(row)
         return row
 
     def rebind(self, old: int, new: int) -> list[str]:
         """The edge re-identified object ``old`` as ``new``: update every unfinished subtask naming it."""
-        changed = []
+        changed: list[str] = []
         with self.store.transaction():
             for row in self.subtasks():
                 if row.status in ("pending", "active") and old in row.objects and new not in row.objects:
-                    row.objects = [new if o == old else o for o in row.objects]
-                    row.params.setdefault("rebound", []).append([old, new])
+                    row = replace(row, objects=tuple(new if o == old else o for o in row.objects),
+                                  progress=replace(row.progress, rebound=(*row.progress.rebound, (old, new))))
                     self.store.update_subtask(row)
                     changed.append(row.id)
         return changed
@@ -140,10 +140,8 @@ class TaskMemory:
         """Record ``goal`` as in flight; call before it is sent."""
         if self.store.inflight():
             raise MemoryStoreError(f"goal {self.store.inflight()[0].goal_id} is still in flight")
-        row = InflightRow(
-            goal.goal_id, goal.subtask_id, goal.mode, [c.model_dump() for c in goal.calls], goal.scene_seq,
-            "prepared", time.time_ns(),
-        )
+        row = InflightRow(goal.goal_id, goal.subtask_id, goal.mode, tuple(goal.calls), goal.scene_seq, "prepared",
+                          time.time_ns())
         self.store.put_inflight(row)
         return row
 
@@ -155,20 +153,20 @@ class TaskMemory:
         return rows[0] if rows else None
 
     def resolve_goal(
-        self, inflight: InflightRow, status: str, measured: dict[str, Any], outcome: Outcome, error: str = ""
+        self, inflight: InflightRow, status: MotionStatus, measured: dict[str, Measured], outcome: Outcome,
+        error: str = "",
     ) -> SubtaskRow:
         """Atomically: push the motion on MSH, update SS for its subtask, clear the in-flight row."""
         with self.store.transaction():
             row = self.get(inflight.subtask_id)
             if not self.store.has_motion(inflight.goal_id):
                 self.store.add_motion(MotionRow(
-                    row.id, inflight.goal_id, inflight.mode, row.kind, _category(row), inflight.calls, status,
+                    row.id, inflight.goal_id, inflight.mode, row.kind, row.category, inflight.calls, status,
                     dict(measured), error[:1024], time.time_ns(),
                 ))
-                row.attempts += 1
-                row.failures += 0 if outcome.success else 1
-            row.status = outcome.status
-            row.params.update(outcome.params)
+                row = replace(row, attempts=row.attempts + 1, failures=row.failures + (0 if outcome.success else 1))
+            row = replace(row, status=outcome.status,
+                          progress=row.progress if outcome.progress is None else outcome.progress)
             self.store.update_subtask(row)
             self.store.clear_inflight(inflight.goal_id)
         return row
@@ -206,21 +204,17 @@ class TaskMemory:
             task_id=self.task_id or "none",
             instruction=self.instruction[:4096],
             subtasks=[
-                SubtaskEntry(id=s.id, kind=s.kind, objects=[str(o) for o in s.objects][:8], depends_on=s.depends_on[:16],
-                             status=s.status, attempts=s.attempts)
+                SubtaskEntry(id=s.id, kind=s.kind, objects=[str(o) for o in s.objects][:8],
+                             depends_on=list(s.depends_on[:16]), status=s.status, attempts=s.attempts)
                 for s in rows[:128]
             ],
             active_subtask=active,
             history_tail=[
                 MotionRecord(subtask_id=m.subtask_id, goal_id=m.goal_id, mode=m.mode,
-                             calls=[ActionCall.model_validate(c) for c in m.calls], status=m.status[:32],
+                             calls=list(m.calls), status=m.status,
                              measured=m.measured)
                 for m in self.history(limit=min(tail, 64))
             ],
             done=bool(rows) and all(s.status == "done" for s in rows),
         )
 
-
-def _category(row: SubtaskRow) -> str:
-    cats = row.params.get("categories") or []
-    return str(cats[0]) if cats else ""

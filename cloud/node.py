@@ -43,6 +43,7 @@ import sys
 import threading
 import time
 from collections import OrderedDict
+from dataclasses import asdict
 from pathlib import Path
 
 from progvlm.cloud.config import PlannerConfig
@@ -262,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"progvlm cloud: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     summary = {"status": report.status, "tpsr": round(report.tpsr, 4), "msr": round(report.msr, 4),
-               "duration_s": round(report.duration_s, 3), "counters": report.counters, "subtasks": report.subtasks,
+               "duration_s": round(report.duration_s, 3), "counters": report.counters,
+               "subtasks": [asdict(s) for s in report.subtasks],
                "tokens": report.tokens, "planning_s": round(planner.planning_s, 4),
                "transport_s": round(bus.transport_s, 4)}
     print(json.dumps(summary), flush=True)

@@ -14,24 +14,25 @@
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import replace
 
 import numpy as np
 from progvlm.cloud import sections as sec
 from progvlm.cloud.memory import Outcome
-from progvlm.cloud.store import InflightRow, SubtaskRow
-from progvlm.common.messages import ActionResult, SceneGraph
+from progvlm.cloud.state import InflightRow, Progress, SubtaskRow
+from progvlm.common.messages import ActionResult, SceneGraph, SubtaskStatus
 
 OPEN_GRIPPER_M = 0.07
 
 
 def evaluate(sub: SubtaskRow, inflight: InflightRow, res: ActionResult, *, slip_mm_max: float,
              fine_limit: int, coarse_limit: int) -> Outcome:
-    names = [str(c.get("name")) for c in inflight.calls]
+    names = [c.name for c in inflight.calls]
     done_names = names[: res.calls_completed] if res.calls_completed else (names if res.status == "succeeded" else [])
     ok = res.status == "succeeded"
     m = sec.flat_measured(dict(res.measured))
-    params: dict[str, Any] = {}
+    progress = sub.progress
+    status: SubtaskStatus
     if sub.kind == "pick":
         slip = m.get("slip_mm")
         slipped = isinstance(slip, int | float) and not isinstance(slip, bool) and slip > slip_mm_max
@@ -41,16 +42,20 @@ def evaluate(sub: SubtaskRow, inflight: InflightRow, res: ActionResult, *, slip_
     else:
         seated = m.get("seated") is True or (ok and "insert" in done_names and m.get("seated") is None)
         if seated:
-            params["seated"] = True
-        released = ok and "release" in done_names and (seated or bool(sub.params.get("seated")))
+            progress = replace(progress, seated=True)
+        released = ok and "release" in done_names and (seated or sub.progress.seated)
         success = ok and (seated if "insert" in names else True)
         status = "done" if released else "active"
-    counter = "fine_failures" if inflight.mode == "fine" else "coarse_failures"
     if not success:
-        params[counter] = int(sub.params.get(counter, 0)) + 1
-        if params[counter] >= (fine_limit if inflight.mode == "fine" else coarse_limit):
+        if inflight.mode == "fine":
+            progress = replace(progress, fine_failures=progress.fine_failures + 1)
+            exhausted = progress.fine_failures >= fine_limit
+        else:
+            progress = replace(progress, coarse_failures=progress.coarse_failures + 1)
+            exhausted = progress.coarse_failures >= coarse_limit
+        if exhausted:
             status = "failed"
-    return Outcome(status, params, success)
+    return Outcome(status, progress, success)
 
 
 def observed_done(sub: SubtaskRow, scene: SceneGraph) -> bool:
@@ -65,13 +70,14 @@ def observed_done(sub: SubtaskRow, scene: SceneGraph) -> bool:
     return o.state == "seated" and scene.gripper_width_m >= OPEN_GRIPPER_M and nothing_held
 
 
-def observed_progress(sub: SubtaskRow, scene: SceneGraph) -> dict[str, Any]:
-    """Progress the scene shows for an unfinished subtask (a seated part whose result was lost)."""
+def observed_progress(sub: SubtaskRow, scene: SceneGraph) -> Progress | None:
+    """The subtask's progress updated with what the scene shows (a seated part whose result was lost),
+    or None if the scene shows nothing new."""
     held, _ = sec.subtask_ids(sub)
     o = next((x for x in scene.objects if x.id == held), None)
-    if sub.kind == "insert" and o is not None and o.state == "seated" and not sub.params.get("seated"):
-        return {"seated": True}
-    return {}
+    if sub.kind == "insert" and o is not None and o.state == "seated" and not sub.progress.seated:
+        return replace(sub.progress, seated=True)
+    return None
 
 
 def target_point(sub: SubtaskRow, scene: SceneGraph, pick_height_m: float, insert_height_m: float) -> np.ndarray | None:

@@ -24,8 +24,8 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
 
 import numpy as np
 from progvlm.cloud import outcomes
@@ -37,27 +37,34 @@ from progvlm.cloud.link import EdgeLink
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.parsing import Plan, SceneCheck, request_plan
 from progvlm.cloud.prompts import Prompt, build_prompt, crop_jpeg
-from progvlm.cloud.store import SubtaskRow
+from progvlm.cloud.state import SubtaskKind, SubtaskRow
 from progvlm.cloud.topology import TopologyGraph, associate
 from progvlm.cloud.vlm.base import VLM
 from progvlm.common.errors import CloudError, DecompositionError
-from progvlm.common.messages import (
-    ActionCall,
-    ActionGoal,
-    ActionResult,
-    SceneGraph,
-    SceneObject,
-)
+from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalMode, SceneGraph, SceneObject, SubtaskStatus
 
 log = logging.getLogger(__name__)
 
 
+RunStatus = Literal["done", "failed", "max_iterations", "no_scene"]
+
+
+@dataclass(frozen=True)
+class SubtaskSummary:
+    """A subtask's line in the run report."""
+
+    id: str
+    kind: SubtaskKind
+    status: SubtaskStatus
+    attempts: int
+    failures: int
+
+
 @dataclass
 class RunReport:
-    status: str
-    """``done``, ``failed``, ``max_iterations`` or ``no_scene``."""
+    status: RunStatus
     counters: dict[str, int]
-    subtasks: list[dict[str, Any]]
+    subtasks: list[SubtaskSummary]
     tokens: list[tuple[str, int]] = field(default_factory=list)
     duration_s: float = 0.0
 
@@ -175,7 +182,7 @@ class Planner:
         self.ensure_task(instruction or self.scene.instruction, task_id)
         self.reconcile()
         self._publish()
-        status = "max_iterations"
+        status: RunStatus = "max_iterations"
         while True:
             if self.memory.done:
                 status = "done"
@@ -199,9 +206,8 @@ class Planner:
         self._publish()
         return self.report(status, t0)
 
-    def report(self, status: str, t0: float) -> RunReport:
-        subs = [{"id": s.id, "kind": s.kind, "status": s.status, "attempts": s.attempts, "failures": s.failures}
-                for s in self.memory.subtasks()]
+    def report(self, status: RunStatus, t0: float) -> RunReport:
+        subs = [SubtaskSummary(s.id, s.kind, s.status, s.attempts, s.failures) for s in self.memory.subtasks()]
         return RunReport(status, self.memory.counters(), subs, list(self.tokens), time.monotonic() - t0)
 
     # --- one iteration ---------------------------------------------------------------------------
@@ -217,14 +223,15 @@ class Planner:
         sub = self.memory.get(sub.id)
         missing = [o for o in required_objects(sub) if o not in visible]
         if not missing:
-            if sub.params.get("unseen_steps"):
-                sub = self.memory.set_status(sub.id, sub.status, {"unseen_steps": 0})
+            if sub.progress.unseen_steps:
+                sub = self.memory.set_status(sub.id, sub.status, replace(sub.progress, unseen_steps=0))
             return sub
-        n = int(sub.params.get("unseen_steps", 0)) + 1
+        n = sub.progress.unseen_steps + 1
         if n >= self.config.max_unseen_steps:
-            self.memory.set_status(sub.id, "failed", {"unseen_steps": n, "reason": f"objects {missing} lost from view"})
+            self.memory.set_status(sub.id, "failed", replace(sub.progress, unseen_steps=n,
+                                                             reason=f"objects {missing} lost from view"))
             return None
-        return self.memory.set_status(sub.id, sub.status, {"unseen_steps": n})
+        return self.memory.set_status(sub.id, sub.status, replace(sub.progress, unseen_steps=n))
 
     def step(self, sub: SubtaskRow) -> None:
         assert self.scene is not None
@@ -246,7 +253,7 @@ class Planner:
             if sub.status in ("done", "failed") or res is None:
                 return
             if not self.config.interaction and not (res.status == "succeeded"):
-                self.memory.set_status(sub.id, "failed", {"reason": "single-shot fine motion failed"})
+                self.memory.set_status(sub.id, "failed", replace(sub.progress, reason="single-shot fine motion failed"))
                 return
             if self.config.interaction:
                 self.observe_after(res)
@@ -258,8 +265,8 @@ class Planner:
             if self.choose_mode(sub, self.scene) == "coarse":
                 return
 
-    def choose_mode(self, sub: SubtaskRow, scene: SceneGraph) -> str:
-        if sub.kind == "insert" and sub.params.get("seated"):
+    def choose_mode(self, sub: SubtaskRow, scene: SceneGraph) -> GoalMode:
+        if sub.kind == "insert" and sub.progress.seated:
             return "fine"  # the part is in its target: what is left (release) happens there
         p = outcomes.target_point(sub, scene, self.config.pick_height_m, self.config.insert_height_m)
         if p is None:
@@ -276,11 +283,12 @@ class Planner:
 
     def note_progress(self, sub: SubtaskRow, scene: SceneGraph) -> None:
         progress = outcomes.observed_progress(sub, scene)
-        if progress:
+        if progress is not None:
             self.memory.set_status(sub.id, sub.status, progress)
 
     # --- prompt -> plan -> goal -> result ------------------------------------------------------------
-    def sections(self, sub: SubtaskRow, mode: str) -> dict[str, Any]:
+    def sections(self, sub: SubtaskRow, mode: GoalMode) -> dict[str, Any]:
+        """The prompt's JSON sections (free JSON: what the VLM reads)."""
         assert self.scene is not None
         rows = self.memory.subtasks()
         common = {"TTP_motion": sec.ttp_motion(sub, rows, self.memory.instruction),
@@ -291,18 +299,18 @@ class Planner:
             unseen = [self.last_seen[i] for i in required_objects(sub) if i not in visible and i in self.last_seen]
             return {**common, "E_motion": sec.e_motion(self.topology, sub, self.view),
                     "S_global": sec.s_global(self.scene, self.view, unseen,
-                                             max(0, int(sub.params.get("unseen_steps", 1)) - 1))}
+                                             max(0, sub.progress.unseen_steps - 1))}
         dt = sec.d_t(self.memory, sub, self.scene) if self.config.interaction else {}
         return {**common, "S_local": sec.s_local(self.scene, sub, self.view), "D_t": dt}
 
-    def plan(self, sub: SubtaskRow, mode: str) -> Plan | None:
+    def plan(self, sub: SubtaskRow, mode: GoalMode) -> Plan | None:
         t0 = time.perf_counter()
         try:
             return self._plan(sub, mode)
         finally:
             self.planning_s += time.perf_counter() - t0
 
-    def _plan(self, sub: SubtaskRow, mode: str) -> Plan | None:
+    def _plan(self, sub: SubtaskRow, mode: GoalMode) -> Plan | None:
         assert self.scene is not None
         raw = self.link.latest_image() if self.config.attach_image and self.vlm.accepts_images else None
         image = crop_jpeg(raw, mode) if raw else None
@@ -322,13 +330,13 @@ class Planner:
                 self.topology.set_features(oid, feats)
         return plan
 
-    def _attempt(self, sub: SubtaskRow, mode: str) -> ActionResult | None:
+    def _attempt(self, sub: SubtaskRow, mode: GoalMode) -> ActionResult | None:
         assert self.scene is not None
         plan = self.plan(sub, mode)
         if plan is None:
-            n = int(sub.params.get("plan_failures", 0)) + 1
+            n = sub.progress.plan_failures + 1
             status = "failed" if n >= self.config.max_plan_failures else sub.status
-            self.memory.set_status(sub.id, status, {"plan_failures": n})
+            self.memory.set_status(sub.id, status, replace(sub.progress, plan_failures=n))
             return None
         res = self.goals.run(sub, mode, plan, self.scene)
         if res is not None:

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 from progvlm.cloud.memory import TaskMemory
-from progvlm.cloud.store import MotionRow, SubtaskRow
+from progvlm.cloud.state import MotionRow, SubtaskRow
 from progvlm.cloud.topology import TopologyGraph, is_refined
 from progvlm.common.messages import Component, SceneGraph, SceneObject
 
@@ -141,24 +141,28 @@ def ttp_motion(sub: SubtaskRow, rows: list[SubtaskRow], instruction: str) -> dic
     held, target = subtask_ids(sub)
     later = [s for s in rows if s.status in ("pending", "active") and s.id != sub.id]
     out: dict[str, Any] = {"task": instruction, "subtask": {"id": sub.id, "kind": sub.kind,
-                                                             "goal": sub.params.get("goal", ""), "object_id": held}}
+                                                             "goal": sub.goal, "object_id": held}}
     if target is not None:
         out["subtask"]["target_id"] = target
-    out["then"] = [{"id": s.id, "kind": s.kind, "goal": s.params.get("goal", ""),
+    out["then"] = [{"id": s.id, "kind": s.kind, "goal": s.goal,
                     **({"target_id": t} if (t := subtask_ids(s)[1]) is not None else {})} for s in later[:3]]
     return out
 
 
 def ss_motion(sub: SubtaskRow, rows: list[SubtaskRow], view: View) -> dict[str, Any]:
     current = {"id": sub.id, "status": sub.status, "attempts": sub.attempts, "failures": sub.failures,
-               "seated": bool(sub.params.get("seated", False))}
+               "seated": sub.progress.seated}
     if not view.memory:  # the ablation keeps the subtask's state, not its history
         return {"current": {"id": sub.id, "status": sub.status, "seated": current["seated"]}}
     return {"current": current, "all": [{"id": s.id, "status": s.status, "attempts": s.attempts} for s in rows]}
 
 
+def calls_json(m: MotionRow) -> list[dict[str, Any]]:
+    return [c.model_dump() for c in m.calls]
+
+
 def motion_json(m: MotionRow) -> dict[str, Any]:
-    return {"subtask": m.subtask_id, "mode": m.mode, "status": m.status, "calls": m.calls, "measured": m.measured,
+    return {"subtask": m.subtask_id, "mode": m.mode, "status": m.status, "calls": calls_json(m), "measured": m.measured,
             **({"error": m.error[:200]} if m.error else {})}
 
 
@@ -167,8 +171,7 @@ def msh_similar(memory: TaskMemory, sub: SubtaskRow, view: View) -> list[dict[st
     subtask's own latest attempts, newest last."""
     if not view.memory:
         return []
-    cats = sub.params.get("categories") or [""]
-    others = [m for m in memory.similar(sub.kind, str(cats[0]), limit=50, exclude_subtask=sub.id)
+    others = [m for m in memory.similar(sub.kind, sub.category, limit=50, exclude_subtask=sub.id)
               if m.status == "succeeded"]
     own = memory.history(subtask_id=sub.id, limit=2)
     return [motion_json(m) for m in [*others[-view.msh_limit:], *own]]
@@ -223,5 +226,5 @@ def d_t(memory: TaskMemory, sub: SubtaskRow, scene: SceneGraph) -> dict[str, Any
     out: dict[str, Any] = {"gripper_width_m": r(scene.gripper_width_m), "scene_seq": scene.seq}
     if last:
         m = last[0]
-        out["last"] = {"status": m.status, "calls": m.calls, "measured": m.measured, "error": m.error[:200]}
+        out["last"] = {"status": m.status, "calls": calls_json(m), "measured": m.measured, "error": m.error[:200]}
     return out

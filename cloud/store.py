@@ -7,9 +7,14 @@ status it implies, the in-flight goal cleared) runs in one ``BEGIN IMMEDIATE``
 transaction. Tables::
 
     meta(key, value)            task id, instruction, counters (JSON values)
-    subtasks(id, ord, ...)      TTP nodes with SS: status, attempts, failures, params
+    subtasks(id, ord, ...)      TTP nodes with SS: status, attempts, failures, params (JSON: the
+                                categories and goal text, and the fields of :class:`~progvlm.cloud.state.Progress`)
     motions(n, goal_id, ...)    MSH: one row per executed (or refused) goal, newest last
     inflight(goal_id, ...)      the goal prepared or sent but not yet resolved (at most one)
+
+Rows are read back through pydantic against the types of :mod:`progvlm.cloud.state`: a row this build
+cannot read (an unknown status, a ``params`` key it does not know) raises :class:`MemoryStoreError`
+naming the table, the row and the field.
 """
 
 from __future__ import annotations
@@ -19,11 +24,21 @@ import sqlite3
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from progvlm.cloud.state import (
+    INFLIGHT_ADAPTER,
+    MOTION_ADAPTER,
+    SUBTASK_ADAPTER,
+    InflightRow,
+    InflightState,
+    MotionRow,
+    SubtaskRow,
+)
 from progvlm.common.errors import MemoryStoreError
+from progvlm.common.messages import ActionCall
 
 SCHEMA_VERSION = 1
 FILENAME = "task_memory.sqlite3"
@@ -44,49 +59,13 @@ CREATE TABLE IF NOT EXISTS inflight (
 """
 
 
-@dataclass
-class SubtaskRow:
-    """One TTP node with its SS entry. ``objects`` are scene-graph ids (the held object first)."""
-
-    id: str
-    kind: str
-    objects: list[int]
-    parent: str = ""
-    depends_on: list[str] = field(default_factory=list)
-    params: dict[str, Any] = field(default_factory=dict)
-    status: str = "pending"
-    attempts: int = 0
-    failures: int = 0
-    ord: int = 0
+def _params_json(row: SubtaskRow) -> str:
+    """The ``params`` column: flat, so a store written when it was a free dict reads the same keys."""
+    return json.dumps({"categories": list(row.categories), "goal": row.goal, **asdict(row.progress)})
 
 
-@dataclass(frozen=True)
-class MotionRow:
-    """One MSH entry: the calls of a goal, its outcome and the edge's measured feedback."""
-
-    subtask_id: str
-    goal_id: str
-    mode: str
-    kind: str
-    category: str
-    calls: list[dict[str, Any]]
-    status: str
-    measured: dict[str, Any]
-    error: str = ""
-    stamp_ns: int = 0
-    n: int = 0
-
-
-@dataclass(frozen=True)
-class InflightRow:
-    goal_id: str
-    subtask_id: str
-    mode: str
-    calls: list[dict[str, Any]]
-    scene_seq: int
-    state: str
-    """``prepared`` (recorded, maybe not sent), ``accepted`` (the edge said yes)."""
-    stamp_ns: int = 0
+def _calls_json(calls: tuple[ActionCall, ...]) -> str:
+    return json.dumps([c.model_dump() for c in calls])
 
 
 class MemoryStore:
@@ -162,8 +141,8 @@ class MemoryStore:
             for k, r in enumerate(rows):
                 db.execute(
                     "INSERT INTO subtasks VALUES (?,?,?,?,?,?,?,?,?,?)",
-                    (r.id, k, r.parent, r.kind, json.dumps(r.objects), json.dumps(r.depends_on),
-                     json.dumps(r.params), r.status, r.attempts, r.failures),
+                    (r.id, k, r.parent, r.kind, json.dumps(list(r.objects)), json.dumps(list(r.depends_on)),
+                     _params_json(r), r.status, r.attempts, r.failures),
                 )
 
     def subtasks(self) -> list[SubtaskRow]:
@@ -172,16 +151,30 @@ class MemoryStore:
                 "SELECT id, kind, objects, parent, depends_on, params, status, attempts, failures, ord "
                 "FROM subtasks ORDER BY ord"
             ).fetchall()
-        return [
-            SubtaskRow(r[0], r[1], json.loads(r[2]), r[3], json.loads(r[4]), json.loads(r[5]), r[6], r[7], r[8], r[9])
-            for r in rows
-        ]
+        out = []
+        for r in rows:
+            with self._reading("subtasks", r[0]):
+                params = json.loads(r[5])
+                categories, goal = params.pop("categories", ()), params.pop("goal", "")
+                out.append(SUBTASK_ADAPTER.validate_python({
+                    "id": r[0], "kind": r[1], "objects": json.loads(r[2]), "parent": r[3],
+                    "depends_on": json.loads(r[4]), "categories": categories, "goal": goal, "progress": params,
+                    "status": r[6], "attempts": r[7], "failures": r[8], "ord": r[9]}))
+        return out
+
+    @contextmanager
+    def _reading(self, table: str, key: str) -> Iterator[None]:
+        """Turn a row this build cannot read (bad JSON, a wrong type, an unknown key) into a MemoryStoreError."""
+        try:
+            yield
+        except (ValueError, TypeError, AttributeError) as exc:  # pydantic's ValidationError is a ValueError
+            raise MemoryStoreError(f"{self.path}: {table} row {key!r} cannot be read by this build: {exc}") from exc
 
     def update_subtask(self, row: SubtaskRow) -> None:
         with self.transaction() as db:
             cur = db.execute(
                 "UPDATE subtasks SET objects=?, params=?, status=?, attempts=?, failures=? WHERE id=?",
-                (json.dumps(row.objects), json.dumps(row.params), row.status, row.attempts, row.failures, row.id),
+                (json.dumps(list(row.objects)), _params_json(row), row.status, row.attempts, row.failures, row.id),
             )
             if cur.rowcount != 1:
                 raise MemoryStoreError(f"no subtask {row.id!r} in {self.path}")
@@ -192,7 +185,7 @@ class MemoryStore:
             db.execute(
                 "INSERT INTO motions (subtask_id, goal_id, mode, kind, category, calls, status, measured, error, "
                 "stamp_ns) VALUES (?,?,?,?,?,?,?,?,?,?)",
-                (m.subtask_id, m.goal_id, m.mode, m.kind, m.category, json.dumps(m.calls), m.status,
+                (m.subtask_id, m.goal_id, m.mode, m.kind, m.category, _calls_json(m.calls), m.status,
                  json.dumps(m.measured), m.error, m.stamp_ns),
             )
 
@@ -214,10 +207,14 @@ class MemoryStore:
             sql += f" LIMIT {int(limit)}"
         with self._lock:
             rows = self._db.execute(sql, args).fetchall()
-        return [
-            MotionRow(r[0], r[1], r[2], r[3], r[4], json.loads(r[5]), r[6], json.loads(r[7]), r[8], r[9], r[10])
-            for r in reversed(rows)
-        ]
+        out = []
+        for r in reversed(rows):
+            with self._reading("motions", r[1]):
+                out.append(MOTION_ADAPTER.validate_python({
+                    "subtask_id": r[0], "goal_id": r[1], "mode": r[2], "kind": r[3], "category": r[4],
+                    "calls": json.loads(r[5]), "status": r[6], "measured": json.loads(r[7]), "error": r[8],
+                    "stamp_ns": r[9], "n": r[10]}))
+        return out
 
     def has_motion(self, goal_id: str) -> bool:
         with self._lock:
@@ -228,10 +225,10 @@ class MemoryStore:
         with self.transaction() as db:
             db.execute(
                 "INSERT INTO inflight VALUES (?,?,?,?,?,?,?)",
-                (row.goal_id, row.subtask_id, row.mode, json.dumps(row.calls), row.scene_seq, row.state, row.stamp_ns),
+                (row.goal_id, row.subtask_id, row.mode, _calls_json(row.calls), row.scene_seq, row.state, row.stamp_ns),
             )
 
-    def set_inflight_state(self, goal_id: str, state: str) -> None:
+    def set_inflight_state(self, goal_id: str, state: InflightState) -> None:
         with self.transaction() as db:
             db.execute("UPDATE inflight SET state=? WHERE goal_id=?", (state, goal_id))
 
@@ -240,7 +237,13 @@ class MemoryStore:
             rows = self._db.execute(
                 "SELECT goal_id, subtask_id, mode, calls, scene_seq, state, stamp_ns FROM inflight ORDER BY stamp_ns"
             ).fetchall()
-        return [InflightRow(r[0], r[1], r[2], json.loads(r[3]), r[4], r[5], r[6]) for r in rows]
+        out = []
+        for r in rows:
+            with self._reading("inflight", r[0]):
+                out.append(INFLIGHT_ADAPTER.validate_python({
+                    "goal_id": r[0], "subtask_id": r[1], "mode": r[2], "calls": json.loads(r[3]), "scene_seq": r[4],
+                    "state": r[5], "stamp_ns": r[6]}))
+        return out
 
     def clear_inflight(self, goal_id: str) -> None:
         with self.transaction() as db:

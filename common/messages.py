@@ -44,6 +44,9 @@ def empty_dict() -> Any:
 
 Zone = Literal["near", "mid", "far"]
 RelationType = Literal["containing", "contact", "nearby", "separate"]
+GoalMode = Literal["coarse", "fine"]
+ResultStatus = Literal["succeeded", "failed", "refused", "canceled", "aborted"]
+SubtaskStatus = Literal["pending", "active", "done", "failed"]
 
 
 class _Model(BaseModel):
@@ -177,7 +180,7 @@ class ActionGoal(Message):
     goal_id: Annotated[str, Field(min_length=1, max_length=64)]
     scene_seq: Annotated[int, Field(ge=0)]
     subtask_id: Annotated[str, Field(max_length=64)] = ""
-    mode: Literal["coarse", "fine"] = "coarse"
+    mode: GoalMode = "coarse"
     calls: Annotated[list[ActionCall], Field(min_length=1, max_length=32)]
 
 
@@ -217,7 +220,7 @@ class ActionFeedback(Message):
 class ActionResult(Message):
     SCHEMA: ClassVar[str] = "action_result"
     goal_id: Annotated[str, Field(min_length=1, max_length=64)]
-    status: Literal["succeeded", "failed", "refused", "canceled", "aborted"]
+    status: ResultStatus
     calls_completed: Annotated[int, Field(ge=0)] = 0
     measured: Annotated[dict[Annotated[str, Field(max_length=64)], Measured], Field(max_length=64)] = empty_dict()
     """Sensor data the cloud adapts from: contact force, achieved depth, search offset..."""
@@ -233,14 +236,14 @@ class SubtaskEntry(_Model):
     kind: Name
     objects: Annotated[list[Annotated[str, Field(max_length=128)]], Field(max_length=8)] = empty_list()
     depends_on: Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=16)] = empty_list()
-    status: Literal["pending", "active", "done", "failed"] = "pending"
+    status: SubtaskStatus = "pending"
     attempts: Annotated[int, Field(ge=0)] = 0
 
 
 class MotionRecord(_Model):
     subtask_id: Annotated[str, Field(max_length=64)]
     goal_id: Annotated[str, Field(max_length=64)]
-    mode: Literal["coarse", "fine"]
+    mode: GoalMode
     calls: Annotated[list[ActionCall], Field(max_length=32)]
     status: Annotated[str, Field(max_length=32)]
     measured: dict[Annotated[str, Field(max_length=64)], Measured] = empty_dict()

@@ -64,7 +64,7 @@ class FaultyVLM(VLM):
                                model=resp.model)
         if kind == "unknown_function":
             return VLMResponse(text=json.dumps({"calls": [{"name": "teleport", "args": {"x": 0.4}}]}), model=resp.model)
-        bad = [dict(c, args=dict(c.get("args", {}))) for c in calls]
+        bad: list[dict[str, Any]] = [dict(c, args=dict(c.get("args", {}))) for c in calls]  # the model's raw JSON
         for c in bad:
             args = c["args"]
             if kind == "wrong_object":

@@ -32,8 +32,9 @@ def test_truss_family(text: str) -> None:
 def test_ttp_structure() -> None:
     rows = RuleDecomposer().decompose("insert bar A into slot B and bar C into slot D", TRUSS)
     assert [r.id for r in rows] == ["g1.pick", "g1.insert", "g2.pick", "g2.insert"]
-    assert [r.depends_on for r in rows] == [[], ["g1.pick"], ["g1.insert"], ["g2.pick"]]
-    assert rows[1].objects == [0, 2] and rows[1].params["categories"] == ["truss_bar", "slot"]
+    assert [r.depends_on for r in rows] == [(), ("g1.pick",), ("g1.insert",), ("g2.pick",)]
+    assert rows[1].objects == (0, 2) and rows[1].categories == ("truss_bar", "slot") and rows[1].category == "truss_bar"
+    assert rows[0].goal == "pick up truss_bar 0" and rows[1].goal == "insert truss_bar 0 into slot 2"
     assert {r.parent for r in rows} == {"g1", "g2"}
 
 
@@ -48,6 +49,6 @@ def test_rule_errors_name_the_problem(text: str, match: str) -> None:
 
 def test_vlm_decomposer_through_the_same_interface() -> None:
     rows = VLMDecomposer(OfflineVLM()).decompose("insert bar A into slot B and bar C into slot D", TRUSS)
-    assert [r.objects for r in rows] == [[0], [0, 2], [1], [1, 3]]
+    assert [r.objects for r in rows] == [(0,), (0, 2), (1,), (1, 3)]
     with pytest.raises(DecompositionError, match="VLM decomposition failed"):
         VLMDecomposer(OfflineVLM()).decompose("sing a song", TRUSS)

@@ -9,6 +9,7 @@ import pytest
 from cloud_stub_edge import load_fixture
 from progvlm.cloud.decompose import RuleDecomposer
 from progvlm.cloud.memory import Outcome, TaskMemory
+from progvlm.cloud.state import Progress
 from progvlm.cloud.store import FILENAME, MemoryStore
 from progvlm.common import codec
 from progvlm.common.errors import MemoryStoreError
@@ -51,16 +52,17 @@ def test_resolve_is_atomic_and_idempotent(tmp_path: Path) -> None:
     inflight = mem.prepare_goal(goal(mem, "g1.pick"))
     with pytest.raises(MemoryStoreError, match="in flight"):
         mem.prepare_goal(goal(mem, "g1.pick"))
-    row = mem.resolve_goal(inflight, "succeeded", {"grasped": True}, Outcome("done", {"x": 1}, True))
+    row = mem.resolve_goal(inflight, "succeeded", {"grasped": True}, Outcome("done", Progress(seated=True), True))
     assert row.status == "done" and row.attempts == 1 and row.failures == 0 and mem.inflight() is None
-    again = mem.resolve_goal(inflight, "succeeded", {}, Outcome("done", {}, True))  # replayed: no second motion
+    assert row.progress == Progress(seated=True) == mem.get("g1.pick").progress
+    again = mem.resolve_goal(inflight, "succeeded", {}, Outcome("done", None, True))  # replayed: no second motion
     assert again.attempts == 1 and len(mem.history()) == 1
 
 
 def test_similar_cases_by_kind_and_category(tmp_path: Path) -> None:
     mem = new_memory(tmp_path)
     for sid, status in (("g1.pick", "failed"), ("g1.pick", "succeeded"), ("g1.insert", "succeeded")):
-        mem.resolve_goal(mem.prepare_goal(goal(mem, sid)), status, {"k": 1}, Outcome("active", {}, status == "succeeded"))
+        mem.resolve_goal(mem.prepare_goal(goal(mem, sid)), status, {"k": 1}, Outcome("active", None, status == "succeeded"))
     picks = mem.similar("pick", "truss_bar")
     assert [m.status for m in picks] == ["failed", "succeeded"] and all(m.kind == "pick" for m in picks)
     assert mem.similar("insert", "truss_bar")[0].subtask_id == "g1.insert"
@@ -85,7 +87,7 @@ def test_survives_reopen_and_refuses_another_task(tmp_path: Path) -> None:
 def test_snapshot_is_a_valid_wire_message(tmp_path: Path) -> None:
     mem = new_memory(tmp_path)
     mem.resolve_goal(mem.prepare_goal(goal(mem, "g1.pick")), "succeeded", {"grasped": True, "slip_mm": 0.1},
-                     Outcome("done", {}, True))
+                     Outcome("done", None, True))
     snap = mem.snapshot()
     back = codec.decode_as(codec.encode(snap), TaskMemorySnapshot)
     assert [s.status for s in back.subtasks] == ["done", "pending", "pending", "pending"]
@@ -127,13 +129,13 @@ def test_memory_invariants_under_random_operations_and_reopens(tmp_path_factory:
             continue
         pending = mem.inflight()
         if pending is not None:  # a goal left in flight is settled before the next one (as the planner does)
-            mem.resolve_goal(pending, "unknown", {}, Outcome("active", {}, False))
+            mem.resolve_goal(pending, "unknown", {}, Outcome("active", None, False))
             expected.setdefault(pending.subtask_id, []).append(False)
         inflight = mem.prepare_goal(goal(mem, sid))
         if op == "prepare_only":
             continue
         ok = op == "resolve_ok"
-        mem.resolve_goal(inflight, "succeeded" if ok else "failed", {"n": 1}, Outcome("active", {}, ok))
+        mem.resolve_goal(inflight, "succeeded" if ok else "failed", {"n": 1}, Outcome("active", None, ok))
         expected.setdefault(sid, []).append(ok)
     ids = [m.goal_id for m in mem.history()]
     assert len(ids) == len(set(ids))
@@ -144,3 +146,57 @@ def test_memory_invariants_under_random_operations_and_reopens(tmp_path_factory:
     assert len(mem.store.inflight()) <= 1
     TaskMemorySnapshot.model_validate(mem.snapshot().model_dump())
     mem.store.close()
+
+
+def _write_rows(path: Path, subtask_params: str, motion_status: str = "succeeded") -> None:
+    """A state directory as this store lays it out on disk (schema 1), written with plain SQL."""
+    calls = '[{"name": "grasp", "args": {"object_id": 0, "width": 0.02}}]'
+    db = sqlite3.connect(path / FILENAME)
+    with db:
+        db.execute("INSERT INTO meta VALUES ('task_id', '\"t0\"'), ('instruction', '\"dock\"')")
+        db.execute("INSERT INTO subtasks VALUES ('g1.pick', 0, 'g1', 'pick', '[0]', '[]', ?, 'active', 2, 1)",
+                   (subtask_params,))
+        db.execute("INSERT INTO subtasks VALUES ('g1.insert', 1, 'g1', 'insert', '[0, 2]', '[\"g1.pick\"]', "
+                   "'{\"categories\": [\"truss_bar\", \"slot\"], \"goal\": \"insert\"}', 'pending', 0, 0)")
+        db.execute("INSERT INTO motions (subtask_id, goal_id, mode, kind, category, calls, status, measured, error, "
+                   "stamp_ns) VALUES ('g1.pick', 't0-g1', 'fine', 'pick', 'truss_bar', ?, ?, "
+                   "'{\"slip_mm\": 0.4, \"grasped\": false}', 'collision: finger', 5)", (calls, motion_status))
+        db.execute("INSERT INTO inflight VALUES ('t0-g2', 'g1.pick', 'fine', ?, 7, 'accepted', 9)", (calls,))
+    db.close()
+
+
+def test_a_store_written_with_free_params_loads_typed(tmp_path: Path) -> None:
+    """``params`` as the planner wrote it while it was a free dict: sparse keys, lists for tuples."""
+    MemoryStore(tmp_path).close()  # creates the schema
+    _write_rows(tmp_path, '{"categories": ["truss_bar"], "goal": "pick up truss_bar 0", "unseen_steps": 0, '
+                          '"plan_failures": 1, "fine_failures": 1, "rebound": [[3, 0]], "reason": ""}')
+    mem = TaskMemory(MemoryStore(tmp_path))
+    pick, insert = mem.subtasks()
+    assert pick.objects == (0,) and pick.category == "truss_bar" and pick.goal == "pick up truss_bar 0"
+    assert pick.progress == Progress(plan_failures=1, fine_failures=1, rebound=((3, 0),))
+    assert insert.depends_on == ("g1.pick",) and insert.progress == Progress()
+    (motion,) = mem.history()
+    assert motion.calls == (ActionCall(name="grasp", args={"object_id": 0, "width": 0.02}),)
+    assert motion.measured == {"slip_mm": 0.4, "grasped": False} and motion.mode == "fine"
+    inflight = mem.inflight()
+    assert inflight is not None and inflight.state == "accepted" and inflight.calls == motion.calls
+    # what it loads, it writes back and reads again unchanged
+    row = mem.set_status("g1.pick", "done")
+    assert mem.get("g1.pick") == row and row.progress == pick.progress and row.status == "done"
+    assert mem.snapshot().subtasks[0].status == "done"
+
+
+@pytest.mark.parametrize(("params", "motion_status", "match"), [
+    ('{"categories": ["truss_bar"], "seated": "maybe"}', "succeeded", r"(?s)subtasks row 'g1.pick'.*progress.seated"),
+    ('{"categories": ["truss_bar"], "colour": "red"}', "succeeded", r"(?s)subtasks row 'g1.pick'.*colour"),
+    ("not json", "succeeded", r"subtasks row 'g1.pick'"),
+    ('{"categories": ["truss_bar"]}', "exploded", r"(?s)motions row 't0-g1'.*status"),
+])
+def test_a_row_this_build_cannot_read_is_a_typed_error(tmp_path: Path, params: str, motion_status: str,
+                                                       match: str) -> None:
+    MemoryStore(tmp_path).close()
+    _write_rows(tmp_path, params, motion_status)
+    mem = TaskMemory(MemoryStore(tmp_path))
+    with pytest.raises(MemoryStoreError, match=match):
+        mem.subtasks()
+        mem.history()

@@ -33,7 +33,7 @@ def run(tmp: Path, fixture: str, vlm: VLM | None = None, **cfg: object) -> tuple
 def test_offline_completes_both_families(tmp_path: Path, fixture: str) -> None:
     report, world, link, planner = run(tmp_path, fixture)
     assert report.status == "done", report
-    assert all(s["status"] == "done" for s in report.subtasks)
+    assert all(s.status == "done" for s in report.subtasks)
     n_placements = len(report.subtasks) // 2
     events = Counter(kind for kind, _ in world.events)
     assert events["seated"] == n_placements and events["released_seated"] == n_placements
@@ -69,15 +69,15 @@ def test_task_memory_carries_a_correction_to_the_next_bar(tmp_path: Path) -> Non
     without, world, _, _ = run(tmp_path / "b", "truss_scene", memory=False)
     assert with_mem.status == without.status == "done"
     assert Counter(k for k, _ in world.events)["seated"] == 2  # a seated bar is released, never pulled out
-    g2 = {s["id"]: s for s in with_mem.subtasks}["g2.insert"]
-    g2_nomem = {s["id"]: s for s in without.subtasks}["g2.insert"]
-    assert g2["failures"] == 0 < g2_nomem["failures"]
+    g2 = {s.id: s for s in with_mem.subtasks}["g2.insert"]
+    g2_nomem = {s.id: s for s in without.subtasks}["g2.insert"]
+    assert g2.failures == 0 < g2_nomem.failures
 
 
 def test_without_interaction_fine_motion_is_single_shot(tmp_path: Path) -> None:
     report, world, link, _ = run(tmp_path, "docking_scene", interaction=False)
     assert report.status == "failed"
-    assert [s["status"] for s in report.subtasks] == ["failed", "pending"]
+    assert [s.status for s in report.subtasks] == ["failed", "pending"]
     assert sum(1 for g in link.goals if g.mode == "fine") == 1
 
 
@@ -121,7 +121,7 @@ def test_resume_from_memory_does_not_repeat_finished_subtasks(tmp_path: Path) ->
     with MemoryStore(tmp_path) as store:
         report = Planner(OfflineVLM(), TaskMemory(store), link, PlannerConfig(max_iterations=3)).run()
     assert report.status == "max_iterations"
-    done_before = [s["id"] for s in report.subtasks if s["status"] == "done"]
+    done_before = [s.id for s in report.subtasks if s.status == "done"]
     assert done_before
     n_goals = len(link.goals)
     with MemoryStore(tmp_path) as store:  # a new process: same state dir, same world
@@ -167,7 +167,7 @@ def test_plans_are_revalidated_on_the_newest_scene_and_transient_refusals_cost_n
     assert report.status == "done"
     assert link.refusals == ["busy"]  # every later goal carried the newest scene's seq
     assert report.counters["goals_refused"] == 1
-    assert "coarse_failures" not in pick.params
+    assert pick.progress.coarse_failures == 0
 
 
 def test_a_target_out_of_view_is_looked_for_where_it_was_last_seen(tmp_path: Path) -> None:
@@ -210,7 +210,7 @@ def test_objects_re_identified_by_the_edge_are_followed(tmp_path: Path) -> None:
         report = Planner(OfflineVLM(), TaskMemory(store), link, PlannerConfig()).run()
         g2 = TaskMemory(store).get("g2.insert")
     assert report.status == "done"
-    assert g2.objects == [1, 13] and g2.params["rebound"] == [[3, 13]]
+    assert g2.objects == (1, 13) and g2.progress.rebound == ((3, 13),)
     assert any(c.args.get("target_id") == 13 for g in link.goals for c in g.calls)
 
 
@@ -230,7 +230,7 @@ def test_a_target_that_stays_lost_fails_its_subtask(tmp_path: Path) -> None:
         report = Planner(OfflineVLM(), TaskMemory(store), link, PlannerConfig(max_unseen_steps=3)).run()
         insert = TaskMemory(store).get("g1.insert")
     assert report.status == "failed" and insert.status == "failed"
-    assert "lost from view" in insert.params["reason"]
+    assert "lost from view" in insert.progress.reason
     looks = [g for g in link.goals if g.subtask_id == "g1.insert"]
     assert len(looks) == 2 and all(g.calls[-1].name == "observe" for g in looks)
     xs = [g.calls[0].args["x"] for g in looks]
