@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from progvlm.cloud.state import SubtaskRow
+from progvlm.cloud.vlm.base import VLM
 from progvlm.common.errors import DecompositionError, VLMError
 from progvlm.common.messages import SceneGraph, SceneObject
 
@@ -205,7 +206,7 @@ def decompose_messages(instruction: str, scene: SceneGraph) -> list[dict[str, An
 class VLMDecomposer(Decomposer):
     """Asks a VLM backend (any :class:`~progvlm.cloud.vlm.base.VLM`) for the placements."""
 
-    def __init__(self, vlm: Any, max_tries: int = 2) -> None:
+    def __init__(self, vlm: VLM, max_tries: int = 2) -> None:
         self.vlm, self.max_tries = vlm, max_tries
 
     def placements(self, instruction: str, scene: SceneGraph) -> list[Placement]:

@@ -65,7 +65,7 @@ class RunReport:
     status: RunStatus
     counters: dict[str, int]
     subtasks: list[SubtaskSummary]
-    tokens: list[tuple[str, int]] = field(default_factory=list)
+    tokens: list[tuple[GoalMode, int]] = field(default_factory=list)
     duration_s: float = 0.0
 
     @property
@@ -98,7 +98,7 @@ class Planner:
         self.topology = TopologyGraph()
         self.view = sec.View(dual_layer=self.config.dual_layer, memory=self.config.memory)
         self.scene: SceneGraph | None = None
-        self.tokens: list[tuple[str, int]] = []
+        self.tokens: list[tuple[GoalMode, int]] = []
         self.prompts: list[Prompt] = []
         self.last_seen: dict[int, tuple[SceneObject, int]] = {}
         """Where each object was last seen: the spatio-temporal memory for objects that drop out of view."""
