@@ -11,11 +11,13 @@ from progvlm.cloud.memory import Outcome, TaskMemory
 from progvlm.cloud.parsing import Plan, SceneCheck, parse_response, request_plan
 from progvlm.cloud.planner import Planner, RunReport
 from progvlm.cloud.prompts import Prompt, build_prompt, count_tokens
+from progvlm.cloud.state import InflightRow, MotionRow, Progress, SubtaskRow
 from progvlm.cloud.store import MemoryStore
 from progvlm.cloud.topology import SemanticRelation, TopologyGraph, validate_geometry
 
 __all__ = [
-    "Decomposer", "EdgeLink", "MemoryStore", "Outcome", "Plan", "Planner", "PlannerConfig", "Prompt", "RuleDecomposer",
-    "RunReport", "SceneCheck", "SemanticRelation", "TaskMemory", "TopologyGraph", "VLMDecomposer", "build_prompt",
-    "count_tokens", "parse_response", "request_plan", "validate_geometry",
+    "Decomposer", "EdgeLink", "InflightRow", "MemoryStore", "MotionRow", "Outcome", "Plan", "Planner", "PlannerConfig",
+    "Progress", "Prompt", "RuleDecomposer", "RunReport", "SceneCheck", "SemanticRelation", "SubtaskRow", "TaskMemory",
+    "TopologyGraph", "VLMDecomposer", "build_prompt", "count_tokens", "parse_response", "request_plan",
+    "validate_geometry",
 ]

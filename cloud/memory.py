@@ -217,4 +217,3 @@ class TaskMemory:
             ],
             done=bool(rows) and all(s.status == "done" for s in rows),
         )
-
