@@ -200,3 +200,19 @@ def test_a_row_this_build_cannot_read_is_a_typed_error(tmp_path: Path, params: s
     with pytest.raises(MemoryStoreError, match=match):
         mem.subtasks()
         mem.history()
+
+
+def test_a_recorded_episode_store_loads_and_resumes(tmp_path: Path) -> None:
+    db = sqlite3.connect(tmp_path / FILENAME)
+    db.executescript((Path(__file__).parent / "fixtures" / "task_memory_truss_v1.sql").read_text())
+    db.close()
+    mem = TaskMemory(MemoryStore(tmp_path))
+    assert mem.done and [s.id for s in mem.subtasks()] == ["g1.pick", "g1.insert", "g2.pick", "g2.insert"]
+    inserts = [s for s in mem.subtasks() if s.kind == "insert"]
+    assert all(s.progress == Progress(seated=True) and s.categories == ("truss_bar", "slot") for s in inserts)
+    history = mem.history()
+    assert len(history) == 12 and all(m.status == "succeeded" for m in history)
+    assert history[-1].calls[0] == ActionCall(name="release", args={"width": 0.08})
+    assert mem.similar("insert", "truss_bar")[-1].subtask_id == "g2.insert"
+    assert TaskMemorySnapshot.model_validate(mem.snapshot().model_dump()).done
+    assert mem.next_goal_id().endswith("-g13")
