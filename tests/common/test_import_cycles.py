@@ -12,13 +12,15 @@ from __future__ import annotations
 
 import ast
 import graphlib
+import tomllib
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-PACKAGES = {"progvlm.common": REPO / "common", "progvlm.edge": REPO / "edge", "progvlm.cloud": REPO / "cloud",
-            "progvlm.sim": REPO / "sim"}
+PACKAGES = {name: REPO / folder
+            for name, folder in tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"].items()}
+"""Every top-level package the project installs (``progvlm.<name>`` -> its folder)."""
 
 
 def modules(packages: dict[str, Path]) -> dict[str, Path]:
@@ -89,6 +91,7 @@ def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 
 def test_no_package_has_an_import_cycle() -> None:
+    assert {"progvlm.common", "progvlm.edge", "progvlm.cloud", "progvlm.sim"} <= set(PACKAGES)
     graph = import_graph(PACKAGES)
     assert len(graph) > 100, f"found only {len(graph)} modules under {REPO}"
     cycles = find_cycles(graph)
