@@ -162,7 +162,7 @@ def calls_json(m: MotionRow) -> list[dict[str, Any]]:
 
 
 def motion_json(m: MotionRow) -> dict[str, Any]:
-    return {"subtask": m.subtask_id, "mode": m.mode, "status": m.status, "calls": calls_json(m), "measured": m.measured,
+    return {"subtask": m.subtask_id, "mode": m.mode, "status": m.status, "calls": calls_json(m), "measured": dict(m.measured),
             **({"error": m.error[:200]} if m.error else {})}
 
 
@@ -226,5 +226,5 @@ def d_t(memory: TaskMemory, sub: SubtaskRow, scene: SceneGraph) -> dict[str, Any
     out: dict[str, Any] = {"gripper_width_m": r(scene.gripper_width_m), "scene_seq": scene.seq}
     if last:
         m = last[0]
-        out["last"] = {"status": m.status, "calls": calls_json(m), "measured": m.measured, "error": m.error[:200]}
+        out["last"] = {"status": m.status, "calls": calls_json(m), "measured": dict(m.measured), "error": m.error[:200]}
     return out

@@ -1,8 +1,10 @@
 """The task memory's typed rows: a TTP node with its SS entry, an MSH entry, the in-flight goal.
 
 Every row is a frozen dataclass; :class:`~progvlm.cloud.memory.TaskMemory` changes one by
-``dataclasses.replace`` and writes it back. The statuses are the wire's Literals
-(:mod:`progvlm.common.messages`), plus ``unknown`` for a motion whose result never arrived.
+``dataclasses.replace`` and writes it back. Rows are values: the store hands the same object to
+every reader of the same stored row, so nothing may mutate one (nor its calls or measurements).
+The statuses are the wire's Literals (:mod:`progvlm.common.messages`), plus ``unknown`` for a
+motion whose result never arrived.
 
 :class:`Progress` is what the planner learns about a subtask while working on it (the store's
 ``params`` column): the part is ``seated``, how many iterations its objects stayed out of view,
@@ -14,6 +16,7 @@ naming the row, not later with a ``KeyError`` in the planner.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
@@ -86,7 +89,8 @@ class MotionRow:
     category: str
     calls: tuple[ActionCall, ...]
     status: MotionStatus
-    measured: dict[str, Measured]
+    measured: Mapping[str, Measured]
+    """Read-only: rows are shared (the store caches them by content)."""
     error: str = ""
     stamp_ns: int = 0
     n: int = 0

@@ -19,6 +19,7 @@ naming the table, the row and the field.
 
 from __future__ import annotations
 
+import functools
 import json
 import sqlite3
 import threading
@@ -66,6 +67,36 @@ def _params_json(row: SubtaskRow) -> str:
 
 def _calls_json(calls: tuple[ActionCall, ...]) -> str:
     return json.dumps([c.model_dump() for c in calls])
+
+
+# Rows are parsed and validated once per distinct content: the planner re-reads the same rows many
+# times an iteration, and a row's columns determine its value (the rows are frozen), so an LRU keyed
+# by the raw column tuple is exact. A row that fails to parse raises and is not cached.
+_ROW_CACHE = 4096
+
+
+@functools.lru_cache(maxsize=_ROW_CACHE)
+def _subtask_row(r: tuple[Any, ...]) -> SubtaskRow:
+    params = json.loads(r[5])
+    categories, goal = params.pop("categories", ()), params.pop("goal", "")
+    return SUBTASK_ADAPTER.validate_python({
+        "id": r[0], "kind": r[1], "objects": json.loads(r[2]), "parent": r[3], "depends_on": json.loads(r[4]),
+        "categories": categories, "goal": goal, "progress": params, "status": r[6], "attempts": r[7],
+        "failures": r[8], "ord": r[9]})
+
+
+@functools.lru_cache(maxsize=_ROW_CACHE)
+def _motion_row(r: tuple[Any, ...]) -> MotionRow:
+    return MOTION_ADAPTER.validate_python({
+        "subtask_id": r[0], "goal_id": r[1], "mode": r[2], "kind": r[3], "category": r[4], "calls": json.loads(r[5]),
+        "status": r[6], "measured": json.loads(r[7]), "error": r[8], "stamp_ns": r[9], "n": r[10]})
+
+
+@functools.lru_cache(maxsize=_ROW_CACHE)
+def _inflight_row(r: tuple[Any, ...]) -> InflightRow:
+    return INFLIGHT_ADAPTER.validate_python({
+        "goal_id": r[0], "subtask_id": r[1], "mode": r[2], "calls": json.loads(r[3]), "scene_seq": r[4],
+        "state": r[5], "stamp_ns": r[6]})
 
 
 class MemoryStore:
@@ -154,12 +185,7 @@ class MemoryStore:
         out = []
         for r in rows:
             with self._reading("subtasks", r[0]):
-                params = json.loads(r[5])
-                categories, goal = params.pop("categories", ()), params.pop("goal", "")
-                out.append(SUBTASK_ADAPTER.validate_python({
-                    "id": r[0], "kind": r[1], "objects": json.loads(r[2]), "parent": r[3],
-                    "depends_on": json.loads(r[4]), "categories": categories, "goal": goal, "progress": params,
-                    "status": r[6], "attempts": r[7], "failures": r[8], "ord": r[9]}))
+                out.append(_subtask_row(r))
         return out
 
     @contextmanager
@@ -210,10 +236,7 @@ class MemoryStore:
         out = []
         for r in reversed(rows):
             with self._reading("motions", r[1]):
-                out.append(MOTION_ADAPTER.validate_python({
-                    "subtask_id": r[0], "goal_id": r[1], "mode": r[2], "kind": r[3], "category": r[4],
-                    "calls": json.loads(r[5]), "status": r[6], "measured": json.loads(r[7]), "error": r[8],
-                    "stamp_ns": r[9], "n": r[10]}))
+                out.append(_motion_row(r))
         return out
 
     def has_motion(self, goal_id: str) -> bool:
@@ -240,9 +263,7 @@ class MemoryStore:
         out = []
         for r in rows:
             with self._reading("inflight", r[0]):
-                out.append(INFLIGHT_ADAPTER.validate_python({
-                    "goal_id": r[0], "subtask_id": r[1], "mode": r[2], "calls": json.loads(r[3]), "scene_seq": r[4],
-                    "state": r[5], "stamp_ns": r[6]}))
+                out.append(_inflight_row(r))
         return out
 
     def clear_inflight(self, goal_id: str) -> None:

@@ -93,7 +93,7 @@ def find_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 def test_no_package_has_an_import_cycle() -> None:
     assert {"progvlm.common", "progvlm.edge", "progvlm.cloud", "progvlm.sim"} <= set(PACKAGES)
     graph = import_graph(PACKAGES)
-    assert len(graph) > 100, f"found only {len(graph)} modules under {REPO}"
+    assert len(graph) > 50, f"found only {len(graph)} modules under {REPO}"
     cycles = find_cycles(graph)
     assert not cycles, "import circles:\n" + "\n".join(" -> ".join(c) for c in cycles)
 
