@@ -21,12 +21,15 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "cloud": ("progvlm.cloud.node:main", "run the cloud planner (VLM, task memory, progressive planning)"),
 }
 
+# The benchmarks live in progvlm.bench (installed with the `bench` extra); nothing else imports them.
 BENCHES: dict[str, tuple[str, str]] = {
-    "tasks": ("progvlm.sim.bench_tasks:main", "the paper's tables in sim: configurations x tasks, plots"),
-    "transport": ("progvlm.common.bench_transport:main", "round trips: progvlm codec+bus vs raw Zenoh echo"),
-    "control": ("progvlm.edge.control.bench_control:main", "IK, Ruckig and fine-control per-cycle compute vs 1 ms"),
-    "sim": ("progvlm.sim.bench:main", "simulator real-time factor (physics+control) and wrist-frame render time"),
-    "spatial": ("progvlm.edge.spatial.bench_spatial:main", "spatial pipeline per-stage cost, rate vs 30 Hz, vs Open3D"),
+    "tasks": ("progvlm.bench.tasks:main", "the paper's tables in sim: configurations x tasks, plots"),
+    "transport": ("progvlm.bench.transport:main", "round trips: progvlm codec+bus vs raw Zenoh echo"),
+    "control": ("progvlm.bench.control:main", "IK, Ruckig and fine-control per-cycle compute vs 1 ms"),
+    "sim": ("progvlm.bench.sim:main", "simulator real-time factor (physics+control) and wrist-frame render time"),
+    "spatial": ("progvlm.bench.spatial:main", "spatial pipeline per-stage cost, rate vs 30 Hz, vs Open3D"),
+    "near-zone": ("progvlm.bench.near_zone:main", "near-zone envelope centre error over seeds, vs sim geometry"),
+    "mid-zone": ("progvlm.bench.mid_zone:main", "SLPC, mid-zone centre error, relation classes over seeds, vs sim geometry"),
 }
 
 

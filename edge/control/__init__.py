@@ -3,8 +3,8 @@
 One module per stage: ``kinematics`` (FR3 on Pinocchio), ``motion`` (Ruckig),
 ``targets``/``calls`` (scene graph -> TCP poses), ``safety`` (checks before motion),
 ``obstacles`` (via-points), ``fine`` (force-guarded insertion), ``executor`` (calls ->
-robot) and ``report`` (its results), ``server`` (Zenoh action server), ``config``,
-``bench_control``. The names below are re-exported lazily, so importing one stage does
+robot) and ``report`` (its results), ``server`` (Zenoh action server), ``config``.
+The names below are re-exported lazily, so importing one stage does
 not import the others.
 """
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from progvlm.common import bench_transport, codec, compiled
+from progvlm.bench import transport as bench_transport
+from progvlm.common import codec, compiled
 from progvlm.common import messages as m
 from progvlm.common.arrays import FLOAT32_MAX
 from progvlm.common.errors import DecodeError, NonFiniteError

@@ -1,5 +1,5 @@
-"""The fine insertion phases on a kinematic contact stand-in robot (a plane with a bore, force =
-stiffness x penetration): spiral and lateral search, no entry, no contact, jam back-off."""
+"""The fine insertion phases on a kinematic arm over a plate with a bore (force = stiffness x
+penetration, :mod:`progvlm.bench.bore_plate`): spiral and lateral search, no entry, no contact, jam back-off."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import threading
 
 import numpy as np
 import pytest
+from progvlm.bench.bore_plate import KinematicArmOnBorePlate
 from progvlm.common.errors import CanceledError, ContactError
 from progvlm.edge.control import fine
-from progvlm.edge.control.bench_control import ContactStandIn
 from progvlm.edge.control.config import ControlConfig
 from progvlm.edge.control.kinematics import Q_HOME, Fr3Kinematics
 from progvlm.edge.control.targets import tcp_down
@@ -23,8 +23,8 @@ Q0 = KIN.solve_ik(T0, Q_HOME).q
 def _run(hole_xy: tuple[float, float], *, search: str = "spiral", radius: float = 0.003, depth: float = 0.012,
          hole_depth: float = 0.015, z_surface: float = Z0, cancel: threading.Event | None = None,
          stiffness: float = 1e4) -> dict:
-    robot = ContactStandIn(KIN, Q0, TIP, np.array([0.5 + hole_xy[0], hole_xy[1], Z0]), z_surface, hole_depth,
-                           stiffness_n_per_m=stiffness)
+    robot = KinematicArmOnBorePlate(KIN, Q0, TIP, np.array([0.5 + hole_xy[0], hole_xy[1], Z0]), z_surface,
+                                    hole_depth, stiffness_n_per_m=stiffness)
     servo = fine.CartesianServo(robot, KIN, Q0, T0[:3, :3], cancel or threading.Event(), 1e9)
     return fine.insert(servo, ControlConfig(), T0[:3, 3], np.array([0.0, 0.0, -1.0]), depth=depth, max_force=15.0,
                        search=search, search_radius=radius, expected_entry_tcp=np.array([0.5, 0.0, Z0 + TIP]),

@@ -29,7 +29,7 @@ from progvlm.edge.spatial.registration import (
 )
 from progvlm.edge.spatial.segments import find_segments, sample_pixels
 from progvlm.sim.devices import make_sim
-from sim_survey import SURVEY, frames_along, move_to
+from progvlm.sim.survey import SURVEY, frames_along, move_to
 
 ZONES = ZoneConfig()
 REG = RegistrationConfig()

@@ -1,6 +1,6 @@
 """The spatial pipeline on the MuJoCo scenes, scored against simulator ground truth.
 
-Default depth noise is on. Perception sees only frames and robot state; ``sim_truth``
+Default depth noise is on. Perception sees only frames and robot state; ``progvlm.sim.perception_scoring``
 and ``progvlm.sim.scoring`` are read afterwards to score it.
 """
 
@@ -13,8 +13,8 @@ from progvlm.edge.control.kinematics import Fr3Kinematics
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 from progvlm.sim import scoring
 from progvlm.sim.devices import make_sim
-from sim_survey import NEAR_VIEW_YAWS, SURVEY, frames_along, look_near, move_to, survey, tool_down
-from sim_truth import envelope_centre, match_objects, relation_agreement
+from progvlm.sim.perception_scoring import envelope_centre, match_objects, relation_agreement
+from progvlm.sim.survey import NEAR_VIEW_YAWS, SURVEY, frames_along, look_near, move_to, survey, tool_down
 
 
 def _slpc(task: str, seed: int) -> float:
@@ -61,7 +61,7 @@ def test_near_zone_receptacle_bore_and_plug() -> None:
             obj = next(o for o in graph.objects if o.zone == "near" and name in o.category)
             # Both looks are in the fit, not the last one alone: a plug's key rib (at its bottom, within
             # 60 deg of its +x) faces one way, and from the approach side alone its envelope is 1.0-1.6 mm
-            # off (seeds 0-19). Over both looks, seeds 0-19 (tests/edge/spatial/measure_near_zone.py):
+            # off (seeds 0-19). Over both looks, seeds 0-19 (progvlm bench near-zone):
             # plug 0.25 mean / 0.50 max mm, receptacle 0.10 / 0.21. Goal 1.5 mm.
             assert pipe.views.frames_of(obj.id) == 2 * 3
             assert np.linalg.norm(obj.mean - envelope_centre(robot.world, name)) <= 0.0015

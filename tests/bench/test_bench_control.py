@@ -1,10 +1,9 @@
-"""``progvlm bench control`` runs and ends with one JSON object; the package's lazy exports resolve."""
+"""``progvlm bench control`` runs and ends with one JSON object."""
 
 from __future__ import annotations
 
 import json
 
-import progvlm.edge.control as control
 import pytest
 from progvlm.common.cli import main
 
@@ -16,9 +15,3 @@ def test_bench_control_prints_a_json_object_last(capsys: pytest.CaptureFixture[s
                 "cycle_fraction_of_1ms_p50"):
         assert out[key] > 0
     assert out["insert_ok"] is True
-
-
-def test_lazy_exports() -> None:
-    assert control.Executor.__name__ == "Executor"
-    with pytest.raises(AttributeError, match="Available"):
-        _ = control.Nope

@@ -1,4 +1,11 @@
-"""Ground truth from the simulator for scoring the spatial pipeline (tests only)."""
+"""The spatial pipeline scored against the simulator's geometry: envelope centres, object matching, relations.
+
+    ids = match_objects(world, graph)                         # true body name -> graph object id
+    err_m = np.linalg.norm(obj.mean - envelope_centre(world, "plug"))
+
+Ground truth, for scoring only (the perception tests and ``progvlm bench near-zone`` /
+``mid-zone``); nothing the edge runs reads it. Object poses and SLPC are :mod:`progvlm.sim.scoring`'s.
+"""
 
 from __future__ import annotations
 

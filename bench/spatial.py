@@ -1,7 +1,13 @@
 """``progvlm bench spatial``: the spatial pipeline's cost, side by side with an Open3D reference.
 
-    .venv/bin/python tests/edge/spatial/record_spatial_frames.py /tmp/progvlm_spatial_frames.npz
-    progvlm bench spatial --frames /tmp/progvlm_spatial_frames.npz [--json]
+    progvlm bench spatial [--json]                     # frames recorded now from the simulator (progvlm[sim])
+    progvlm bench spatial --save-frames rec.npz        # ... and kept, for a machine without the simulator
+    progvlm bench spatial --frames rec.npz             # a recording
+    progvlm bench spatial --synthetic                  # analytic boxes on a table, no simulator
+
+Which frames were measured is the first line printed and ``frames`` in the JSON
+(:mod:`~progvlm.bench.spatial_frames`); without the simulator and without ``--frames`` the
+bench measures synthetic frames and says why.
 
 Runs on one core: every thread of the process is pinned to one CPU (BLAS/OpenMP
 are also asked for one thread, which takes effect when this module is imported
@@ -34,47 +40,10 @@ from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
+from progvlm.bench import spatial_frames  # noqa: E402
 from progvlm.common.codec import encode  # noqa: E402
-from progvlm.edge.interfaces import GripperState, RGBDFrame, RobotState  # noqa: E402
+from progvlm.edge.interfaces import RGBDFrame, RobotState  # noqa: E402
 from progvlm.edge.spatial.pipeline import STAGES, SpatialPipeline  # noqa: E402
-from progvlm.edge.spatial.synthetic import Box, Cylinder, ee_looking_down, frame_and_state  # noqa: E402
-
-DEFAULT_FRAMES = Path("/tmp/progvlm_spatial_frames.npz")
-
-
-def load_frames(path: Path) -> tuple[list[tuple[RGBDFrame, RobotState]], str]:
-    with np.load(path) as npz:  # NpzFile decompresses on every access: read each array once
-        data = {k: npz[k] for k in npz.files}
-    out = []
-    for k in range(len(data["seq"])):
-        T = data["T_base_ee"][k]
-        frame = RGBDFrame(rgb=data["rgb"][k], depth_m=data["depth_m"][k], K=data["K"], T_ee_cam=data["T_ee_cam"],
-                          stamp_ns=int(data["stamp_ns"][k]), seq=int(data["seq"][k]), mask=data["mask"][k], T_base_ee=T)
-        state = RobotState(q=np.zeros(7), dq=np.zeros(7), T_base_ee=T, wrench_ee=np.zeros(6),
-                           gripper=GripperState(width_m=float(data["width"][k])), stamp_ns=int(data["stamp_ns"][k]))
-        out.append((frame, state))
-    return out, str(data["instruction"])
-
-
-def synthetic_frames(n_objects: int, n_frames: int, seed: int = 0) -> list[tuple[RGBDFrame, RobotState]]:
-    """``n_objects`` boxes scattered on a table, 640×480, the camera drifting a few cm."""
-    rng = np.random.default_rng(seed)
-    colours = [(204, 31, 26), (31, 71, 204), (40, 160, 60), (220, 200, 30), (140, 140, 145)]
-    objs: list[Box | Cylinder] = []
-    side = int(np.ceil(np.sqrt(n_objects)))
-    pitch = 0.42 / side
-    for k in range(n_objects):
-        i, j = divmod(k, side)
-        half = (rng.uniform(0.2, 0.4) * pitch, rng.uniform(0.1, 0.2) * pitch, rng.uniform(0.008, 0.02))
-        objs.append(Box((0.30 + (i + 0.5) * pitch, -0.21 + (j + 0.5) * pitch, half[2]), half,
-                        float(rng.uniform(-np.pi, np.pi)), colours[k % len(colours)]))
-    T_ee_cam = np.eye(4)
-    out = []
-    for f in range(n_frames):
-        T = ee_looking_down(0.51 + 0.01 * np.sin(f / 5), 0.01 * np.cos(f / 7), 0.45)
-        out.append(frame_and_state(objs, T, T_ee_cam, 640, 480, seq=f + 1, stamp_ns=(f + 1) * 33_333_333,
-                                   noise_m=0.0005))
-    return out
 
 
 def run_pipeline(frames: list[tuple[RGBDFrame, RobotState]], instruction: str, warmup: int,
@@ -176,20 +145,42 @@ def pin_to_one_cpu() -> int:
     return len(os.sched_getaffinity(0))
 
 
+def choose_frames(args: argparse.Namespace) -> spatial_frames.FrameSet:
+    """The frames named on the command line; else the simulator's, recorded now; else synthetic, saying why."""
+    if args.frames is not None:
+        return spatial_frames.load(args.frames)
+    if args.synthetic:
+        return spatial_frames.synthetic(8, 40)
+    if spatial_frames.sim_available():
+        recorded = spatial_frames.record_sim(args.sim_task, args.sim_seed, args.frames_per_pose)
+        if args.save_frames is not None:
+            spatial_frames.save(recorded, args.save_frames)
+        return recorded
+    return spatial_frames.synthetic(8, 40, reason="the simulator is not installed (progvlm[sim]) and no --frames given")
+
+
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="progvlm bench spatial", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--frames", type=Path, default=DEFAULT_FRAMES, help="recorded sim frames (.npz)")
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--frames", type=Path, help="measure on this recording (.npz, see --save-frames)")
+    source.add_argument("--synthetic", action="store_true", help="measure on synthetic frames (no simulator)")
+    parser.add_argument("--save-frames", type=Path, help="write the frames recorded from the simulator here (.npz)")
+    parser.add_argument("--sim-task", default="truss-assembly", help="task to record from")
+    parser.add_argument("--sim-seed", type=int, default=0, help="seed to record from")
+    parser.add_argument("--frames-per-pose", type=int, default=20, help="frames recorded at each survey pose")
     parser.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    parser.add_argument("--scaling-objects", default="5,10,20,50", help="object counts of the synthetic scaling scenes")
     parser.add_argument("--scaling-frames", type=int, default=12, help="frames per synthetic scaling scene")
     parser.add_argument("--rounds", type=int, default=3, help="measurement rounds (the median is reported)")
     args = parser.parse_args(argv)
+    if args.save_frames is not None and (args.frames is not None or args.synthetic or not spatial_frames.sim_available()):
+        parser.error("--save-frames keeps frames recorded from the simulator: it needs progvlm[sim], "
+                     "and not --frames or --synthetic")
+    chosen = choose_frames(args)  # before pinning: recording renders and steps physics on any core
+    source = chosen.describe()
+    print(f"frames: {source}", flush=True)
     cpus = pin_to_one_cpu()
-    if args.frames.is_file():
-        frames, instruction = load_frames(args.frames)
-        source = f"recorded sim frames {args.frames} ({len(frames)} frames, {frames[0][0].width}x{frames[0][0].height})"
-    else:
-        frames, instruction = synthetic_frames(8, 40), "Insert the long red truss bar into the left slot."
-        source = f"synthetic frames (no recording at {args.frames}; see the module docstring to record one)"
+    frames, instruction = chosen.frames, chosen.instruction
     warmup = min(5, len(frames) // 4)
     # Rounds, each a fresh pipeline with the reference interleaved frame by frame: other jobs on
     # the machine load both alike, and the median round is reported (every round is in the JSON).
@@ -202,18 +193,18 @@ def main(argv: list[str]) -> int:
     raw_z16 = f0.rgb.nbytes + f0.depth_m.size * 2
     graph_bytes = len(encode(ours["graph"]))
     scaling = {}
-    for n in (5, 10, 20, 50):
-        res = run_pipeline(synthetic_frames(n, args.scaling_frames, seed=n), "Pick up the red bar.", warmup=4)
+    for n in (int(x) for x in args.scaling_objects.split(",")):
+        scene = spatial_frames.synthetic(n, args.scaling_frames, seed=n).frames
+        res = run_pipeline(scene, "Pick up the red bar.", warmup=min(4, args.scaling_frames // 2))
         scaling[n] = {"update_ms": res["update_ms"], "objects": res["objects"]}
     rate_hz = 1e3 / ours["update_ms"]
     report = {
-        "source": source, "cpus": cpus, "stages_ms": ours["stages_ms"], "update_ms": ours["update_ms"],
+        "source": source, "frames": chosen.source, "cpus": cpus, "stages_ms": ours["stages_ms"], "update_ms": ours["update_ms"],
         "rate_hz": rate_hz, "rate_x30hz": rate_hz / 30.0, "open3d_ms": ref_ms, "ratio_vs_open3d": ratios[len(ratios) // 2],
         "rounds": [{"update_ms": r["update_ms"], "open3d_ms": r["open3d_ms"]} for r in rounds],
         "graph_bytes": graph_bytes, "raw_frame_bytes": raw, "bytes_ratio": graph_bytes / raw,
         "bytes_ratio_z16": graph_bytes / raw_z16, "objects": ours["objects"], "scaling": scaling,
     }
-    print(f"source: {source}")
     print("per-stage (ms): " + ", ".join(f"{s} {v:.2f}" for s, v in ours["stages_ms"].items()))
     print(f"update: {ours['update_ms']:.2f} ms -> {rate_hz:.0f} Hz on one core = {rate_hz / 30:.1f}x 30 Hz (goal >= 5x)")
     print(f"open3d reference: {ref_ms:.2f} ms; ratio ours/open3d = {report['ratio_vs_open3d']:.2f} (goal <= 0.5)")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from progvlm.sim.bench_tasks import build_jobs, collect, vlm_config_name, wilson, write_outputs
+from progvlm.bench.tasks import build_jobs, collect, vlm_config_name, wilson, write_outputs
 from progvlm.sim.launch import build_parser, cloud_argv
 
 

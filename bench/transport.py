@@ -18,7 +18,7 @@ median, p99 and the ratio of medians to raw:
   floor of the compiled codec (every encode and decode in msgspec/msgpack C code);
 * ``pydantic floor`` (scene): pydantic models at both ends, decoded through the
   compiled view and built without pydantic validation
-  (:mod:`~progvlm.common.bench_floor`), the least any decoder handing out
+  (:mod:`~progvlm.bench.decode_floor`), the least any decoder handing out
   pydantic instances pays;
 * ``msgpack floor`` (scene): each side only unpacks and repacks the envelope
   (no validation, no model), the least any codec handing out Python values pays;
@@ -47,7 +47,8 @@ import msgpack
 import msgspec
 import numpy as np
 import zenoh
-from progvlm.common import bench_floor, codec, keys
+from progvlm.bench import decode_floor
+from progvlm.common import codec, keys
 from progvlm.common import messages as m
 from progvlm.common.bus import Bus
 from progvlm.common.demo import free_port
@@ -131,7 +132,7 @@ def echo_server(endpoint: str, seconds: float) -> None:
 
 
 def _floor_decode(sample: zenoh.Sample) -> m.Message:
-    msg: m.Message = bench_floor.decode_unchecked(sample.payload.to_bytes(), m.SceneGraph)
+    msg: m.Message = decode_floor.decode_unchecked(sample.payload.to_bytes(), m.SceneGraph)
     return msg
 
 

@@ -1,6 +1,13 @@
-"""Drive the simulated FR3 through survey poses and feed its wrist frames to the pipeline (tests only).
+"""The viewing protocol: drive the simulated FR3 through survey poses and fold its wrist frames into a pipeline.
 
-Ground truth (``progvlm.sim.scoring``) is read here to *score* the pipeline, never to feed it.
+    robot, camera = make_sim("truss-assembly", 0)
+    with robot, camera:
+        graph = survey(robot, camera, SpatialPipeline(instruction=robot.world.scene.instruction))
+
+Shared by the perception tests and the measurement verbs (``progvlm bench spatial``,
+``near-zone``, ``mid-zone``), so a figure and the test that guards it see the same views.
+Nothing here reads ground truth; placing the arm over a part by its true pose is the caller's
+choice, and scoring is :mod:`progvlm.sim.perception_scoring`'s.
 """
 
 from __future__ import annotations
@@ -10,6 +17,7 @@ from collections.abc import Iterator
 import numpy as np
 from progvlm.common.messages import SceneGraph
 from progvlm.edge.control.kinematics import Fr3Kinematics
+from progvlm.edge.interfaces import RGBDFrame, RobotState
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 from progvlm.sim.devices import SimCamera, SimRobot
 
@@ -49,7 +57,7 @@ def move_to(robot: SimRobot, kin: Fr3Kinematics, T_base_ee: np.ndarray, duration
     robot.move_joints(q, duration_s=duration_s)
 
 
-def frames_along(robot: SimRobot, camera: SimCamera, n: int) -> Iterator[tuple[object, object]]:
+def frames_along(robot: SimRobot, camera: SimCamera, n: int) -> Iterator[tuple[RGBDFrame, RobotState]]:
     """``n`` consecutive camera ticks with the robot holding still."""
     for _ in range(n):
         robot.idle(FRAME_S)
@@ -71,7 +79,7 @@ def look_near(robot: SimRobot, camera: SimCamera, pipe: SpatialPipeline, kin: Fr
             move_to(robot, kin, tool_down(c_base[0], c_base[1], hover, yaw), wrist_turn_rad=-yaw)
         move_to(robot, kin, tool_down(c_base[0], c_base[1], c_base[2] + standoff_m, yaw))
         for frame, state in frames_along(robot, camera, frames):
-            graph = pipe.update(frame, state)  # type: ignore[arg-type]
+            graph = pipe.update(frame, state)
         move_to(robot, kin, tool_down(c_base[0], c_base[1], hover, yaw))
         if yaw:
             move_to(robot, kin, tool_down(c_base[0], c_base[1], hover, 0.0), wrist_turn_rad=yaw)
@@ -86,6 +94,6 @@ def survey(robot: SimRobot, camera: SimCamera, pipe: SpatialPipeline, poses: tup
     for T in poses:
         move_to(robot, kin, T)
         for frame, state in frames_along(robot, camera, frames_per_pose):
-            graph = pipe.update(frame, state)  # type: ignore[arg-type]
+            graph = pipe.update(frame, state)
     assert graph is not None
     return graph

@@ -1,9 +1,10 @@
-"""Mid-zone figures over seeds, scored against sim truth: SLPC, envelope centre error, relation classes.
+"""``progvlm bench mid-zone``: SLPC, mid-zone envelope centre error and relation classes over seeds.
 
-    MUJOCO_GL=egl nice -n 5 .venv/bin/python tests/edge/spatial/measure_mid_zone.py --seeds 0-9
+    MUJOCO_GL=egl nice -n 5 progvlm bench mid-zone --seeds 0-9 [--json]
 
-The protocol is ``test_spatial_sim.py::test_slpc_and_mid_zone_centres``'s, per seed and task: the
-survey (``sim_survey.survey``), then SLPC (1 cm), the centre error of every matched object whose
+Scored against the simulator's geometry (:mod:`progvlm.sim.perception_scoring`). The protocol is
+``test_spatial_sim.py::test_slpc_and_mid_zone_centres``'s, per seed and task: the
+survey (:func:`progvlm.sim.survey.survey`), then SLPC (1 cm), the centre error of every matched object whose
 track is in the mid zone, and whether each pair's relation class (directional metric) agrees with
 the simulator's contact state. Ground truth is read only after the survey, to score.
 """
@@ -11,15 +12,17 @@ the simulator's contact state. Ground truth is read only after the survey, to sc
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
+from progvlm.bench import parse_seeds
 from progvlm.common.errors import ConfigError
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 from progvlm.sim import scoring
 from progvlm.sim.devices import make_sim
-from sim_survey import survey
-from sim_truth import envelope_centre, match_objects, relation_agreement
+from progvlm.sim.perception_scoring import envelope_centre, match_objects, relation_agreement
+from progvlm.sim.survey import survey
 
 
 def measure(task: str, seed: int) -> tuple[float, list[float], int, int]:
@@ -38,31 +41,40 @@ def measure(task: str, seed: int) -> tuple[float, list[float], int, int]:
         return slpc, errs, agree, total
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seeds", default="0-9", help="a range a-b or a comma list")
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="progvlm bench mid-zone", description=__doc__.splitlines()[0].replace("``", ""))
+    ap.add_argument("--seeds", default="0-9", help="a range a-b (inclusive) or a comma list")
     ap.add_argument("--tasks", default="connector-docking,truss-assembly")
-    args = ap.parse_args()
-    lo, _, hi = args.seeds.partition("-")
-    seeds = list(range(int(lo), int(hi) + 1)) if hi else [int(s) for s in args.seeds.split(",")]
+    ap.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    args = ap.parse_args(argv)
+    seeds = parse_seeds(args.seeds)
     t0 = time.perf_counter()
+    report: dict[str, dict[str, object]] = {}
     for task in args.tasks.split(","):
-        slpcs, errs, agree, total = [], [], 0, 0
+        slpcs, errs, agree, total, unplaced = [], [], 0, 0, []
         for seed in seeds:
             try:
                 s, e, a, t = measure(task, seed)
             except ConfigError:  # the sim could not place this seed's clutter
                 print(f"{task} seed {seed}: not placed")
+                unplaced.append(seed)
                 continue
             slpcs.append(s)
             errs += e
             agree, total = agree + a, total + t
             print(f"{task} seed {seed}: SLPC {s:.2f}, mid-zone centres {', '.join(f'{1e3 * x:.2f}' for x in e)} mm")
+        report[task] = {"seeds": len(slpcs), "not_placed": unplaced, "slpc_mean": float(np.mean(slpcs)),
+                        "mid_centre_mean_mm": 1e3 * float(np.mean(errs)), "mid_centre_max_mm": 1e3 * float(np.max(errs)),
+                        "mid_objects": len(errs), "relations_agree": agree, "relation_pairs": total}
         print(f"{task}: SLPC mean {np.mean(slpcs):.3f} over {len(slpcs)} seeds; mid-zone centre mean "
               f"{1e3 * np.mean(errs):.2f} mm, max {1e3 * np.max(errs):.2f} mm ({len(errs)} objects); "
               f"relation classes agree {agree}/{total}")
-    print(f"{time.perf_counter() - t0:.0f} s")
+    wall_s = time.perf_counter() - t0
+    print(f"{wall_s:.0f} s")
+    if args.json:
+        print(json.dumps({"seeds": seeds, "tasks": report, "wall_s": wall_s}))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -1,6 +1,6 @@
 """The pydantic floor for ``progvlm bench transport``: the least a decode into pydantic models can cost.
 
-    model = bench_floor.decode_unchecked(payload, SceneGraph)   # bench only: a valid-looking model, built blind
+    model = decode_floor.decode_unchecked(payload, SceneGraph)   # bench only: a valid-looking model, built blind
 
 msgspec checks the payload into a compiled view (the fastest validation here),
 then every model is built the cheapest way pydantic allows: ``object.__new__``

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from progvlm.common import bench_floor, bench_transport, codec
+from progvlm.bench import decode_floor
+from progvlm.bench import transport as bench_transport
+from progvlm.common import codec
 from progvlm.common import messages as m
 
 
@@ -18,7 +20,7 @@ def test_bench_scene_is_about_2kb_and_valid() -> None:
 def test_pydantic_floor_builds_the_same_models() -> None:
     """The floor skips pydantic's validation, not its result: the models equal codec.decode's and encode alike."""
     raw = codec.encode(bench_transport.scene_2kb())
-    floor, ref = bench_floor.decode_unchecked(raw, m.SceneGraph), codec.decode_as(raw, m.SceneGraph)
+    floor, ref = decode_floor.decode_unchecked(raw, m.SceneGraph), codec.decode_as(raw, m.SceneGraph)
     assert type(floor) is m.SceneGraph and type(floor.objects[0]) is m.SceneObject
     assert np.array_equal(floor.objects[1].cov, ref.objects[1].cov) and floor.objects[1].cov.shape == (3, 3)
     assert floor.objects[0].components[0].key_dir.dtype == np.float64

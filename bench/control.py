@@ -8,9 +8,9 @@
 * Ruckig: one 7-DoF jerk-limited joint trajectory between random configurations, and a
   straight Cartesian line (Ruckig path profile + IK at 10 ms knots).
 * Per-cycle compute: the force-guarded insertion (approach, spiral search, insertion)
-  run against a kinematic contact stand-in robot (a plane with a bore), timing
-  everything the controller does per cycle except the robot call, against the 1 ms
-  control period (goal <= 10 %).
+  run against :class:`~progvlm.bench.bore_plate.KinematicArmOnBorePlate` (a kinematic arm
+  over a plate with a bore), timing everything the controller does per cycle except the
+  robot call, against the 1 ms control period (goal <= 10 %).
 """
 
 from __future__ import annotations
@@ -21,59 +21,13 @@ import threading
 import time
 
 import numpy as np
+from progvlm.bench.bore_plate import KinematicArmOnBorePlate
 from progvlm.common.errors import UnreachableError
 from progvlm.edge.control import fine
 from progvlm.edge.control.config import ControlConfig
-from progvlm.edge.control.kinematics import Q_HOME, FloatArray, Fr3Kinematics
+from progvlm.edge.control.kinematics import Q_HOME, Fr3Kinematics
 from progvlm.edge.control.motion import plan_cartesian_line, plan_joint_trajectory
 from progvlm.edge.control.targets import tcp_down
-from progvlm.edge.interfaces import GripperState, Robot, RobotState
-
-
-class ContactStandIn(Robot):
-    """Kinematic robot (state = command) over a plane at ``z_surface`` with a bore at ``p_hole``; force = k * penetration."""
-
-    def __init__(self, kin: Fr3Kinematics, q: FloatArray, tip_m: float, p_hole: FloatArray, z_surface: float,
-                 hole_depth_m: float = 0.015, capture_m: float = 0.0003, stiffness_n_per_m: float = 1e4) -> None:
-        self.kin, self.q, self.tip, self.hole, self.z0 = kin, q.copy(), tip_m, p_hole, z_surface
-        self.depth, self.capture, self.k = hole_depth_m, capture_m, stiffness_n_per_m
-        self.t_ns, self.robot_s = 0, 0.0
-        self.between: list[float] = []
-        self._left: float | None = None
-
-    def connect(self) -> None: ...
-    def disconnect(self) -> None: ...
-
-    def joint_limits(self) -> tuple[FloatArray, FloatArray]:
-        return self.kin.q_lower, self.kin.q_upper
-
-    def state(self) -> RobotState:
-        T = self.kin.forward(self.q)
-        tip = T[:3, 3] - [0.0, 0.0, self.tip]
-        inside = np.linalg.norm(tip[:2] - self.hole[:2]) < self.capture
-        floor = self.z0 - (self.depth if inside else 0.0)
-        fz = self.k * max(0.0, floor - tip[2])
-        return RobotState(q=self.q.copy(), dq=np.zeros(7), T_base_ee=T, wrench_ee=np.array([0, 0, fz, 0, 0, 0.0]),
-                          gripper=GripperState(0.016, 20.0, True), stamp_ns=self.t_ns)
-
-    def servo_joints(self, q: FloatArray) -> RobotState:
-        t0 = time.perf_counter()
-        if self._left is not None:
-            self.between.append(t0 - self._left)  # controller compute since the last robot call returned
-        self.q = np.asarray(q, dtype=float).copy()
-        self.t_ns += 1_000_000
-        st = self.state()
-        self._left = time.perf_counter()
-        self.robot_s += self._left - t0
-        return st
-
-    def follow_joint_trajectory(self, times_s: FloatArray, q: FloatArray) -> None:
-        self.q = np.asarray(q[-1], dtype=float).copy()
-
-    def gripper_move(self, width_m: float, speed_mps: float = 0.05) -> None: ...
-
-    def gripper_grasp(self, width_m: float, force_n: float, epsilon_m: float = 0.005) -> bool:
-        return True
 
 
 def _pct(x: list[float], p: float) -> float:
@@ -125,7 +79,7 @@ def bench_cycle(kin: Fr3Kinematics, config: ControlConfig) -> dict[str, float]:
     tip = 0.03
     T = tcp_down(np.array([0.5, 0.0, 0.02 + tip + 0.004]), 0.0)
     q = kin.solve_ik(T, Q_HOME).q
-    robot = ContactStandIn(kin, q, tip, np.array([0.5 + 0.0011, 0.0009, 0.02]), 0.02)
+    robot = KinematicArmOnBorePlate(kin, q, tip, np.array([0.5 + 0.0011, 0.0009, 0.02]), 0.02)
     servo = fine.CartesianServo(robot, kin, q, T[:3, :3], threading.Event(), 1e9)
     t0 = time.perf_counter()
     meas = fine.insert(servo, config, T[:3, 3], np.array([0.0, 0.0, -1.0]), depth=0.012, max_force=15.0,
@@ -134,7 +88,7 @@ def bench_cycle(kin: Fr3Kinematics, config: ControlConfig) -> dict[str, float]:
     wall = time.perf_counter() - t0
     cycles = servo.stats.n
     per_cycle = (wall - robot.robot_s) / cycles
-    c = robot.between
+    c = robot.between_calls_s
     return {"cycles": cycles, "cycle_compute_us_mean": per_cycle * 1e6, "cycle_compute_us_p50": _pct(c, 50) * 1e6,
             "cycle_compute_us_p99": _pct(c, 99) * 1e6, "servo_step_us_p50": _pct(servo.stats.samples, 50) * 1e6,
             "cycle_fraction_of_1ms_p50": _pct(c, 50) / 1e-3, "cycle_fraction_of_1ms_mean": per_cycle / 1e-3,
