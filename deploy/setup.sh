@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Set up progvlm on a fresh Debian 12 machine with Python 3.11, as root (or with sudo).
-#   bash deploy/setup.sh          # system packages + .venv with progvlm[dev,sim]
+#   bash deploy/setup.sh          # system packages + .venv with progvlm[dev] (every role, single-host mode)
 # Idempotent: a second run only checks what is there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,8 +30,8 @@ if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
 .venv/bin/python -m pip install -q --upgrade pip
-echo "setup: installing progvlm[dev,sim] into .venv (editable)"
-.venv/bin/python -m pip install -q -e '.[dev,sim]'
+echo "setup: installing progvlm[dev] into .venv (editable; dev is every role's extras and the test tools)"
+.venv/bin/python -m pip install -q -e '.[dev]'
 LITELLM_LOCAL_MODEL_COST_MAP=True .venv/bin/python -c "import open3d, mujoco, pinocchio, ruckig, zenoh, litellm, numba; print('setup: imports ok')"
 # Compile the perception kernels once (numba caches them beside the source): without this the first
 # frame any process perceives waits ~45 s for the compiler.
