@@ -145,25 +145,11 @@ def pin_to_one_cpu() -> int:
     return len(os.sched_getaffinity(0))
 
 
-def choose_frames(args: argparse.Namespace) -> spatial_frames.FrameSet:
-    """The frames named on the command line; else the simulator's, recorded now; else synthetic, saying why."""
-    if args.frames is not None:
-        return spatial_frames.load(args.frames)
-    if args.synthetic:
-        return spatial_frames.synthetic(8, 40)
-    if spatial_frames.sim_available():
-        recorded = spatial_frames.record_sim(args.sim_task, args.sim_seed, args.frames_per_pose)
-        if args.save_frames is not None:
-            spatial_frames.save(recorded, args.save_frames)
-        return recorded
-    return spatial_frames.synthetic(8, 40, reason="the simulator is not installed (progvlm[sim]) and no --frames given")
-
-
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="progvlm bench spatial", description=__doc__.split("\n\n")[0])
-    source = parser.add_mutually_exclusive_group()
-    source.add_argument("--frames", type=Path, help="measure on this recording (.npz, see --save-frames)")
-    source.add_argument("--synthetic", action="store_true", help="measure on synthetic frames (no simulator)")
+    frames_from = parser.add_mutually_exclusive_group()
+    frames_from.add_argument("--frames", type=Path, help="measure on this recording (.npz, see --save-frames)")
+    frames_from.add_argument("--synthetic", action="store_true", help="measure on synthetic frames (no simulator)")
     parser.add_argument("--save-frames", type=Path, help="write the frames recorded from the simulator here (.npz)")
     parser.add_argument("--sim-task", default="truss-assembly", help="task to record from")
     parser.add_argument("--sim-seed", type=int, default=0, help="seed to record from")
@@ -176,7 +162,8 @@ def main(argv: list[str]) -> int:
     if args.save_frames is not None and (args.frames is not None or args.synthetic or not spatial_frames.sim_available()):
         parser.error("--save-frames keeps frames recorded from the simulator: it needs progvlm[sim], "
                      "and not --frames or --synthetic")
-    chosen = choose_frames(args)  # before pinning: recording renders and steps physics on any core
+    chosen = spatial_frames.choose(args.frames, args.synthetic, args.save_frames, args.sim_task, args.sim_seed,
+                                   args.frames_per_pose)  # before pinning: recording renders and steps physics on any core
     source = chosen.describe()
     print(f"frames: {source}", flush=True)
     cpus = pin_to_one_cpu()

@@ -3,6 +3,7 @@
     frames = record_sim("truss-assembly", seed=0)        # the simulator's wrist camera, now (needs progvlm[sim])
     save(frames, Path("rec.npz")); frames = load(Path("rec.npz"))
     frames = synthetic(n_objects=8, n_frames=40)         # analytic boxes, no simulator
+    frames = choose(path=None)                           # what `progvlm bench spatial` measures by default
 
 Every :class:`FrameSet` carries ``source``, a small JSON-able dict (``kind`` is ``sim``, ``file``
 or ``synthetic``, plus what reproduces it: task and seed, path, object count), which the bench
@@ -38,7 +39,8 @@ class FrameSet:
                               f"{src['poses']} survey poses x {src['frames_per_pose']} frames",
                "file": lambda: f"recording {src['path']}",
                "synthetic": lambda: f"synthetic: {src['objects']} boxes on a table ({src.get('reason', 'asked for')})"}
-        return f"{how[src['kind']]()}; {src['n_frames']} frames {src['width']}x{src['height']}"
+        n = src["n_frames"]
+        return f"{how[src['kind']]()}; {n} frame{'' if n == 1 else 's'} {src['width']}x{src['height']}"
 
 
 def sim_available() -> bool:
@@ -129,3 +131,19 @@ def synthetic(n_objects: int, n_frames: int, seed: int = 0, reason: str | None =
     if reason is not None:
         source["reason"] = reason
     return FrameSet(out, SYNTHETIC_INSTRUCTION, _sized(out, source))
+
+
+def choose(path: Path | None = None, synthetic_only: bool = False, save_to: Path | None = None,
+           task: str = "truss-assembly", seed: int = 0, frames_per_pose: int = 20) -> FrameSet:
+    """The recording at ``path``; else synthetic frames if asked; else the simulator's, recorded now
+    (and saved to ``save_to``); else, with no simulator installed, synthetic frames that say why."""
+    if path is not None:
+        return load(path)
+    if synthetic_only:
+        return synthetic(8, 40)
+    if sim_available():
+        recorded = record_sim(task, seed, frames_per_pose)
+        if save_to is not None:
+            save(recorded, save_to)
+        return recorded
+    return synthetic(8, 40, reason="the simulator is not installed (progvlm[sim]) and no recording was given")
