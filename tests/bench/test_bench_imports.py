@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
+import textwrap
 from pathlib import Path
 
 from progvlm.common.cli import BENCHES
@@ -50,3 +53,24 @@ def test_every_bench_verb_names_a_bench_module() -> None:
         path = REPO / "bench" / (module.removeprefix("progvlm.bench.") + ".py")
         tree = ast.parse(path.read_text())
         assert any(isinstance(n, ast.FunctionDef) and n.name == func for n in tree.body), f"{name}: no {func} in {path}"
+
+
+def test_every_bench_verb_imports_and_shows_its_options() -> None:
+    """Each verb's module imports with its role's libraries and parses ``--help`` (in a child process: the
+    spatial bench sets thread-count variables when imported, which would leak into this session's children)."""
+    code = textwrap.dedent("""
+        import contextlib, io
+        from progvlm.common.cli import BENCHES, main
+        for name in sorted(BENCHES):
+            buf = io.StringIO()
+            with contextlib.redirect_stdout(buf):
+                try:
+                    main(["bench", name, "--help"])
+                except SystemExit as e:
+                    assert e.code == 0, name
+            assert f"progvlm bench {name}" in buf.getvalue(), (name, buf.getvalue())
+            print(name)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == sorted(BENCHES)
