@@ -119,10 +119,19 @@ def test_setup_installs_everything_for_single_host_mode() -> None:
     assert requirements(*installed[-1].split(",")) == requirements("dev", "sim", "cloud", "edge", "bench")
 
 
+def _loaded(entry_points: list[str], libraries: list[str]) -> str:
+    """Which of ``libraries`` are in sys.modules after importing ``entry_points``, in a fresh interpreter."""
+    code = f"import sys, {', '.join(entry_points)}; print(sorted(m for m in {libraries!r} if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    return out.stdout.strip() + out.stderr
+
+
 def test_the_cloud_process_imports_no_edge_or_sim_library() -> None:
     """Importing the cloud's entry point loads none of the edge's or the simulator's libraries (all installed here)."""
     heavy = ["mujoco", "pinocchio", "ruckig", "numba", "scipy", "open3d", "franky", "franky_sim", "matplotlib"]
-    code = (f"import sys, progvlm.common.cli, progvlm.cloud.node; "
-            f"print(sorted(m for m in {heavy!r} if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
-    assert out.stdout.strip() == "[]", out.stdout + out.stderr
+    assert _loaded(["progvlm.common.cli", "progvlm.cloud.node"], heavy) == "[]"
+
+
+def test_the_edge_process_imports_no_cloud_or_sim_library() -> None:
+    heavy = ["mujoco", "litellm", "tiktoken", "open3d", "franky_sim", "matplotlib"]
+    assert _loaded(["progvlm.common.cli", "progvlm.edge.launch"], heavy) == "[]"
