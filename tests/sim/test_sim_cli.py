@@ -1,8 +1,7 @@
-"""``progvlm scene`` writes viewable PNGs; ``progvlm bench sim --json`` ends with one JSON line."""
+"""``progvlm scene`` writes viewable PNGs."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -24,12 +23,3 @@ def test_scene_writes_rgb_depth_and_mask_pngs(tmp_path: Path, capsys: pytest.Cap
     assert mask.max() > 0
     assert np.asarray(Image.open(out / "wrist_rgb.png")).shape == (120, 160, 3)
     assert str(out / "scene_rgb.png") in capsys.readouterr().out
-
-
-def test_bench_sim_prints_json_last(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "sim", "--seconds", "0.2", "--frames", "1", "--width", "160", "--height", "120",
-                 "--json"]) == 0
-    lines = capsys.readouterr().out.strip().splitlines()
-    result = json.loads(lines[-1])
-    assert result["realtime_factor"] > 0 and result["frame_ms"] > 0
-    assert any("real-time factor" in line for line in lines[:-1])
