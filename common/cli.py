@@ -52,7 +52,7 @@ def _load(target: str) -> Callable[[list[str]], int]:
 
 def _usage(table: dict[str, tuple[str, str]], prog: str) -> str:
     width = max(len(n) for n in table)
-    lines = [f"usage: {prog} [--version] <command> [options]", "", "commands:"]
+    lines = [f"usage: {prog}{' [--version]' if prog == 'progvlm' else ''} <command> [options]", "", "commands:"]
     lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in sorted(table.items())]
     return "\n".join(lines)
 
