@@ -51,7 +51,7 @@ from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.planner import Planner
 from progvlm.cloud.store import MemoryStore
 from progvlm.cloud.vlm.base import VLMS, make_vlm
-from progvlm.common import keys
+from progvlm.common import keys, streams
 from progvlm.common.bus import Bus
 from progvlm.common.cliargs import add_session_args, session_settings
 from progvlm.common.errors import ProgvlmError, QueryTimeoutError
@@ -59,7 +59,6 @@ from progvlm.common.messages import (
     ActionGoal,
     ActionResult,
     CameraPreview,
-    CancelReply,
     CancelRequest,
     GoalReply,
     RobotStateMsg,
@@ -84,12 +83,12 @@ class ZenohEdgeLink:
         self._seq_at_result: dict[str, int] = {}
         """The newest scene seq when each result arrived: a later seq was published after the result."""
         self._keep = keep_results
-        self._memory_pub = bus.publisher(self.k.memory, TaskMemorySnapshot)
-        bus.subscribe(self.k.scene, self._on_scene, SceneGraph, history=True)
-        bus.subscribe(self.k.state, self._on_state, RobotStateMsg)
-        bus.subscribe(self.k.action_result, self._on_result, ActionResult)
+        self._memory_pub = bus.publisher(streams.MEMORY, self.k)
+        bus.subscribe(streams.SCENE, self.k, self._on_scene)
+        bus.subscribe(streams.STATE, self.k, self._on_state)
+        bus.subscribe(streams.RESULT, self.k, self._on_result)
         if camera:
-            bus.subscribe(self.k.camera_jpeg(camera), self._on_image, CameraPreview)
+            bus.subscribe(streams.CAMERA, self.k, self._on_image, at=camera)
 
     # --- callbacks (Zenoh threads) ---------------------------------------------------------------
     def _on_scene(self, _key: str, msg: SceneGraph) -> None:
@@ -135,7 +134,7 @@ class ZenohEdgeLink:
             return self._scene if after() else None
 
     def send_goal(self, goal: ActionGoal, timeout_s: float) -> GoalReply:
-        return self.bus.query(self.k.action_goal, goal, GoalReply, timeout_s)
+        return self.bus.query(streams.GOAL, self.k, goal, timeout_s)
 
     def wait_result(self, goal_id: str, timeout_s: float) -> ActionResult | None:
         with self._cond:
@@ -147,7 +146,7 @@ class ZenohEdgeLink:
 
     def cancel(self, goal_id: str) -> bool:
         try:
-            reply = self.bus.query(self.k.action_cancel, CancelRequest(goal_id=goal_id), CancelReply, 1.0)
+            reply = self.bus.query(streams.CANCEL, self.k, CancelRequest(goal_id=goal_id), 1.0)
         except QueryTimeoutError:
             return False
         return reply.canceled
@@ -164,7 +163,7 @@ class StatsReporter:
 
     def __init__(self, bus: Bus, robot: str, planner: Planner) -> None:
         self.bus, self.planner = bus, planner
-        self._pub = bus.publisher(keys.RobotKeys(robot).stats("cloud"), Stats, drop=True)
+        self._pub = bus.publisher(streams.STATS, robot, at="cloud")
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="cloud-stats", daemon=True)
 
@@ -252,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
         settings = session_settings(args)
         with MemoryStore(args.state_dir) as store, Bus(settings) as bus:
             link = ZenohEdgeLink(bus, args.robot, camera=args.camera)
-            bus.declare_token(keys.cloud_alive(args.cloud_id))
+            bus.declare_token(streams.CLOUD_ALIVE, args.robot, at=args.cloud_id)
             decomposer = VLMDecomposer(vlm) if args.vlm_decompose else RuleDecomposer()
             planner = Planner(vlm, TaskMemory(store), link, config, decomposer)
             with StatsReporter(bus, args.robot, planner):

@@ -47,21 +47,20 @@ import msgpack
 import msgspec
 import numpy as np
 import zenoh
-from progvlm.common import bench_floor, codec, keys
+from progvlm.common import bench_floor, codec, keys, streams
 from progvlm.common import messages as m
 from progvlm.common.bus import Bus
 from progvlm.common.demo import free_port
 from progvlm.common.settings import SessionSettings
 
 K_RAW_PING, K_RAW_PONG, K_RAW_GOAL = keys.bench("raw_ping"), keys.bench("raw_pong"), keys.bench("raw_goal")
-K_PV_PING, K_PV_PONG, K_PV_GOAL = keys.bench("pv_ping"), keys.bench("pv_pong"), keys.bench("pv_goal")
 K_MP_PING, K_MP_PONG = keys.bench("mp_ping"), keys.bench("mp_pong")
 K_MS_PING, K_MS_PONG, K_MS_GOAL = keys.bench("ms_ping"), keys.bench("ms_pong"), keys.bench("ms_goal")
-K_CV_PING, K_CV_PONG, K_CV_GOAL = keys.bench("cv_ping"), keys.bench("cv_pong"), keys.bench("cv_goal")
 K_PF_PING, K_PF_PONG = keys.bench("pf_ping"), keys.bench("pf_pong")
 JUDGED = {"scene": "scene_compiled", "goal": "goal_compiled"}
 """The path each 1.3x goal is judged on: a pydantic sender, as in production, and compiled receivers."""
-K_READY = keys.bench("ready")
+SCENE, GOAL, READY = streams.BENCH_SCENE, streams.BENCH_GOAL, streams.BENCH_READY
+"""progvlm's paths run on the bench streams (names pv_*, cv_* and ready); the raw ones on plain keys."""
 
 
 def scene_2kb() -> m.SceneGraph:
@@ -117,13 +116,13 @@ def echo_server(endpoint: str, seconds: float) -> None:
             qu.reply(K_MS_GOAL, msgspec.msgpack.encode(reply_env))
 
         q_ms = s.declare_queryable(K_MS_GOAL, on_ms_goal)
-        pv_pong = bus.publisher(K_PV_PONG, m.SceneGraph)
-        bus.subscribe(K_PV_PING, lambda _k, msg: pv_pong.put(msg), m.SceneGraph)
-        bus.queryable(K_PV_GOAL, m.ActionGoal, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
-        cv_pong = bus.publisher(K_CV_PONG, m.SceneGraph)
-        bus.subscribe(K_CV_PING, lambda _k, view: cv_pong.put(view), m.SceneGraph, view=True)
-        bus.queryable(K_CV_GOAL, m.ActionGoal, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True), view=True)
-        bus.declare_token(K_READY)
+        pv_pong = bus.publisher(SCENE, None, at="pv_pong")
+        bus.subscribe(SCENE, None, lambda _k, msg: pv_pong.put(msg), at="pv_ping")
+        bus.queryable(GOAL, None, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True), at="pv_goal")
+        cv_pong = bus.publisher(SCENE, None, at="cv_pong")
+        bus.subscribe(SCENE, None, lambda _k, view: cv_pong.put(view), at="cv_ping", view=True)
+        bus.queryable(GOAL, None, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True), at="cv_goal", view=True)
+        bus.declare_token(READY, None, at="ready")
         time.sleep(seconds)
         q.undeclare()  # type: ignore[no-untyped-call]
         q_ms.undeclare()  # type: ignore[no-untyped-call]
@@ -169,7 +168,7 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
     proc, endpoint = _start_echo()
     try:
         with Bus(SessionSettings(connect=[endpoint])) as bus:
-            if not bus.wait_alive(K_READY, timeout_s=30):
+            if not bus.wait_alive(READY, None, timeout_s=30, at="ready"):
                 raise RuntimeError("echo server did not come up")
             s = bus.session
             got = threading.Event()
@@ -195,11 +194,11 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
             bus.subscribe_raw(K_PF_PONG, on_pf_pong)
             pf_ping = s.declare_publisher(K_PF_PING, congestion_control=zenoh.CongestionControl.BLOCK)
             mp_ping = s.declare_publisher(K_MP_PING, congestion_control=zenoh.CongestionControl.BLOCK)
-            bus.subscribe(K_PV_PONG, lambda _k, _m: got.set(), m.SceneGraph)
-            bus.subscribe(K_CV_PONG, lambda _k, _v: got.set(), m.SceneGraph, view=True)
+            bus.subscribe(SCENE, None, lambda _k, _m: got.set(), at="pv_pong")
+            bus.subscribe(SCENE, None, lambda _k, _v: got.set(), at="cv_pong", view=True)
             raw_ping = s.declare_publisher(K_RAW_PING, congestion_control=zenoh.CongestionControl.BLOCK)
-            pv_ping = bus.publisher(K_PV_PING, m.SceneGraph)
-            cv_ping = bus.publisher(K_CV_PING, m.SceneGraph)
+            pv_ping = bus.publisher(SCENE, None, at="pv_ping")
+            cv_ping = bus.publisher(SCENE, None, at="cv_ping")
             scene = scene_2kb()
             scene_bytes = codec.encode(scene)
             scene_view = codec.decode_view(scene_bytes, m.SceneGraph)
@@ -237,12 +236,12 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
 
             def pv_query() -> float:
                 t0 = time.perf_counter()
-                bus.query(K_PV_GOAL, g, m.GoalReply, timeout_s=5.0)
+                bus.query(GOAL, None, g, timeout_s=5.0, at="pv_goal")
                 return time.perf_counter() - t0
 
             def cv_query() -> float:
                 t0 = time.perf_counter()
-                bus.query(K_CV_GOAL, g, m.GoalReply, timeout_s=5.0, view=True)
+                bus.query(GOAL, None, g, timeout_s=5.0, at="cv_goal", view=True)
                 return time.perf_counter() - t0
 
             paths: dict[str, Callable[[], float]] = {

@@ -5,6 +5,11 @@ session is open breaks Zenoh); every query has a timeout. Subscribers decode
 each sample, and a payload that does not decode is logged, counted in
 ``Bus.decode_errors`` by error class, and skipped.
 
+Every entity is declared from a stream of :mod:`progvlm.common.streams`, which gives its key, schema and
+QoS: ``bus.publisher(streams.SCENE, robot)``, ``bus.subscribe(streams.STATE, robot, callback)``,
+``bus.query(streams.GOAL, robot, goal, timeout_s)``. Tools that watch any key (tap, recorder) use the
+``..._raw`` methods.
+
 ``view=True`` (subscribe, query, queryable) hands over the compiled read-only view
 (:func:`~progvlm.common.codec.decode_view`) instead of the pydantic model: same
 field names, arrays as tuples, several times cheaper to decode. Publishers and
@@ -26,8 +31,9 @@ from typing import Any, Generic, Self, TypeVar, overload
 import msgspec
 import zenoh
 import zenoh.ext
-from progvlm.common import codec, compiled
-from progvlm.common.errors import DecodeError, QueryTimeoutError, TransportError
+from progvlm.common import codec, compiled, streams
+from progvlm.common.errors import DecodeError, KeyExprError, QueryTimeoutError, TransportError
+from progvlm.common.keys import RobotKeys
 from progvlm.common.messages import Message
 from progvlm.common.settings import SessionSettings
 
@@ -36,6 +42,30 @@ M = TypeVar("M", bound=Message)
 R = TypeVar("R", bound=Message)
 
 _WILDCARDS = frozenset("*$")
+RobotLike = RobotKeys | str | None
+"""A robot's keys or name (``None`` for a stream of no robot, such as cloud presence)."""
+At = str | tuple[str, ...]
+"""The key's parameters (:attr:`~progvlm.common.streams.Stream.params`): one, or a tuple."""
+_PRIORITY = {
+    "real-time": zenoh.Priority.REAL_TIME,
+    "interactive-high": zenoh.Priority.INTERACTIVE_HIGH,
+    "interactive-low": zenoh.Priority.INTERACTIVE_LOW,
+    "data-high": zenoh.Priority.DATA_HIGH,
+    "data": zenoh.Priority.DATA,
+    "data-low": zenoh.Priority.DATA_LOW,
+    "background": zenoh.Priority.BACKGROUND,
+}
+
+
+def _zenoh_qos(qos: streams.QoS, publisher: bool = True) -> dict[str, Any]:
+    """A stream's QoS as zenoh keyword arguments (reliability is a publisher's only)."""
+    out: dict[str, Any] = {
+        "congestion_control": zenoh.CongestionControl.DROP if qos.congestion == "drop" else zenoh.CongestionControl.BLOCK,
+        "priority": _PRIORITY[qos.priority],
+    }
+    if publisher:
+        out["reliability"] = zenoh.Reliability.RELIABLE if qos.reliable else zenoh.Reliability.BEST_EFFORT
+    return out
 ENCODING = zenoh.Encoding("application/msgpack")
 """The encoding of every published stream, set once on the publisher: not a zenoh-predefined id, so it
 travels as this string. Queries and replies go without it: they run between the two nodes that share this
@@ -175,34 +205,30 @@ class Bus:
         self._entities.append(ent)
         return ent
 
+    # --- streams -------------------------------------------------------------------
+    @staticmethod
+    def _key(stream: streams.Stream, robot: RobotLike, at: At, *, concrete: bool) -> str:
+        params = (at,) if isinstance(at, str) else tuple(at)
+        if concrete and len(params) != len(stream.params):
+            raise KeyExprError(f"{stream.name} needs its key parameters {list(stream.params)}, got {list(params)}")
+        return stream.key(robot, *params)
+
     # --- pub/sub ---------------------------------------------------------------
-    def publisher(
-        self,
-        key: str,
-        cls: type[M],
-        *,
-        drop: bool = False,
-        priority: zenoh.Priority = zenoh.Priority.DATA,
-        cache_last: bool = False,
-    ) -> TypedPublisher[M]:
-        """Declare a typed publisher. ``drop=True`` for latest-only streams (state, frames);
-        ``cache_last=True`` keeps the newest sample for late joiners (scene graph)."""
-        cc = zenoh.CongestionControl.DROP if drop else zenoh.CongestionControl.BLOCK
+    def publisher(self, stream: streams.Topic[M], robot: RobotLike, *, at: At = ()) -> TypedPublisher[M]:
+        """Declare the typed publisher of ``stream`` for ``robot`` (``at``: the key's parameters, such as the
+        camera name), with the stream's QoS; a stream with a late-joiner cache gets an advanced publisher."""
+        key = self._key(stream, robot, at, concrete=True)
+        qos = _zenoh_qos(stream.qos)
         handle: Any
-        if cache_last:
+        if stream.cache > 0:
             handle = zenoh.ext.declare_advanced_publisher(
-                self.session,
-                key,
-                congestion_control=cc,
-                priority=priority,
-                encoding=ENCODING,
-                cache=zenoh.ext.CacheConfig(1),
-                publisher_detection=True,
+                self.session, key, encoding=ENCODING, cache=zenoh.ext.CacheConfig(stream.cache),
+                publisher_detection=True, **qos,
             )
         else:
-            handle = self.session.declare_publisher(key, congestion_control=cc, priority=priority, encoding=ENCODING)
+            handle = self.session.declare_publisher(key, encoding=ENCODING, **qos)
         self._keep(handle)
-        return TypedPublisher(self, key, cls, handle, self.clock)
+        return TypedPublisher(self, key, stream.schema, handle, self.clock)
 
     def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None, view: bool = False) -> Any:
         t0 = time.perf_counter()
@@ -222,19 +248,28 @@ class Bus:
 
     def subscribe(
         self,
-        key: str,
+        stream: streams.Topic[M],
+        robot: RobotLike,
         callback: Callable[[str, Any], None],
-        cls: type[Message] | None = None,
         *,
-        history: bool = False,
+        at: At = (),
         view: bool = False,
+        history: bool | None = None,
     ) -> Any:
-        """Call ``callback(key, msg)`` for every sample that decodes (as ``cls`` if given).
-        ``history=True`` also fetches the publishers' cached last samples; ``view=True`` (needs ``cls``)
-        passes ``cls``'s compiled view instead of the model."""
-        if view and cls is None:
-            raise ValueError("view=True needs the stream's message class")
+        """Call ``callback(key, msg)`` for every sample of ``stream`` that decodes (its compiled view if
+        ``view``). A parameter left out of ``at`` matches any value. A stream with a late-joiner cache is read
+        with an advanced subscriber that first fetches the writers' cached samples (``history=False``: only
+        what is published from now on)."""
+        key = self._key(stream, robot, at, concrete=False)
+        cached = stream.cache if history is None or history else 0
+        return self._subscribe(key, callback, stream.schema, cached, view)
 
+    def subscribe_any(self, keyexpr: str, callback: Callable[[str, Message], None]) -> Any:
+        """Decode every sample on ``keyexpr`` as the schema its envelope names (for monitors)."""
+        return self._subscribe(keyexpr, callback, None, 0, False)
+
+    def _subscribe(self, key: str, callback: Callable[[str, Any], None], cls: type[Message] | None, history: int,
+                   view: bool) -> Any:
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
@@ -247,12 +282,12 @@ class Bus:
                     log.exception("subscriber callback for %s failed", k)
 
         sub: Any
-        if history:
+        if history > 0:
             sub = zenoh.ext.declare_advanced_subscriber(
                 self.session,
                 key,
                 on_sample,
-                history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=1),
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=history),
             )
         else:
             sub = self.session.declare_subscriber(key, on_sample)
@@ -264,38 +299,36 @@ class Bus:
 
     # --- queries ---------------------------------------------------------------
     @overload
-    def query(self, key: str, request: Message | msgspec.Struct, reply_cls: type[R], timeout_s: float) -> R: ...
+    def query(self, stream: streams.Service[Any, R], robot: RobotLike, request: Message | msgspec.Struct,
+              timeout_s: float, *, at: At = ()) -> R: ...
 
     @overload
-    def query(
-        self, key: str, request: Message | msgspec.Struct, reply_cls: type[R], timeout_s: float, *, view: bool
-    ) -> Any: ...
+    def query(self, stream: streams.Service[Any, R], robot: RobotLike, request: Message | msgspec.Struct,
+              timeout_s: float, *, at: At = (), view: bool) -> Any: ...
 
-    def query(
-        self, key: str, request: Message | msgspec.Struct, reply_cls: type[R], timeout_s: float, *, view: bool = False
-    ) -> Any:
-        """Send ``request`` (a model or a view) as a query payload and return the first valid reply
-        (its view if ``view``)."""
+    def query(self, stream: streams.Service[Any, R], robot: RobotLike, request: Message | msgspec.Struct,
+              timeout_s: float, *, at: At = (), view: bool = False) -> Any:
+        """Send ``request`` (a model or a view of the stream's request schema) as a query payload, with the
+        stream's QoS, and return the first valid reply (its view if ``view``)."""
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {timeout_s}")
+        key = self._key(stream, robot, at, concrete=True)
+        request_cls = compiled.model_of(type(request)) if isinstance(request, msgspec.Struct) else type(request)
+        if request_cls is not stream.schema:
+            raise TypeError(f"{stream.name} queries carry {stream.schema.SCHEMA}, got {type(request).__name__}")
         t0 = time.perf_counter()
         raw = codec.encode(request)
         t1 = time.perf_counter()
         self.add_time(encode_s=t1 - t0)
-        replies = self.session.get(
-            key,
-            payload=raw,
-            timeout=timeout_s,
-            priority=zenoh.Priority.INTERACTIVE_HIGH,
-            target=zenoh.QueryTarget.ALL,
-        )
+        replies = self.session.get(key, payload=raw, timeout=timeout_s, target=zenoh.QueryTarget.ALL,
+                                   **_zenoh_qos(stream.qos, publisher=False))
         errors: list[str] = []
         for reply in replies:
             self.add_time(zenoh_s=time.perf_counter() - t1)
             if reply.ok is None:
                 errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "error")
                 continue
-            msg = self._decode_sample(key, reply.ok.payload.to_bytes(), reply_cls, view)
+            msg = self._decode_sample(key, reply.ok.payload.to_bytes(), stream.reply, view)
             if msg is not None:
                 return msg
             t1 = time.perf_counter()
@@ -304,15 +337,22 @@ class Bus:
 
     def queryable(
         self,
-        key: str,
-        request_cls: type[M],
+        stream: streams.Service[M, Any],
+        robot: RobotLike,
         handler: Callable[[Any], Message | msgspec.Struct],
         *,
+        at: At = (),
         complete: bool = True,
         view: bool = False,
+        on_replied: Callable[[Any, Any], object] | None = None,
     ) -> Any:
-        """Answer queries on ``key``: decode as ``request_cls`` (its view if ``view``), reply with ``handler(msg)``
-        (a model or a view). A request that does not decode is answered with an error reply naming the error."""
+        """Answer queries of ``stream``: decode the request (its view if ``view``), reply with ``handler(msg)``
+        (a model or a view) with the stream's QoS, then call ``on_replied(request, reply)``, after the reply
+        left (off the querier's wait). A parameter left out of ``at`` answers every value. A request that
+        does not decode is answered with an error reply naming the error."""
+        key = self._key(stream, robot, at, concrete=False)
+        request_cls = stream.schema
+        qos = _zenoh_qos(stream.qos, publisher=False)
         seqs = itertools.count(1)  # next() on a count is atomic under the GIL: no lock per reply
         decode = codec.decode_view if view else codec.decode_as
         # A key without wildcards is the reply key and the counter name of every query: built once, as a
@@ -342,34 +382,47 @@ class Bus:
             t2 = time.perf_counter()
             raw = codec.encode(reply, next(seqs), _stamp_ns(reply) or self.clock())
             t3 = time.perf_counter()
-            query.reply(k, raw)
+            query.reply(k, raw, **qos)
             self.add_time(decode_s=t1 - t0, encode_s=t3 - t2, zenoh_s=time.perf_counter() - t3)
+            if on_replied is not None:
+                try:
+                    on_replied(request, reply)
+                except Exception:  # noqa: BLE001 - the reply is out; a failing hook must not hide that
+                    log.exception("on_replied for %s failed", k)
 
         return self._keep(self.session.declare_queryable(key, on_query, complete=complete))
 
     # --- liveliness --------------------------------------------------------------
-    def declare_token(self, key: str) -> Any:
-        """Hold a liveliness token at ``key`` until the bus closes (or ``undeclare()``)."""
-        return self._keep(self.session.liveliness().declare_token(key))
+    def declare_token(self, stream: streams.Presence, robot: RobotLike, *, at: At = ()) -> Any:
+        """Hold the liveliness token of ``stream`` until the bus closes (or ``undeclare()``)."""
+        return self._keep(self.session.liveliness().declare_token(self._key(stream, robot, at, concrete=True)))
 
-    def watch_liveliness(self, key: str, callback: Callable[[str, bool], None], *, history: bool = True) -> Any:
-        """Call ``callback(key, alive)`` when a token matching ``key`` appears or goes."""
+    def watch_liveliness(self, stream: streams.Presence, robot: RobotLike, callback: Callable[[str, bool], None], *,
+                         at: At = (), history: bool = True) -> Any:
+        """Call ``callback(key, alive)`` when a token of ``stream`` appears or goes (a parameter left out of
+        ``at`` matches any value); ``history``: also for the tokens alive now."""
+        return self.watch_liveliness_raw(self._key(stream, robot, at, concrete=False), callback, history=history)
+
+    def watch_liveliness_raw(self, keyexpr: str, callback: Callable[[str, bool], None], *,
+                             history: bool = True) -> Any:
+        """:meth:`watch_liveliness` on any key expression, for tools such as ``progvlm tap``."""
 
         def on_sample(sample: zenoh.Sample) -> None:
             callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
 
-        return self._keep(self.session.liveliness().declare_subscriber(key, on_sample, history=history))
+        return self._keep(self.session.liveliness().declare_subscriber(keyexpr, on_sample, history=history))
 
-    def wait_alive(self, key: str, timeout_s: float) -> bool:
-        """Block until a liveliness token matching ``key`` exists, or ``timeout_s`` passes."""
+    def wait_alive(self, stream: streams.Presence, robot: RobotLike, timeout_s: float, *, at: At = ()) -> bool:
+        """Block until a token of ``stream`` exists, or ``timeout_s`` passes."""
         deadline = time.monotonic() + timeout_s
         while True:
-            if self.alive(key, timeout_s=min(0.5, max(0.05, deadline - time.monotonic()))):
+            if self.alive(stream, robot, at=at, timeout_s=min(0.5, max(0.05, deadline - time.monotonic()))):
                 return True
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.05)
 
-    def alive(self, key: str, timeout_s: float = 1.0) -> list[str]:
-        """Keys of the liveliness tokens matching ``key`` now."""
+    def alive(self, stream: streams.Presence, robot: RobotLike, *, at: At = (), timeout_s: float = 1.0) -> list[str]:
+        """Keys of the tokens of ``stream`` alive now."""
+        key = self._key(stream, robot, at, concrete=False)
         return [str(r.ok.key_expr) for r in self.session.liveliness().get(key, timeout=timeout_s) if r.ok is not None]

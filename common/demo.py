@@ -19,7 +19,7 @@ import time
 from typing import Any
 
 import numpy as np
-from progvlm.common import keys
+from progvlm.common import keys, streams
 from progvlm.common import messages as m
 from progvlm.common.bus import Bus, TypedPublisher
 from progvlm.common.jsonview import dumps, message_view
@@ -44,16 +44,18 @@ def publish_demo(endpoint: str, robot: str, seconds: float) -> None:
     """Publish synthetic messages on every stream for ``seconds``."""
     k = keys.RobotKeys(robot)
     with Bus(SessionSettings(listen=[endpoint])) as bus:
-        bus.declare_token(k.edge_alive)
-        bus.queryable(k.action_goal, m.ActionGoal, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
+        bus.declare_token(streams.EDGE_ALIVE, k)
+        goal_log = bus.publisher(streams.GOAL_LOG, k)
+        bus.queryable(streams.GOAL, k, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True),
+                      on_replied=lambda g, r: goal_log.put(m.GoalLog.of(g, r)))
         pubs: dict[str, TypedPublisher[Any]] = {
-            "scene": bus.publisher(k.scene, m.SceneGraph, cache_last=True),
-            "state": bus.publisher(k.state, m.RobotStateMsg, drop=True),
-            "feedback": bus.publisher(k.action_feedback, m.ActionFeedback),
-            "result": bus.publisher(k.action_result, m.ActionResult),
-            "memory": bus.publisher(k.memory, m.TaskMemorySnapshot),
-            "stats": bus.publisher(k.stats("demo"), m.Stats),
-            "jpeg": bus.publisher(k.camera_jpeg("wrist"), m.CameraPreview, drop=True),
+            "scene": bus.publisher(streams.SCENE, k),
+            "state": bus.publisher(streams.STATE, k),
+            "feedback": bus.publisher(streams.FEEDBACK, k),
+            "result": bus.publisher(streams.RESULT, k),
+            "memory": bus.publisher(streams.MEMORY, k),
+            "stats": bus.publisher(streams.STATS, k, at="demo"),
+            "jpeg": bus.publisher(streams.CAMERA, k, at="wrist"),
         }
         time.sleep(0.5)  # let the tapper connect
         T = np.eye(4)
@@ -99,10 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     k = keys.RobotKeys(args.robot)
     time.sleep(0.3)
     with Bus(SessionSettings(connect=[endpoint])) as bus:
-        bus.wait_alive(k.edge_alive, timeout_s=15.0)  # a query only reaches queryables already known
+        bus.wait_alive(streams.EDGE_ALIVE, k, timeout_s=15.0)  # a query only reaches queryables already known
         goal = m.ActionGoal(goal_id="demo-1", scene_seq=1, calls=[m.ActionCall(name="observe")])
         try:
-            reply = bus.query(k.action_goal, goal, m.GoalReply, timeout_s=2.0)
+            reply = bus.query(streams.GOAL, k, goal, timeout_s=2.0)
             print(dumps({"query": k.action_goal, "reply": message_view(reply)}), flush=True)
         except Exception as exc:  # noqa: BLE001 - the demo reports and goes on
             print(dumps({"query": k.action_goal, "error": str(exc)}), flush=True)

@@ -1,20 +1,7 @@
 """Every Zenoh key expression progvlm uses, built here and nowhere else.
 
-=====================================  =====================  ==================================
-key                                    how                    payload schema
-=====================================  =====================  ==================================
-progvlm/<robot>/scene                  put, edge -> cloud     scene_graph
-progvlm/<robot>/state                  put, edge, ~30 Hz      robot_state
-progvlm/<robot>/camera/<name>/jpeg     put, edge, low rate    camera_preview
-progvlm/<robot>/action/goal            queryable on the edge  query: action_goal, reply: goal_reply
-progvlm/<robot>/action/cancel          queryable on the edge  query: cancel_request, reply: cancel_reply
-progvlm/<robot>/action/feedback        put, edge              action_feedback
-progvlm/<robot>/action/result          put, edge              action_result
-progvlm/<robot>/memory                 put, cloud, on change  task_memory
-progvlm/<robot>/stats/<process>        put, 1 Hz              stats
-progvlm/<robot>/alive/edge             liveliness token       (none)
-progvlm/cloud/alive/<id>               liveliness token       (none)
-=====================================  =====================  ==================================
+What travels on each key, with its schema, direction, QoS and rate, is the stream table in
+:mod:`progvlm.common.streams` (rendered in docs/wire.md).
 """
 
 from __future__ import annotations
@@ -26,12 +13,14 @@ from progvlm.common.errors import KeyExprError
 
 ROOT = "progvlm"
 ALL = f"{ROOT}/**"
+ANY = "*"
+"""The one-chunk wildcard: a reader passes it for a parameter to match every value (``camera/*/jpeg``)."""
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
 
 
 def chunk(value: str, what: str = "key chunk") -> str:
-    """Validate one key-expression chunk (no '/', wildcards or reserved characters)."""
-    if not _CHUNK.match(value):
+    """Validate one key-expression chunk (no '/', or reserved characters; the wildcard only as :data:`ANY`)."""
+    if value != ANY and not _CHUNK.match(value):
         raise KeyExprError(f"{what} must match [A-Za-z0-9_.-]+, got {value!r}")
     return value
 
@@ -40,7 +29,7 @@ def cloud_alive(cloud_id: str) -> str:
     return f"{ROOT}/cloud/alive/{chunk(cloud_id, 'cloud id')}"
 
 
-CLOUD_ALIVE_ANY = f"{ROOT}/cloud/alive/*"
+CLOUD_ALIVE_ANY = cloud_alive(ANY)
 
 
 @dataclass(frozen=True)
@@ -86,6 +75,10 @@ class RobotKeys:
     @property
     def action_result(self) -> str:
         return f"{self.prefix}/action/result"
+
+    @property
+    def action_log(self) -> str:
+        return f"{self.prefix}/action/log"
 
     @property
     def memory(self) -> str:

@@ -190,6 +190,29 @@ class GoalReply(Message):
     reason: Text = ""
 
 
+class GoalLog(Message):
+    """One goal the edge answered, published on ``action/log`` after its reply left: the goal's fields and the
+    reply's, so a tap sees the query path (queries and replies reach no subscriber)."""
+
+    SCHEMA: ClassVar[str] = "goal_log"
+    goal_id: Annotated[str, Field(min_length=1, max_length=64)]
+    scene_seq: Annotated[int, Field(ge=0)]
+    subtask_id: Annotated[str, Field(max_length=64)] = ""
+    mode: Literal["coarse", "fine"] = "coarse"
+    calls: Annotated[list[ActionCall], Field(min_length=1, max_length=32)]
+    goal_stamp_ns: Annotated[int, Field(ge=0, lt=2**63)] = 0
+    """The goal's own ``stamp_ns`` (its query envelope's)."""
+    accepted: bool
+    reason_code: Annotated[str, Field(max_length=64)] = ""
+    reason: Text = ""
+
+    @classmethod
+    def of(cls, goal: ActionGoal, reply: GoalReply) -> GoalLog:
+        return cls(goal_id=goal.goal_id, scene_seq=goal.scene_seq, subtask_id=goal.subtask_id, mode=goal.mode,
+                   calls=goal.calls, goal_stamp_ns=goal.stamp_ns, accepted=reply.accepted,
+                   reason_code=reply.reason_code, reason=reply.reason)
+
+
 class CancelRequest(Message):
     SCHEMA: ClassVar[str] = "cancel_request"
     goal_id: Annotated[str, Field(min_length=1, max_length=64)]
@@ -282,6 +305,7 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     RobotStateMsg,
     ActionGoal,
     GoalReply,
+    GoalLog,
     CancelRequest,
     CancelReply,
     ActionFeedback,

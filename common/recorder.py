@@ -41,7 +41,7 @@ class MessageRecorder:
         # A non-complete queryable sees goal/cancel queries too; it never replies, so the
         # querier's answer comes from the edge alone (queries target all queryables).
         self.bus._keep(self.bus.session.declare_queryable(self.keyexpr, self._on_query, complete=False))  # noqa: SLF001
-        self.bus.watch_liveliness(self.keyexpr, self._on_alive, history=True)
+        self.bus.watch_liveliness_raw(self.keyexpr, self._on_alive, history=True)
         return self
 
     def __exit__(self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None) -> None:

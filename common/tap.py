@@ -63,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     with Bus(session_settings(args)) as bus:
         bus.subscribe_raw(args.keyexpr, on_sample)
         if not args.no_liveliness:
-            bus.watch_liveliness(args.keyexpr, on_alive)
+            bus.watch_liveliness_raw(args.keyexpr, on_alive)
         deadline = time.monotonic() + args.duration if args.duration > 0 else None
         try:
             while not done.wait(0.1):

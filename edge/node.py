@@ -44,7 +44,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from progvlm.common import codec
+from progvlm.common import codec, streams
 from progvlm.common import keys as K
 from progvlm.common.bus import Bus
 from progvlm.common.errors import DeviceError, StaleFrameError
@@ -135,15 +135,15 @@ class EdgeNode:
 
     def start(self) -> EdgeNode:
         self.server.start()
-        self.pub_scene = self.bus.publisher(self.keys.scene, SceneGraph, cache_last=True)
-        self.pub_state = self.bus.publisher(self.keys.state, RobotStateMsg, drop=True)
-        self.pub_preview = self.bus.publisher(self.keys.camera_jpeg("wrist"), CameraPreview, drop=True)
-        self.pub_stats = self.bus.publisher(self.keys.stats("edge"), Stats, drop=True)
-        self.bus.subscribe(self.keys.memory, self._on_memory, TaskMemorySnapshot, history=True)
+        self.pub_scene = self.bus.publisher(streams.SCENE, self.keys)
+        self.pub_state = self.bus.publisher(streams.STATE, self.keys)
+        self.pub_preview = self.bus.publisher(streams.CAMERA, self.keys, at="wrist")
+        self.pub_stats = self.bus.publisher(streams.STATS, self.keys, at="edge")
+        self.bus.subscribe(streams.MEMORY, self.keys, self._on_memory)
         # Every result (even one that took no time, or a refusal) is followed by a fresh scene:
         # that is the re-observation the cloud plans its next step on.
-        self.bus.subscribe(self.keys.action_result, self._on_result, ActionResult)
-        self.bus.declare_token(self.keys.edge_alive)
+        self.bus.subscribe(streams.RESULT, self.keys, self._on_result)
+        self.bus.declare_token(streams.EDGE_ALIVE, self.keys)
         if self.lockstep:
             self.server.on_result = self._observe_after
             feedback = self.executor.on_progress

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 from PIL import Image
-from progvlm.common import keys as K
+from progvlm.common import streams
 from progvlm.common.bus import Bus
 from progvlm.common.messages import Stats, TaskMemorySnapshot
 from progvlm.common.settings import SessionSettings
@@ -198,10 +198,10 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
                 on_accept(goal)
 
         node.server.on_accept = accepted
-        bus.subscribe(node.keys.memory, lambda _k, m: memory.append(m), TaskMemorySnapshot)
+        bus.subscribe(streams.MEMORY, node.keys, lambda _k, m: memory.append(m))
         cloud_stats: list[Stats] = []
-        bus.subscribe(node.keys.stats("cloud"), lambda _k, m: cloud_stats.append(m), Stats)
-        bus.watch_liveliness(K.CLOUD_ALIVE_ANY, on_cloud)
+        bus.subscribe(streams.STATS, node.keys, lambda _k, m: cloud_stats.append(m), at="cloud")
+        bus.watch_liveliness(streams.CLOUD_ALIVE, node.keys, on_cloud)
         frames = _Frames(world, out / "keyframes", spec.gif) if spec.keyframes else None
         done_seen: set[str] = set()
         reason = "timeout"

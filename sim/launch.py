@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from progvlm.common import keys as K
+from progvlm.common import streams
 from progvlm.common.bus import Bus
 from progvlm.common.demo import free_port
 from progvlm.common.messages import ActionResult, TaskMemorySnapshot
@@ -98,14 +99,14 @@ def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], q
     t0 = time.monotonic()
     hub_settings = SessionSettings(listen=[endpoint], lease_ms=spec.lease_ms)
     with Bus(hub_settings) as hub, MessageRecorder(hub, keys.all, out / "messages.jsonl"):
-        hub.subscribe(keys.memory, progress.on_memory, TaskMemorySnapshot)
-        hub.subscribe(keys.action_result, progress.on_result, ActionResult)
+        hub.subscribe(streams.MEMORY, keys, progress.on_memory)
+        hub.subscribe(streams.RESULT, keys, progress.on_result)
         edge = ctx.Process(target=edge_target, args=(asdict(spec), endpoint, str(out)), name="sim+edge")
         edge.start()
         argv = ["--robot", spec.robot_name, "--vlm", vlm, "--state-dir", str(out / "cloud-state"), "--connect",
                 endpoint, "--lease-ms", str(spec.lease_ms), "--report", str(out / "cloud.json"),
                 *(lockstep_cloud_timeouts(spec.timeout_s) if spec.lockstep else []), *cloud_args]
-        hub.wait_alive(keys.edge_alive, timeout_s=120.0)
+        hub.wait_alive(streams.EDGE_ALIVE, keys, timeout_s=120.0)
         cloud = subprocess.Popen([*cloud_cmd, *argv])
         try:
             while edge.is_alive():

@@ -40,6 +40,7 @@ from typing import Self
 
 import numpy as np
 from progvlm.common import keys as K
+from progvlm.common import streams
 from progvlm.common.actions import ValidatedCall
 from progvlm.common.bus import Bus
 from progvlm.common.errors import SafetyRefusal
@@ -49,8 +50,8 @@ from progvlm.common.messages import (
     ActionResult,
     CancelReply,
     CancelRequest,
+    GoalLog,
     GoalReply,
-    SceneGraph,
 )
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.control.report import Progress
@@ -85,12 +86,13 @@ class ActionServer:
 
     # --- lifecycle ------------------------------------------------------------------------
     def start(self) -> Self:
-        self._feedback = self.bus.publisher(self.keys.action_feedback, ActionFeedback)
-        self._result = self.bus.publisher(self.keys.action_result, ActionResult)
-        self.bus.subscribe(self.keys.scene, lambda _k, m: self.safety.scenes.update(m), SceneGraph, history=True)
-        self.bus.watch_liveliness(K.CLOUD_ALIVE_ANY, self._on_cloud)
-        self.bus.queryable(self.keys.action_goal, ActionGoal, self._on_goal)
-        self.bus.queryable(self.keys.action_cancel, CancelRequest, self._on_cancel)
+        self._feedback = self.bus.publisher(streams.FEEDBACK, self.keys)
+        self._result = self.bus.publisher(streams.RESULT, self.keys)
+        self._log = self.bus.publisher(streams.GOAL_LOG, self.keys)
+        self.bus.subscribe(streams.SCENE, self.keys, lambda _k, m: self.safety.scenes.update(m))
+        self.bus.watch_liveliness(streams.CLOUD_ALIVE, self.keys, self._on_cloud)
+        self.bus.queryable(streams.GOAL, self.keys, self._on_goal, on_replied=self._log_goal)
+        self.bus.queryable(streams.CANCEL, self.keys, self._on_cancel)
         if not self.inline:
             self._worker = threading.Thread(target=self._work, name="edge-action-worker", daemon=True)
             self._worker.start()
@@ -154,6 +156,10 @@ class ActionServer:
             self.on_accept(goal)
         self._queue.put((goal, calls))
         return GoalReply(goal_id=goal.goal_id, accepted=True)
+
+    def _log_goal(self, goal: ActionGoal, reply: GoalReply) -> None:
+        """Publish the answered goal on ``action/log``, after its reply left, for taps and recorders."""
+        self._log.put(GoalLog.of(goal, reply))
 
     def _on_cancel(self, req: CancelRequest) -> CancelReply:
         with self._lock:

@@ -233,18 +233,18 @@ class ZenohStubEdge:
     """The StubWorld on the real keys: scene (cached), goal queryable, results, liveliness."""
 
     def __init__(self, bus: Any, robot: str, world: StubWorld, exec_s: float = 0.05, on_goal: Any = None) -> None:
-        from progvlm.common import keys
+        from progvlm.common import keys, streams
 
         self.bus, self.world, self.exec_s, self.on_goal = bus, world, exec_s, on_goal
         self.k = keys.RobotKeys(robot)
-        self.scene_pub = bus.publisher(self.k.scene, SceneGraph, cache_last=True)
-        self.result_pub = bus.publisher(self.k.action_result, ActionResult)
+        self.scene_pub = bus.publisher(streams.SCENE, self.k)
+        self.result_pub = bus.publisher(streams.RESULT, self.k)
         self.seen: set[str] = set()
         self.busy = threading.Lock()
         self.snapshots: list[TaskMemorySnapshot] = []
-        bus.queryable(self.k.action_goal, ActionGoal, self._on_goal)
-        bus.subscribe(self.k.memory, lambda _k, m: self.snapshots.append(m), TaskMemorySnapshot)
-        bus.declare_token(self.k.edge_alive)
+        bus.queryable(streams.GOAL, self.k, self._on_goal)
+        bus.subscribe(streams.MEMORY, self.k, lambda _k, m: self.snapshots.append(m))
+        bus.declare_token(streams.EDGE_ALIVE, self.k)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._scene_loop, daemon=True)
         self._thread.start()

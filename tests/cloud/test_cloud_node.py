@@ -21,7 +21,7 @@ import pytest
 from cloud_stub_edge import StubWorld, ZenohStubEdge, load_fixture
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.store import MemoryStore
-from progvlm.common import keys
+from progvlm.common import keys, streams
 from progvlm.common.bus import Bus
 from progvlm.common.messages import ActionGoal
 from progvlm.common.settings import SessionSettings
@@ -65,7 +65,7 @@ def test_cloud_process_completes_the_task(edge: Any, tmp_path: Path) -> None:
     alive_seen = False
     deadline = time.monotonic() + 60
     while proc.poll() is None and time.monotonic() < deadline:
-        alive_seen = alive_seen or bool(bus.alive(keys.cloud_alive("c1"), timeout_s=0.3))
+        alive_seen = alive_seen or bool(bus.alive(streams.CLOUD_ALIVE, ROBOT, at="c1", timeout_s=0.3))
         time.sleep(0.1)
     out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err[-2000:]
@@ -148,8 +148,8 @@ def test_link_sees_the_scene_that_follows_a_result() -> None:
     with Bus(SessionSettings(mode="peer", listen=[f"tcp/127.0.0.1:{port}"])) as edge_bus, \
             Bus(SessionSettings(mode="peer", connect=[f"tcp/127.0.0.1:{port}"])) as cloud_bus:
         k = keys.RobotKeys(ROBOT)
-        scene_pub = edge_bus.publisher(k.scene, SceneGraph, cache_last=True)
-        result_pub = edge_bus.publisher(k.action_result, ActionResult)
+        scene_pub = edge_bus.publisher(streams.SCENE, k)
+        result_pub = edge_bus.publisher(streams.RESULT, k)
         link = ZenohEdgeLink(cloud_bus, ROBOT)
         time.sleep(0.5)
 

@@ -8,7 +8,7 @@ import sys
 import threading
 import time
 
-from progvlm.common import keys
+from progvlm.common import keys, streams
 from progvlm.common.bus import Bus
 from progvlm.common.settings import SessionSettings
 
@@ -17,7 +17,7 @@ K = keys.RobotKeys("fr3")
 
 def main() -> None:
     role, endpoint, seconds = sys.argv[1], sys.argv[2], float(sys.argv[3])
-    mine, other = (K.edge_alive, keys.cloud_alive("c1")) if role == "edge" else (keys.cloud_alive("c1"), K.edge_alive)
+    mine, other = (streams.EDGE_ALIVE, streams.CLOUD_ALIVE) if role == "edge" else (streams.CLOUD_ALIVE, streams.EDGE_ALIVE)
     lock = threading.Lock()  # a liveliness callback (zenoh's thread) and main both print: one line at a time
 
     def emit(entry: dict[str, object]) -> None:
@@ -25,12 +25,12 @@ def main() -> None:
             print(json.dumps(entry), flush=True)
 
     with Bus(SessionSettings(mode="client", connect=[endpoint])) as bus:
-        bus.declare_token(mine)
+        bus.declare_token(mine, K, at=("c1",) if mine.params else ())
 
         def on_change(key: str, alive: bool) -> None:
             emit({"t": time.monotonic(), "key": key, "alive": alive})
 
-        bus.watch_liveliness(other, on_change)
+        bus.watch_liveliness(other, K, on_change, at=("c1",) if other.params else ())
         emit({"t": time.monotonic(), "ready": role})
         time.sleep(seconds)
 

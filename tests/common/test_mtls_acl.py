@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
-from progvlm.common import keys
+from progvlm.common import keys, streams
 from progvlm.common import messages as m
 from progvlm.common.bus import Bus
 from progvlm.common.errors import QueryTimeoutError, TransportError
@@ -30,8 +30,8 @@ def _render(template: str, certs: Path, port: int, out: Path) -> Path:
 
 def edge_server(config: str, seconds: float) -> None:
     with Bus(SessionSettings(config_file=Path(config))) as bus:
-        bus.declare_token(K.edge_alive)
-        bus.queryable(K.action_goal, m.ActionGoal, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
+        bus.declare_token(streams.EDGE_ALIVE, K)
+        bus.queryable(streams.GOAL, K, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
         time.sleep(seconds)
 
 
@@ -55,15 +55,15 @@ def test_authorised_cloud_reaches_goal_queryable_and_others_are_refused(certs, t
     spawn(edge_server, str(edge_cfg), 40.0)
 
     with Bus(SessionSettings(config_file=cloud_cfg)) as cloud:
-        assert cloud.wait_alive(K.edge_alive, timeout_s=15.0), "cloud never saw the edge through the mTLS router"
-        reply = cloud.query(K.action_goal, _goal(), m.GoalReply, timeout_s=3.0)
+        assert cloud.wait_alive(streams.EDGE_ALIVE, K, timeout_s=15.0), "cloud never saw the edge through the mTLS router"
+        reply = cloud.query(streams.GOAL, K, _goal(), timeout_s=3.0)
         assert reply.accepted and reply.goal_id == "g-1"
 
     # The edge's own certificate is authenticated but not authorised to send goals.
     with Bus(SessionSettings(config_file=edge_cfg)) as imposter:
-        assert imposter.wait_alive(K.edge_alive, timeout_s=10.0)  # connected and routed, yet:
+        assert imposter.wait_alive(streams.EDGE_ALIVE, K, timeout_s=10.0)  # connected and routed, yet:
         with pytest.raises(QueryTimeoutError):
-            imposter.query(K.action_goal, _goal(), m.GoalReply, timeout_s=1.5)
+            imposter.query(streams.GOAL, K, _goal(), timeout_s=1.5)
 
     # A look-alike "cloud" certificate from another CA fails the TLS handshake.
     rogue_cfg = tmp_path / "rogue.json5"

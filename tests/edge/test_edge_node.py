@@ -10,8 +10,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from progvlm.common import keys as K
+from progvlm.common import streams
 from progvlm.common.bus import Bus
-from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalReply, SceneGraph
+from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, SceneGraph
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.node import OBSERVE_FRAMES, EdgeNode
@@ -26,8 +27,8 @@ class Listener:
         self.scenes: list[SceneGraph] = []
         self.results: list[ActionResult] = []
         self.cond = threading.Condition()
-        bus.subscribe(KEYS.scene, self._on, SceneGraph)
-        bus.subscribe(KEYS.action_result, self._on, ActionResult)
+        bus.subscribe(streams.SCENE, KEYS, self._on)
+        bus.subscribe(streams.RESULT, KEYS, self._on)
 
     def _on(self, _k: str, msg: object) -> None:
         with self.cond:
@@ -71,7 +72,7 @@ def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observe
 
     goal = ActionGoal(goal_id="g1", scene_seq=cloud.scenes[0].seq,
                       calls=[ActionCall(name="move_to", args={"x": 0.45, "y": 0.05, "z": 0.3, "speed": 0.5})])
-    reply = bus.query(KEYS.action_goal, goal, GoalReply, timeout_s=5.0)
+    reply = bus.query(streams.GOAL, KEYS, goal, timeout_s=5.0)
     assert reply.accepted, reply
     time.sleep(0.2)
     assert robot.sim_time_ns() == 0, "an accepted goal must not run before the edge steps"
@@ -92,7 +93,7 @@ def test_lockstep_refusal_is_followed_by_exactly_one_observation(lockstep_rig) -
     _first_observation(node, cloud)
     far = ActionGoal(goal_id="far", scene_seq=cloud.scenes[0].seq,
                      calls=[ActionCall(name="move_to", args={"x": 0.95, "y": 0.0, "z": 0.3})])
-    assert not bus.query(KEYS.action_goal, far, GoalReply, timeout_s=5.0).accepted
+    assert not bus.query(streams.GOAL, KEYS, far, timeout_s=5.0).accepted
     for _ in range(10):
         node.step()
     assert node.counters["scenes"] == 2 and node.robot.sim_time_ns() == 0
@@ -105,7 +106,7 @@ def test_lockstep_observe_folds_its_still_frames_on_the_stepping_thread(lockstep
     _first_observation(node, cloud)
     goal = ActionGoal(goal_id="look", scene_seq=cloud.scenes[0].seq,
                       calls=[ActionCall(name="observe", args={"hold_s": 0.2})])
-    assert bus.query(KEYS.action_goal, goal, GoalReply, timeout_s=5.0).accepted
+    assert bus.query(streams.GOAL, KEYS, goal, timeout_s=5.0).accepted
     node.step()  # no other thread folds: a wait here would time out instead
     assert node.counters["scenes"] == 1 + OBSERVE_FRAMES + 1  # start, the still frames, the re-observation
     cloud.wait(lambda: len(cloud.results) == 1 and len(cloud.scenes) == 1 + OBSERVE_FRAMES + 1)

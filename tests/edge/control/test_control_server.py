@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from control_scene_standin import perceived_scene_standin
 from progvlm.common import keys as K
+from progvlm.common import streams
 from progvlm.common.bus import Bus
 from progvlm.common.messages import (
     ActionCall,
@@ -23,7 +24,6 @@ from progvlm.common.messages import (
     CancelReply,
     CancelRequest,
     GoalReply,
-    SceneGraph,
 )
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
@@ -41,9 +41,9 @@ class Cloud:
         self.results: list[ActionResult] = []
         self.feedback: list[ActionFeedback] = []
         self.got = threading.Condition()
-        bus.subscribe(KEYS.action_result, self._on_result, ActionResult)
-        bus.subscribe(KEYS.action_feedback, lambda _k, m: self.feedback.append(m), ActionFeedback)
-        self.scene_pub = bus.publisher(KEYS.scene, SceneGraph, cache_last=True)
+        bus.subscribe(streams.RESULT, KEYS, self._on_result)
+        bus.subscribe(streams.FEEDBACK, KEYS, lambda _k, m: self.feedback.append(m))
+        self.scene_pub = bus.publisher(streams.SCENE, KEYS)
 
     def _on_result(self, _k: str, msg: ActionResult) -> None:
         with self.got:
@@ -52,10 +52,10 @@ class Cloud:
 
     def goal(self, goal_id: str, calls: list[dict], scene_seq: int = 1, mode: str = "coarse") -> GoalReply:
         goal = ActionGoal(goal_id=goal_id, scene_seq=scene_seq, mode=mode, calls=[ActionCall(**c) for c in calls])
-        return self.bus.query(KEYS.action_goal, goal, GoalReply, timeout_s=5.0)
+        return self.bus.query(streams.GOAL, KEYS, goal, timeout_s=5.0)
 
     def cancel(self, goal_id: str) -> CancelReply:
-        return self.bus.query(KEYS.action_cancel, CancelRequest(goal_id=goal_id), CancelReply, timeout_s=5.0)
+        return self.bus.query(streams.CANCEL, KEYS, CancelRequest(goal_id=goal_id), timeout_s=5.0)
 
     def result(self, goal_id: str, timeout_s: float = 60.0) -> ActionResult:
         deadline = time.monotonic() + timeout_s
@@ -140,7 +140,7 @@ def test_cancel_stops_a_running_goal(rig) -> None:  # type: ignore[no-untyped-de
 def test_cloud_loss_finishes_the_primitive_then_holds(rig, port: int) -> None:  # type: ignore[no-untyped-def]
     robot, server, cloud, _ = rig
     with Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as presence:
-        presence.declare_token(K.cloud_alive("planner"))
+        presence.declare_token(streams.CLOUD_ALIVE, KEYS, at="planner")
         deadline = time.monotonic() + 5
         while not server._seen_cloud and time.monotonic() < deadline:
             time.sleep(0.02)

@@ -1,0 +1,203 @@
+"""The wire contract as one table: every stream progvlm speaks, with its key, schema, direction, QoS, rate
+and late-joiner cache. :class:`~progvlm.common.bus.Bus` declares publishers, subscribers, queryables,
+queries and liveliness tokens from these entries, so no call site chooses QoS; docs/wire.md, the README's
+wire table and the nodes' I/O contracts are rendered from it (:mod:`progvlm.common.wire_docs`) and a test
+holds them equal. Keys are built in :mod:`progvlm.common.keys` only; each entry points at its builder.
+
+    bus.publisher(streams.SCENE, robot_keys).put(graph)
+    bus.subscribe(streams.CAMERA, robot_keys, on_image, "wrist")
+    reply = bus.query(streams.GOAL, robot_keys, goal, timeout_s=2.0)
+
+Every put stream of the edge shares one priority (``data``): Zenoh keeps the order of samples between two
+sessions only within a priority, and the cloud relies on that order (a result before the scene that follows
+it; in lockstep, a camera preview before the scene it was taken with).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import ClassVar, Generic, Literal, TypeVar
+
+from progvlm.common import keys
+from progvlm.common.errors import KeyExprError
+from progvlm.common.messages import (
+    ActionFeedback,
+    ActionGoal,
+    ActionResult,
+    CameraPreview,
+    CancelReply,
+    CancelRequest,
+    GoalLog,
+    GoalReply,
+    Message,
+    RobotStateMsg,
+    SceneGraph,
+    Stats,
+    TaskMemorySnapshot,
+)
+
+M = TypeVar("M", bound=Message)
+R = TypeVar("R", bound=Message)
+
+Process = Literal["edge", "cloud"]
+Direction = Literal["edge->cloud", "cloud->edge", "any"]
+"""Put: writer -> readers; query: querier -> queryable; liveliness: token holder -> watchers. ``any``: every
+process writes its own key."""
+Priority = Literal["real-time", "interactive-high", "interactive-low", "data-high", "data", "data-low", "background"]
+KeyBuilder = Callable[..., str]
+"""``(robot_keys, *params) -> key``: a function of :mod:`progvlm.common.keys`."""
+
+
+@dataclass(frozen=True)
+class QoS:
+    """How Zenoh carries a stream: ``block`` waits for room in the transmission queue, ``drop`` drops the
+    sample instead (a latest-only stream must never stall its writer)."""
+
+    congestion: Literal["block", "drop"] = "block"
+    priority: Priority = "data"
+    reliable: bool = True
+
+    def describe(self) -> str:
+        return ", ".join(("reliable" if self.reliable else "best effort", self.congestion, self.priority))
+
+
+@dataclass(frozen=True)
+class Stream:
+    """One row of the contract. ``params`` name the key's variable chunks (``<camera>``), in order."""
+
+    name: str
+    title: str
+    key_of: KeyBuilder
+    direction: Direction
+    rate: str
+    qos: QoS = QoS()
+    params: tuple[str, ...] = ()
+    readers: tuple[Process, ...] = ()
+    """The processes of this project that read it (a tap reads everything)."""
+    note: str = ""
+    robot_scoped: bool = True
+
+    kind: ClassVar[Literal["put", "query", "liveliness"]] = "put"
+
+    def key(self, robot: keys.RobotKeys | str | None, *params: str) -> str:
+        """The concrete key; a missing trailing parameter becomes the wildcard ``*`` (for readers only)."""
+        if len(params) > len(self.params):
+            raise KeyExprError(f"{self.name} has key parameters {list(self.params)}, got {list(params)}")
+        if self.robot_scoped and robot is None:
+            raise KeyExprError(f"{self.name} is a per-robot stream: give the robot")
+        rk = keys.RobotKeys(robot) if isinstance(robot, str) else robot
+        filled = (*params, *[keys.ANY] * (len(self.params) - len(params)))
+        return self.key_of(rk, *filled)
+
+    @property
+    def template(self) -> str:
+        """The key with its variable chunks as ``<robot>``, ``<camera>``..."""
+        names = ("robot", *self.params)
+        key = self.key_of(keys.RobotKeys("__robot__"), *(f"__{p}__" for p in self.params))
+        for n in names:
+            key = key.replace(f"__{n}__", f"<{n}>")
+        return key
+
+    @property
+    def writers(self) -> tuple[Process, ...]:
+        if self.direction == "any":
+            return ("edge", "cloud")
+        return ("edge",) if self.direction.startswith("edge") else ("cloud",)
+
+
+@dataclass(frozen=True)
+class Topic(Stream, Generic[M]):
+    """A put stream of one schema. ``cache`` > 0: the writer keeps its newest ``cache`` samples for late
+    joiners, which only an advanced subscriber fetches (the Bus declares one for every reader of such a
+    stream)."""
+
+    schema: type[M] = field(kw_only=True)
+    cache: int = field(kw_only=True, default=0)
+
+
+@dataclass(frozen=True)
+class Service(Stream, Generic[M, R]):
+    """A query: the request schema travels in the query, the reply schema in its one reply. The querier gives
+    the timeout."""
+
+    schema: type[M] = field(kw_only=True)
+    reply: type[R] = field(kw_only=True)
+    kind: ClassVar[Literal["put", "query", "liveliness"]] = "query"
+
+
+@dataclass(frozen=True)
+class Presence(Stream):
+    """A liveliness token: present while its holder's session lives (the link lease, 1 s, bounds the loss)."""
+
+    kind: ClassVar[Literal["put", "query", "liveliness"]] = "liveliness"
+
+
+_LATEST = QoS(congestion="drop")
+_QUERY = QoS(priority="interactive-high")
+
+SCENE = Topic(
+    "scene", "scene graph", lambda k: k.scene, "edge->cloud",
+    "each new camera frame while no goal runs, then once after each goal",
+    schema=SceneGraph, cache=1, readers=("cloud", "edge"),
+    note="the edge's action server reads it back: safety checks goals against it",
+)
+STATE = Topic("state", "robot state", lambda k: k.state, "edge->cloud", "--state-hz (30 Hz)", _LATEST,
+              schema=RobotStateMsg, readers=("cloud",))
+CAMERA = Topic(
+    "camera", "camera preview", lambda k, camera: k.camera_jpeg(camera), "edge->cloud",
+    "--preview-hz (1 Hz); in lockstep one per scene, just before it", _LATEST, ("camera",),
+    schema=CameraPreview, readers=("cloud",), note="the cloud reads it with --camera and attaches it with --image",
+)
+GOAL = Service(
+    "goal", "action goal", lambda k: k.action_goal, "cloud->edge", "one per plan step", _QUERY,
+    schema=ActionGoal, reply=GoalReply, readers=("edge",),
+    note="answered at once: accepted, or refused with a reason code; timeout --goal-timeout",
+)
+CANCEL = Service(
+    "cancel", "action cancel", lambda k: k.action_cancel, "cloud->edge", "when a result is overdue", _QUERY,
+    schema=CancelRequest, reply=CancelReply, readers=("edge",),
+)
+FEEDBACK = Topic("feedback", "action feedback", lambda k: k.action_feedback, "edge->cloud",
+                 "about 20 Hz while a goal runs", schema=ActionFeedback)
+RESULT = Topic("result", "action result", lambda k: k.action_result, "edge->cloud",
+               "once per goal, refusals included", schema=ActionResult, readers=("cloud", "edge"),
+               note="the edge reads it back: every result is followed by a fresh scene")
+GOAL_LOG = Topic(
+    "goal_log", "goal log", lambda k: k.action_log, "edge->cloud", "once per goal answered", schema=GoalLog,
+    note="each goal the edge answered with its reply, so a tap sees what queries carry",
+)
+MEMORY = Topic("memory", "task memory", lambda k: k.memory, "cloud->edge", "on every change", schema=TaskMemorySnapshot,
+               cache=1, readers=("edge",), note="the edge takes the task instruction from it when given none")
+STATS = Topic(
+    "stats", "statistics", lambda k, process: k.stats(process), "any", "1 Hz; the cloud once more at the end",
+    _LATEST, ("process",), schema=Stats, note="counters and gauges: docs/wire.md lists each",
+)
+EDGE_ALIVE = Presence("edge_alive", "edge presence", lambda k: k.edge_alive, "edge->cloud", "held while running",
+                      note="the launcher waits on it before starting the cloud")
+CLOUD_ALIVE = Presence(
+    "cloud_alive", "cloud presence", lambda _k, cloud_id: keys.cloud_alive(cloud_id), "cloud->edge",
+    "held while running", params=("id",), readers=("edge",), robot_scoped=False,
+    note="with none alive (after one was seen) the edge holds and refuses goals",
+)
+
+STREAMS: tuple[Stream, ...] = (SCENE, STATE, CAMERA, GOAL, CANCEL, FEEDBACK, RESULT, GOAL_LOG, MEMORY, STATS,
+                               EDGE_ALIVE, CLOUD_ALIVE)
+"""The wire contract, in the order the docs list it."""
+
+BENCH_SCENE = Topic("bench_scene", "bench scene echo", lambda _k, name: keys.bench(name), "any",
+                    "as fast as the echo runs", params=("name",), schema=SceneGraph, robot_scoped=False)
+BENCH_GOAL = Service("bench_goal", "bench goal query", lambda _k, name: keys.bench(name), "any",
+                     "as fast as the echo runs", _QUERY, ("name",), schema=ActionGoal, reply=GoalReply,
+                     robot_scoped=False)
+BENCH_READY = Presence("bench_ready", "bench echo ready", lambda _k, name: keys.bench(name), "any",
+                       "held while the echo runs", params=("name",), robot_scoped=False)
+BENCH_STREAMS: tuple[Stream, ...] = (BENCH_SCENE, BENCH_GOAL, BENCH_READY)
+"""Used only by ``progvlm bench transport`` (and the Bus's own tests), never by the edge or cloud."""
+
+
+def by_name(name: str) -> Stream:
+    for s in (*STREAMS, *BENCH_STREAMS):
+        if s.name == name:
+            return s
+    raise KeyError(f"no stream {name!r}; streams: {[s.name for s in STREAMS]}")
