@@ -4,28 +4,38 @@
         --config deploy/cloud.json5 --connect tcp/192.0.2.10:7447 \\
         --instruction "dock the plug into the receptacle"
 
-I/O contract (keys from :mod:`progvlm.common.keys`, payloads msgpack via the codec):
+I/O contract (rendered from the stream table, :mod:`progvlm.common.streams`; keys under ``progvlm/<robot>/``):
 
-==================================  =========  ===================  =======================================
-key                                 direction  schema               how
-==================================  =========  ===================  =======================================
-progvlm/<robot>/scene               read       scene_graph          subscriber with history (last cached
-                                                                    sample on join); one per perception
-                                                                    update, ~1-10 Hz
-progvlm/<robot>/state               read       robot_state          subscriber, latest only (~30 Hz)
-progvlm/<robot>/camera/<cam>/jpeg   read       camera_preview       subscriber, latest only; attached to
-                                                                    prompts with --image
-progvlm/<robot>/action/goal         query      action_goal ->       one query per goal, timeout
-                                               goal_reply           --goal-timeout (accept/reject at once)
-progvlm/<robot>/action/cancel       query      cancel_request ->    when a result does not arrive in
-                                               cancel_reply         --result-timeout
-progvlm/<robot>/action/result       read       action_result        subscriber; matched by goal_id
-progvlm/<robot>/memory              write      task_memory          put on every change, reliable
-progvlm/<robot>/stats/cloud         write      stats                1 Hz and once at the end (gauge
-                                                                    ``final`` = 1): planner counters,
-                                                                    ``t_planning_s``, ``t_transport_s``
-progvlm/cloud/alive/<cloud-id>      token      (liveliness)         held while the process runs
-==================================  =========  ===================  =======================================
+========================  =============  ==============================  ===========================================
+key                       how            schema                          QoS; rate; notes
+========================  =============  ==============================  ===========================================
+scene                     sub (history)  scene_graph                     block, data; each new camera frame while no
+                                                                         goal runs, then once after each goal; the
+                                                                         edge's action server reads it back: safety
+                                                                         checks goals against it
+state                     sub            robot_state                     drop, data; --state-hz (30 Hz)
+camera/<camera>/jpeg      sub            camera_preview                  drop, data; --preview-hz (1 Hz); in
+                                                                         lockstep one per scene, just before it; the
+                                                                         cloud reads it with --camera and attaches
+                                                                         it with --image
+action/goal               query          action_goal -> goal_reply       block, interactive-high; one per plan step;
+                                                                         answered at once: accepted, or refused with
+                                                                         a reason code; timeout --goal-timeout
+action/cancel             query          cancel_request -> cancel_reply  block, interactive-high; when a result is
+                                                                         overdue
+action/result             sub            action_result                   block, data; once per goal, refusals
+                                                                         included; the edge reads it back: every
+                                                                         result is followed by a fresh scene
+memory                    put            task_memory                     block, data; on every change; the edge
+                                                                         takes the task instruction from it when
+                                                                         given none
+stats/cloud               put            stats                           drop, data; 1 Hz; the cloud once more at
+                                                                         the end; counters and gauges, each
+                                                                         described under Statistics in docs/wire.md
+progvlm/cloud/alive/<id>  token          (token)                         held while running; with none alive (after
+                                                                         one was seen) the edge holds and refuses
+                                                                         goals
+========================  =============  ==============================  ===========================================
 
 State: ``--state-dir`` holds the task memory (SQLite). Restarting with the same
 directory resumes the task; a goal left in flight is reconciled by waiting for

@@ -138,6 +138,17 @@ class TypedPublisher(Generic[M]):
         stamped: M = msg.model_copy(update={"seq": seq, "stamp_ns": stamp_ns})
         return stamped
 
+    def wait_matched(self, timeout_s: float) -> bool:
+        """Block until a subscriber anywhere matches this key (Zenoh's matching status), or ``timeout_s`` passes:
+        after it, a sample put reaches that subscriber. Plain publishers only (a cached stream's joiners fetch
+        the cache instead)."""
+        deadline = time.monotonic() + timeout_s
+        while not self._handle.matching_status:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
     def undeclare(self) -> None:
         self._handle.undeclare()
 

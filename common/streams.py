@@ -171,7 +171,7 @@ MEMORY = Topic("memory", "task memory", lambda k: k.memory, "cloud->edge", "on e
                cache=1, readers=("edge",), note="the edge takes the task instruction from it when given none")
 STATS = Topic(
     "stats", "statistics", lambda k, process: k.stats(process), "any", "1 Hz; the cloud once more at the end",
-    _LATEST, ("process",), schema=Stats, note="counters and gauges: docs/wire.md lists each",
+    _LATEST, ("process",), schema=Stats, note="counters and gauges, each described under Statistics in docs/wire.md",
 )
 EDGE_ALIVE = Presence("edge_alive", "edge presence", lambda k: k.edge_alive, "edge->cloud", "held while running",
                       note="the launcher waits on it before starting the cloud")

@@ -1,22 +1,14 @@
 """The edge action server: goals and cancels as Zenoh queryables, execution on a worker thread.
 
-I/O contract (keys from :class:`~progvlm.common.keys.RobotKeys`):
-
-==================================  ==========================  =========================================
-key                                 how                         payload
-==================================  ==========================  =========================================
-``progvlm/<robot>/action/goal``     queryable (reply at once)   query ``action_goal`` -> ``goal_reply``
-``progvlm/<robot>/action/cancel``   queryable                   query ``cancel_request`` -> ``cancel_reply``
-``progvlm/<robot>/action/feedback`` put, reliable, ~20 Hz       ``action_feedback`` while a goal runs
-``progvlm/<robot>/action/result``   put, reliable, once a goal  ``action_result`` (also for refusals)
-``progvlm/<robot>/scene``           subscribed (with history)   ``scene_graph``: what safety checks against
-``progvlm/cloud/alive/*``           liveliness watched          cloud presence
-==================================  ==========================  =========================================
+It serves ``action/goal`` and ``action/cancel`` (queryables), puts ``action/feedback``, ``action/result`` and
+``action/log``, reads the scene back (what safety checks against) and watches cloud presence: the edge's
+I/O contract in :mod:`progvlm.edge.node` lists each with its schema, rate and QoS.
 
 A goal is checked by :class:`~progvlm.edge.control.safety.Safety` inside the query
 callback and answered accept/reject at once; an accepted goal runs on the worker. A
 refusal is also published as an ``action_result`` with status ``refused`` (except a
-duplicate, whose id belongs to the original goal's result).
+duplicate, whose id belongs to the original goal's result). Every answered goal, accepted or
+refused, is then published with its reply on ``action/log``, after the reply left.
 One goal runs at a time (another is refused with ``busy``). With ``inline=True`` no worker
 thread starts: the owner runs accepted goals on its own thread with :meth:`run_pending`
 (the sim's lockstep mode, where sim time advances only when the edge steps it).

@@ -6,7 +6,8 @@ import ast
 import re
 from pathlib import Path
 
-from progvlm.common import keys, wire_docs
+import pytest
+from progvlm.common import keys, stats_catalog, streams, wire_docs
 from progvlm.common.cli import BENCHES, COMMANDS
 from progvlm.common.messages import MESSAGE_TYPES
 
@@ -19,16 +20,54 @@ def test_wire_schema_file_is_current() -> None:
     )
 
 
-def test_readme_documents_every_key_and_schema() -> None:
+def test_wire_md_is_current() -> None:
+    assert (REPO / "docs" / "wire.md").read_text() == wire_docs.wire_md(), (
+        "regenerate: python -m progvlm.common.wire_docs --write"
+    )
+
+
+def test_readme_wire_table_is_rendered_from_the_stream_table() -> None:
     readme = (REPO / "README.md").read_text()
-    k = keys.RobotKeys("ROBOT")
-    for key in [k.scene, k.state, k.camera_jpeg("NAME"), k.action_goal, k.action_cancel, k.action_feedback,
-                k.action_result, k.memory, k.stats("PROCESS"), k.edge_alive, keys.cloud_alive("ID")]:
-        doc_key = key.replace("ROBOT", "<robot>").replace("NAME", "<name>").replace("PROCESS", "<process>")
-        doc_key = doc_key.replace("/ID", "/<id>")
-        assert f"`{doc_key}`" in readme, f"README does not document {doc_key}"
-    for cls in MESSAGE_TYPES:
-        assert f"`{cls.SCHEMA}`" in readme, f"README does not name schema {cls.SCHEMA}"
+    assert wire_docs.replace_readme_block(readme) == readme, "regenerate: python -m progvlm.common.wire_docs --write"
+
+
+@pytest.mark.parametrize("process", sorted(wire_docs.PROCESS_MODULES))
+def test_process_contracts_are_rendered_from_the_stream_table(process: streams.Process) -> None:
+    source = (REPO / wire_docs.PROCESS_MODULES[process]).read_text()
+    assert wire_docs.replace_process_table(source, process) == source, (
+        "regenerate: python -m progvlm.common.wire_docs --write"
+    )
+
+
+def test_every_schema_travels_on_a_stream_and_every_robot_key_has_one() -> None:
+    carried = set()
+    for s in streams.STREAMS:
+        if isinstance(s, streams.Topic | streams.Service):
+            carried.add(s.schema)
+        if isinstance(s, streams.Service):
+            carried.add(s.reply)
+    assert carried == set(MESSAGE_TYPES)
+    k = keys.RobotKeys("r")
+    on_streams = {s.key(k, *["p"] * len(s.params)) for s in streams.STREAMS}
+    built = [getattr(k, n) for n in vars(keys.RobotKeys) if not n.startswith("_") and n not in ("prefix", "all")]
+    robot_keys = {b("p") if callable(b) else b for b in built}
+    assert robot_keys | {keys.cloud_alive("p")} <= on_streams, robot_keys - on_streams
+
+
+def test_bodies_leave_seq_and_stamp_to_the_envelope() -> None:
+    contract = wire_docs.contract()
+    assert set(contract["envelope"]) == wire_docs.ENVELOPE_FIELDS
+    for name, entry in contract["schemas"].items():
+        assert not {"seq", "stamp_ns"} & set(entry["body"]["properties"]), name
+    assert contract["max_payload_bytes"] == 16 * 2**20
+
+
+def test_stats_catalogue_matches_families_and_names_strangers() -> None:
+    assert stats_catalog.undocumented("edge", ["scenes", "bad_frame.EmptyMaskError", "decode_errors.X"],
+                                      ["t_envelopes_s"]) == []
+    assert stats_catalog.undocumented("edge", ["scenes_total", "bad_frame."], ["t__s", "t_x_ms"]) == [
+        "scenes_total", "bad_frame.", "t__s", "t_x_ms"]
+    assert stats_catalog.undocumented("cloud", ["prompt_tokens.fine", "goals_sent"], ["final"]) == []
 
 
 def test_no_key_strings_outside_keys_module() -> None:

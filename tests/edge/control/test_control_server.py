@@ -16,6 +16,7 @@ from control_scene_standin import perceived_scene_standin
 from progvlm.common import keys as K
 from progvlm.common import streams
 from progvlm.common.bus import Bus
+from progvlm.common.jsonview import payload_view
 from progvlm.common.messages import (
     ActionCall,
     ActionFeedback,
@@ -119,6 +120,35 @@ def test_refusals_come_back_at_once_with_a_reason_and_nothing_moves(rig) -> None
     assert not dup.accepted and dup.reason_code == "duplicate_goal"
     np.testing.assert_array_equal(robot.state().q, moved.q)
     assert before.stamp_ns < moved.stamp_ns  # only the accepted goal moved the arm
+
+
+def test_a_tap_sees_each_answered_goal_with_its_reply(rig, port: int) -> None:  # type: ignore[no-untyped-def]
+    """Goals are queries, which no subscriber sees; the edge publishes each answered goal on action/log, where
+    a raw subscriber decoding as ``progvlm tap`` does reads the goal, the verdict and the reason."""
+    _robot, server, cloud, _ = rig
+    lines: list[dict] = []
+    got = threading.Condition()
+
+    def on_sample(sample) -> None:  # type: ignore[no-untyped-def]
+        view = payload_view(str(sample.key_expr), sample.payload.to_bytes())
+        if view.get("schema") == "goal_log":
+            with got:
+                lines.append(view)
+                got.notify_all()
+
+    with Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as tap:
+        tap.subscribe_raw(K.ALL, on_sample)
+        assert server._log.wait_matched(timeout_s=10.0)  # noqa: SLF001 - the tap's subscription reached the edge
+        assert cloud.goal("seen-ok", [_move()]).accepted
+        assert not cloud.goal("seen-far", [_move(x=0.85)]).accepted
+        with got:
+            assert got.wait_for(lambda: len(lines) >= 2, timeout=10.0), lines
+    by_id = {line["body"]["goal_id"]: line for line in lines}
+    assert by_id["seen-ok"]["key"] == KEYS.action_log and by_id["seen-ok"]["body"]["accepted"] is True
+    assert by_id["seen-ok"]["body"]["calls"][0]["name"] == "move_to"
+    far = by_id["seen-far"]["body"]
+    assert far["accepted"] is False and far["reason_code"] == "workspace" and far["reason"]
+    cloud.result("seen-ok")
 
 
 def test_cancel_stops_a_running_goal(rig) -> None:  # type: ignore[no-untyped-def]
