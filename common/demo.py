@@ -15,6 +15,7 @@ import io
 import multiprocessing as mp
 import socket
 import sys
+import threading
 import time
 from typing import Any
 
@@ -99,16 +100,23 @@ def main(argv: list[str] | None = None) -> int:
     from progvlm.common.tap import main as tap_main
 
     k = keys.RobotKeys(args.robot)
-    time.sleep(0.3)
-    with Bus(SessionSettings(connect=[endpoint])) as bus:
-        bus.wait_alive(streams.EDGE_ALIVE, k, timeout_s=15.0)  # a query only reaches queryables already known
-        goal = m.ActionGoal(goal_id="demo-1", scene_seq=1, calls=[m.ActionCall(name="observe")])
-        try:
-            reply = bus.query(streams.GOAL, k, goal, timeout_s=2.0)
-            print(dumps({"query": k.action_goal, "reply": message_view(reply)}), flush=True)
-        except Exception as exc:  # noqa: BLE001 - the demo reports and goes on
-            print(dumps({"query": k.action_goal, "error": str(exc)}), flush=True)
+
+    def ask() -> None:
+        """One goal query while the tap runs, so the tap also shows the goal log the answer leaves."""
+        with Bus(SessionSettings(connect=[endpoint])) as bus:
+            bus.wait_alive(streams.EDGE_ALIVE, k, timeout_s=15.0)  # a query only reaches queryables already known
+            time.sleep(0.5)  # the tap's subscription, declared meanwhile, reaches the publisher
+            goal = m.ActionGoal(goal_id="demo-1", scene_seq=1, calls=[m.ActionCall(name="observe")])
+            try:
+                reply = bus.query(streams.GOAL, k, goal, timeout_s=2.0)
+                print(dumps({"query": k.action_goal, "reply": message_view(reply)}), flush=True)
+            except Exception as exc:  # noqa: BLE001 - the demo reports and goes on
+                print(dumps({"query": k.action_goal, "error": str(exc)}), flush=True)
+
+    asker = threading.Thread(target=ask, name="demo-goal", daemon=True)
+    asker.start()
     rc: int = tap_main([k.all, "--duration", str(args.seconds), "--connect", endpoint])
+    asker.join(timeout=20.0)
     proc.join(timeout=args.seconds + 5)
     if proc.is_alive():
         proc.terminate()

@@ -6,7 +6,9 @@ Reads: any key matching KEYEXPR (default ``progvlm/**``), and liveliness tokens
 under it. Writes: nothing. Each sample becomes
 ``{"key", "schema", "version", "seq", "stamp_ns", "body"}``; a payload that
 does not decode becomes ``{"key", "error", "detail", "bytes"}`` and tapping goes
-on; liveliness changes become ``{"liveliness": "up"|"down", "key"}``.
+on; liveliness changes become ``{"liveliness": "up"|"down", "key"}``. Goals and their replies are
+queries, which no subscriber sees; the edge publishes each answered goal on ``action/log``
+(``goal_log``), so they show here too.
 """
 
 from __future__ import annotations

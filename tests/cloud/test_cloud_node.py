@@ -21,9 +21,9 @@ import pytest
 from cloud_stub_edge import StubWorld, ZenohStubEdge, load_fixture
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.store import MemoryStore
-from progvlm.common import keys, streams
+from progvlm.common import keys, stats_catalog, streams
 from progvlm.common.bus import Bus
-from progvlm.common.messages import ActionGoal
+from progvlm.common.messages import ActionGoal, Stats
 from progvlm.common.settings import SessionSettings
 
 ROBOT = "fr3t"
@@ -61,6 +61,8 @@ def edge(request: pytest.FixtureRequest) -> Any:
 @pytest.mark.parametrize("edge", ["docking_scene"], indirect=True)
 def test_cloud_process_completes_the_task(edge: Any, tmp_path: Path) -> None:
     port, world, stub, _, bus = edge
+    stats: list[Stats] = []
+    bus.subscribe(streams.STATS, ROBOT, lambda _k, msg: stats.append(msg), at="cloud")
     proc = spawn(cloud_cmd(port, tmp_path / "state", "--report", str(tmp_path / "report.json")))
     alive_seen = False
     deadline = time.monotonic() + 60
@@ -75,6 +77,8 @@ def test_cloud_process_completes_the_task(edge: Any, tmp_path: Path) -> None:
     assert alive_seen
     assert stub.snapshots and stub.snapshots[-1].done  # memory published on its key
     assert Counter(k for k, _ in world.events) == {"grasped": 1, "seated": 1, "released_seated": 1}
+    assert stats and all(stats_catalog.undocumented("cloud", s.counters, s.gauges) == [] for s in stats)
+    assert stats[-1].counters["goals_sent"] >= 1
 
 
 KILL_POINTS = [(2, "received"), (4, "executed"), (6, "published"), (8, "received"), (10, "executed")]

@@ -10,9 +10,9 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 from progvlm.common import keys as K
-from progvlm.common import streams
+from progvlm.common import stats_catalog, streams
 from progvlm.common.bus import Bus
-from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, SceneGraph
+from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, SceneGraph, Stats
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.node import OBSERVE_FRAMES, EdgeNode
@@ -114,6 +114,19 @@ def test_lockstep_observe_folds_its_still_frames_on_the_stepping_thread(lockstep
     stamps = [sc.stamp_ns for sc in cloud.scenes]
     assert len(set(stamps[1:1 + OBSERVE_FRAMES])) == OBSERVE_FRAMES  # each a new frame of the held-still arm
     assert node.robot.sim_time_ns() < 0.2e9 + (OBSERVE_FRAMES + 1) * 0.05e9
+
+
+def test_every_statistic_the_edge_publishes_is_in_the_catalogue(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
+    node, cloud, bus = lockstep_rig
+    _first_observation(node, cloud)
+    got: list[Stats] = []
+    bus.subscribe(streams.STATS, KEYS, lambda _k, msg: got.append(msg), at="edge")
+    assert node.pub_stats.wait_matched(timeout_s=10.0)
+    node._publish_stats()  # noqa: SLF001 - the 1 Hz statistics, now rather than after a second of stepping
+    cloud.wait(lambda: bool(got))
+    stats = got[0]
+    assert stats.counters["scenes"] == 1 and stats.counters["frames"] == 1 and "t_graph_s" in stats.gauges
+    assert stats_catalog.undocumented("edge", stats.counters, stats.gauges) == []
 
 
 def test_the_same_frame_folds_into_the_same_scene_graph_in_fresh_pipelines() -> None:

@@ -139,8 +139,8 @@ def test_a_tap_sees_each_answered_goal_with_its_reply(rig, port: int) -> None:  
     with Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as tap:
         tap.subscribe_raw(K.ALL, on_sample)
         assert server._log.wait_matched(timeout_s=10.0)  # noqa: SLF001 - the tap's subscription reached the edge
+        assert not cloud.goal("seen-far", [_move(x=0.85)]).accepted  # first: while one runs, others are "busy"
         assert cloud.goal("seen-ok", [_move()]).accepted
-        assert not cloud.goal("seen-far", [_move(x=0.85)]).accepted
         with got:
             assert got.wait_for(lambda: len(lines) >= 2, timeout=10.0), lines
     by_id = {line["body"]["goal_id"]: line for line in lines}
