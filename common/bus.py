@@ -66,6 +66,8 @@ def _zenoh_qos(qos: streams.QoS, publisher: bool = True) -> dict[str, Any]:
     if publisher:
         out["reliability"] = zenoh.Reliability.RELIABLE if qos.reliable else zenoh.Reliability.BEST_EFFORT
     return out
+
+
 ENCODING = zenoh.Encoding("application/msgpack")
 """The encoding of every published stream, set once on the publisher: not a zenoh-predefined id, so it
 travels as this string. Queries and replies go without it: they run between the two nodes that share this
@@ -140,8 +142,8 @@ class TypedPublisher(Generic[M]):
 
     def wait_matched(self, timeout_s: float) -> bool:
         """Block until a subscriber anywhere matches this key (Zenoh's matching status), or ``timeout_s`` passes:
-        after it, a sample put reaches that subscriber. Plain publishers only (a cached stream's joiners fetch
-        the cache instead)."""
+        after it, a sample put on a ``block`` stream reaches that subscriber (a ``drop`` stream may still lose
+        one). Plain publishers only (a cached stream's joiners fetch the cache instead)."""
         deadline = time.monotonic() + timeout_s
         while not self._handle.matching_status:
             if time.monotonic() >= deadline:
@@ -222,7 +224,10 @@ class Bus:
         params = (at,) if isinstance(at, str) else tuple(at)
         if concrete and len(params) != len(stream.params):
             raise KeyExprError(f"{stream.name} needs its key parameters {list(stream.params)}, got {list(params)}")
-        return stream.key(robot, *params)
+        key = stream.key(robot, *params)
+        if concrete and _WILDCARDS.intersection(key):
+            raise KeyExprError(f"{stream.name}: a writer or querier needs a key without wildcards, got {key!r}")
+        return key
 
     # --- pub/sub ---------------------------------------------------------------
     def publisher(self, stream: streams.Topic[M], robot: RobotLike, *, at: At = ()) -> TypedPublisher[M]:

@@ -120,10 +120,19 @@ def test_every_statistic_the_edge_publishes_is_in_the_catalogue(lockstep_rig) ->
     node, cloud, bus = lockstep_rig
     _first_observation(node, cloud)
     got: list[Stats] = []
-    bus.subscribe(streams.STATS, KEYS, lambda _k, msg: got.append(msg), at="edge")
-    assert node.pub_stats.wait_matched(timeout_s=10.0)
-    node._publish_stats()  # noqa: SLF001 - the 1 Hz statistics, now rather than after a second of stepping
-    cloud.wait(lambda: bool(got))
+
+    def on_stats(_k: str, msg: Stats) -> None:
+        with cloud.cond:
+            got.append(msg)
+            cloud.cond.notify_all()
+
+    bus.subscribe(streams.STATS, KEYS, on_stats, at="edge")
+    deadline = time.monotonic() + 10.0
+    with cloud.cond:
+        while not got and time.monotonic() < deadline:  # again until heard: statistics are a drop stream
+            node._publish_stats()  # noqa: SLF001 - the 1 Hz statistics, now rather than after a second of stepping
+            cloud.cond.wait(0.2)
+    assert got, "no statistics arrived"
     stats = got[0]
     assert stats.counters["scenes"] == 1 and stats.counters["frames"] == 1 and "t_graph_s" in stats.gauges
     assert stats_catalog.undocumented("edge", stats.counters, stats.gauges) == []

@@ -1,0 +1,83 @@
+"""The stream table: keys from common/keys.py, wildcards for readers only, and the Bus applying each row."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import get_args
+
+import numpy as np
+import pytest
+from progvlm.common import bus as bus_module
+from progvlm.common import keys, streams
+from progvlm.common import messages as m
+from progvlm.common.bus import Bus
+from progvlm.common.errors import KeyExprError
+from progvlm.common.settings import SessionSettings
+
+K = keys.RobotKeys("fr3")
+
+
+def test_stream_keys_are_the_keys_module_s() -> None:
+    assert streams.SCENE.key("fr3") == streams.SCENE.key(K) == K.scene
+    assert streams.CAMERA.key(K, "wrist") == K.camera_jpeg("wrist")
+    assert streams.CAMERA.key(K) == K.camera_jpeg(keys.ANY) == "progvlm/fr3/camera/*/jpeg"
+    assert streams.CLOUD_ALIVE.key(None, "c1") == keys.cloud_alive("c1")
+    assert streams.CLOUD_ALIVE.key(None) == keys.CLOUD_ALIVE_ANY
+    assert streams.STATS.template == "progvlm/<robot>/stats/<process>"
+    with pytest.raises(KeyExprError, match="per-robot"):
+        streams.SCENE.key(None)
+    with pytest.raises(KeyExprError, match="parameters"):
+        streams.SCENE.key(K, "extra")
+    with pytest.raises(KeyExprError):
+        streams.CAMERA.key(K, "two/chunks")
+
+
+def test_stream_names_are_unique_and_every_priority_maps_to_zenoh() -> None:
+    names = [s.name for s in (*streams.STREAMS, *streams.BENCH_STREAMS)]
+    assert len(names) == len(set(names))
+    assert set(get_args(streams.Priority)) == set(bus_module._PRIORITY)  # noqa: SLF001
+    assert streams.by_name("scene") is streams.SCENE
+
+
+def test_writers_need_every_parameter_and_no_wildcard_and_queries_their_schema() -> None:
+    with Bus(SessionSettings()) as bus:
+        with pytest.raises(KeyExprError, match="camera"):
+            bus.publisher(streams.CAMERA, K)
+        with pytest.raises(KeyExprError, match="wildcards"):
+            bus.publisher(streams.CAMERA, K, at=keys.ANY)
+        with pytest.raises(KeyExprError):
+            bus.declare_token(streams.CLOUD_ALIVE, None)
+        with pytest.raises(TypeError, match="action_goal"):
+            bus.query(streams.GOAL, K, m.CancelRequest(goal_id="x"), timeout_s=0.2)
+
+
+def _preview(camera: str) -> m.CameraPreview:
+    return m.CameraPreview(camera=camera, width=2, height=2, jpeg=b"\xff\xd8\xff\xd9")
+
+
+def test_a_reader_without_parameters_hears_every_value_and_a_late_joiner_gets_the_cache(port: int) -> None:
+    endpoint = f"tcp/127.0.0.1:{port}"
+    scene = m.SceneGraph(focus=[0, 0, 0.3], T_base_ee=np.eye(4), instruction="before you joined")
+    with Bus(SessionSettings(listen=[endpoint])) as edge, Bus(SessionSettings(connect=[endpoint])) as cloud:
+        edge.publisher(streams.SCENE, K).put(scene)  # before any reader exists
+        cams = {name: edge.publisher(streams.CAMERA, K, at=name) for name in ("wrist", "side")}
+        seen: dict[str, object] = {}
+        cond = threading.Condition()
+
+        def on(key: str, msg: object) -> None:
+            with cond:
+                seen[key] = msg
+                cond.notify_all()
+
+        cloud.subscribe(streams.SCENE, K, on)  # the Bus reads a cached stream with an advanced subscriber
+        cloud.subscribe(streams.CAMERA, K, on)
+        deadline = time.monotonic() + 10.0
+        with cond:
+            while len(seen) < 3 and time.monotonic() < deadline:
+                for name, pub in cams.items():  # again until heard: a drop stream may lose a sample
+                    pub.put(_preview(name))
+                cond.wait(0.1)
+            assert len(seen) == 3, sorted(seen)
+    assert seen[K.scene].instruction == "before you joined"  # type: ignore[attr-defined]
+    assert seen[K.camera_jpeg("side")].camera == "side"  # type: ignore[attr-defined]
