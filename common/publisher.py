@@ -1,0 +1,76 @@
+"""The typed publisher a :class:`~progvlm.common.bus.Bus` declares for one stream: it checks the schema,
+stamps ``seq`` and ``stamp_ns`` and counts what it sends on its bus."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, Generic, TypeVar, overload
+
+import msgspec
+from progvlm.common import codec, compiled
+from progvlm.common.messages import Message
+
+if TYPE_CHECKING:
+    from progvlm.common.bus import Bus
+
+M = TypeVar("M", bound=Message)
+
+
+def stamp_of(msg: Any) -> int:
+    """A model's or a view's own ``stamp_ns`` (0: unset; a view built by hand holds ``msgspec.UNSET``)."""
+    stamp = msg.stamp_ns
+    return 0 if stamp is msgspec.UNSET else int(stamp)
+
+
+class TypedPublisher(Generic[M]):
+    """Publishes one schema on one key; stamps ``seq`` and, if unset, ``stamp_ns``."""
+
+    def __init__(self, bus: Bus, key: str, cls: type[M], handle: Any, clock: Callable[[], int]) -> None:
+        self.key, self.cls, self._handle, self._clock = key, cls, handle, clock
+        self._seq = 0
+        self._lock = threading.Lock()
+        self._bus = bus
+        self._counter = f"pub:{key}"
+
+    @overload
+    def put(self, msg: M) -> M: ...
+
+    @overload
+    def put(self, msg: msgspec.Struct) -> msgspec.Struct: ...
+
+    def put(self, msg: M | msgspec.Struct) -> M | msgspec.Struct:
+        """Publish ``msg`` (a model or its view) with the next ``seq`` (and ``stamp_ns`` if unset); return the
+        stamped copy."""
+        ok = compiled.model_of(type(msg)) is self.cls if isinstance(msg, msgspec.Struct) else isinstance(msg, self.cls)
+        if not ok:
+            raise TypeError(f"{self.key} carries {self.cls.SCHEMA}, got {type(msg).__name__}")
+        with self._lock:
+            self._seq += 1
+            seq, stamp_ns = self._seq, stamp_of(msg) or self._clock()
+            t0 = time.perf_counter()
+            raw = codec.encode(msg, seq, stamp_ns)
+            t1 = time.perf_counter()
+            self._handle.put(raw)
+        self._bus.add_time(encode_s=t1 - t0, zenoh_s=time.perf_counter() - t1)
+        self._bus.counters[self._counter] += 1
+        # The stamped copy is made after the sample left, off the latency path.
+        if isinstance(msg, msgspec.Struct):
+            return msgspec.structs.replace(msg, seq=seq, stamp_ns=stamp_ns)
+        stamped: M = msg.model_copy(update={"seq": seq, "stamp_ns": stamp_ns})
+        return stamped
+
+    def wait_matched(self, timeout_s: float) -> bool:
+        """Block until a subscriber anywhere matches this key (Zenoh's matching status), or ``timeout_s`` passes:
+        after it, a sample put on a ``block`` stream reaches that subscriber (a ``drop`` stream may still lose
+        one). Plain publishers only (a cached stream's joiners fetch the cache instead)."""
+        deadline = time.monotonic() + timeout_s
+        while not self._handle.matching_status:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def undeclare(self) -> None:
+        self._handle.undeclare()
