@@ -62,9 +62,10 @@ class QoS:
         return ", ".join(("reliable" if self.reliable else "best effort", self.congestion, self.priority))
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Stream:
-    """One row of the contract. ``params`` name the key's variable chunks (``<camera>``), in order."""
+    """One row of the contract. ``params`` name the key's variable chunks (``<camera>``), in order. Each stream
+    is one object, equal only to itself (``eq=False``: hashing it is free, as the Bus caches keys by stream)."""
 
     name: str
     title: str
@@ -106,7 +107,7 @@ class Stream:
         return ("edge",) if self.direction.startswith("edge") else ("cloud",)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Topic(Stream, Generic[M]):
     """A put stream of one schema. ``cache`` > 0: the writer keeps its newest ``cache`` samples for late
     joiners, which only an advanced subscriber fetches (the Bus declares one for every reader of such a
@@ -116,7 +117,7 @@ class Topic(Stream, Generic[M]):
     cache: int = field(kw_only=True, default=0)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Service(Stream, Generic[M, R]):
     """A query: the request schema travels in the query, the reply schema in its one reply. The querier gives
     the timeout."""
@@ -126,7 +127,7 @@ class Service(Stream, Generic[M, R]):
     kind: ClassVar[Literal["put", "query", "liveliness"]] = "query"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Presence(Stream):
     """A liveliness token: present while its holder's session lives (the link lease, 1 s, bounds the loss)."""
 
