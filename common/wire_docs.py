@@ -113,7 +113,9 @@ def readme_table() -> str:
     for s in streams.STREAMS:
         qos = "" if s.kind == "liveliness" else s.qos.describe()
         rows.append(_md_row([f"`{s.template}`", _schema_cell(s, "`"), _writer_cell(s), s.rate, qos, _cache_cell(s)]))
-    return "\n".join(rows) + "\n"
+    note = ("\nFrom the stream table in `common/streams.py`; the whole contract (envelope, limits, late joiners, "
+            "statistics) is [`docs/wire.md`](docs/wire.md).\n")
+    return "\n".join(rows) + "\n" + note
 
 
 def _how(s: streams.Stream, process: streams.Process) -> str:

@@ -81,3 +81,25 @@ def test_a_reader_without_parameters_hears_every_value_and_a_late_joiner_gets_th
             assert len(seen) == 3, sorted(seen)
     assert seen[K.scene].instruction == "before you joined"  # type: ignore[attr-defined]
     assert seen[K.camera_jpeg("side")].camera == "side"  # type: ignore[attr-defined]
+
+
+def test_only_the_bus_declares_zenoh_entities() -> None:
+    """No call site picks QoS: outside common/bus.py, nothing declares Zenoh publishers, subscribers or
+    queryables itself, except the transport benchmark's raw-Zenoh baselines and the recorder's listening
+    queryable (it never replies)."""
+    import ast
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    allowed = {"common/bus.py", "common/bench_transport.py", "common/recorder.py"}
+    declares = {"declare_publisher", "declare_subscriber", "declare_queryable", "declare_querier",
+                "declare_advanced_publisher", "declare_advanced_subscriber"}
+    offenders = []
+    for folder in ("common", "edge", "cloud", "sim"):
+        for path in (repo / folder).rglob("*.py"):
+            rel = str(path.relative_to(repo))
+            for node in ast.walk(ast.parse(path.read_text())):
+                if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and node.func.attr in declares
+                        and rel not in allowed):
+                    offenders.append(f"{rel}:{node.lineno}")
+    assert not offenders, offenders
