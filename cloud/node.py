@@ -4,28 +4,38 @@
         --config deploy/cloud.json5 --connect tcp/192.0.2.10:7447 \\
         --instruction "dock the plug into the receptacle"
 
-I/O contract (keys from :mod:`progvlm.common.keys`, payloads msgpack via the codec):
+I/O contract (rendered from the stream table, :mod:`progvlm.common.streams`; keys under ``progvlm/<robot>/``):
 
-==================================  =========  ===================  =======================================
-key                                 direction  schema               how
-==================================  =========  ===================  =======================================
-progvlm/<robot>/scene               read       scene_graph          subscriber with history (last cached
-                                                                    sample on join); one per perception
-                                                                    update, ~1-10 Hz
-progvlm/<robot>/state               read       robot_state          subscriber, latest only (~30 Hz)
-progvlm/<robot>/camera/<cam>/jpeg   read       camera_preview       subscriber, latest only; attached to
-                                                                    prompts with --image
-progvlm/<robot>/action/goal         query      action_goal ->       one query per goal, timeout
-                                               goal_reply           --goal-timeout (accept/reject at once)
-progvlm/<robot>/action/cancel       query      cancel_request ->    when a result does not arrive in
-                                               cancel_reply         --result-timeout
-progvlm/<robot>/action/result       read       action_result        subscriber; matched by goal_id
-progvlm/<robot>/memory              write      task_memory          put on every change, reliable
-progvlm/<robot>/stats/cloud         write      stats                1 Hz and once at the end (gauge
-                                                                    ``final`` = 1): planner counters,
-                                                                    ``t_planning_s``, ``t_transport_s``
-progvlm/cloud/alive/<cloud-id>      token      (liveliness)         held while the process runs
-==================================  =========  ===================  =======================================
+========================  =============  ==============================  ===========================================
+key                       how            schema                          QoS; rate; notes
+========================  =============  ==============================  ===========================================
+scene                     sub (history)  scene_graph                     block, data; each new camera frame while no
+                                                                         goal runs, then once after each goal; the
+                                                                         edge's action server reads it back: safety
+                                                                         checks goals against it
+state                     sub            robot_state                     drop, data; --state-hz (30 Hz)
+camera/<camera>/jpeg      sub            camera_preview                  drop, data; --preview-hz (1 Hz); in
+                                                                         lockstep one per scene, just before it; the
+                                                                         cloud reads it with --camera and attaches
+                                                                         it with --image
+action/goal               query          action_goal -> goal_reply       block, interactive-high; one per plan step;
+                                                                         answered at once: accepted, or refused with
+                                                                         a reason code; timeout --goal-timeout
+action/cancel             query          cancel_request -> cancel_reply  block, interactive-high; when a result is
+                                                                         overdue
+action/result             sub            action_result                   block, data; once per goal, refusals
+                                                                         included; the edge reads it back: every
+                                                                         result is followed by a fresh scene
+memory                    put            task_memory                     block, data; on every change; the edge
+                                                                         takes the task instruction from it when
+                                                                         given none
+stats/cloud               put            stats                           drop, data; 1 Hz; the cloud once more at
+                                                                         the end; counters and gauges, each
+                                                                         described under Statistics in docs/wire.md
+progvlm/cloud/alive/<id>  token          (token)                         held while running; with none alive (after
+                                                                         one was seen) the edge holds and refuses
+                                                                         goals
+========================  =============  ==============================  ===========================================
 
 State: ``--state-dir`` holds the task memory (SQLite). Restarting with the same
 directory resumes the task; a goal left in flight is reconciled by waiting for
@@ -52,7 +62,7 @@ from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.planner import Planner
 from progvlm.cloud.store import MemoryStore
 from progvlm.cloud.vlm.registry import VLMS, make_vlm
-from progvlm.common import keys
+from progvlm.common import keys, streams
 from progvlm.common.bus import Bus
 from progvlm.common.cliargs import add_session_args, session_settings
 from progvlm.common.errors import ProgvlmError, QueryTimeoutError
@@ -60,7 +70,6 @@ from progvlm.common.messages import (
     ActionGoal,
     ActionResult,
     CameraPreview,
-    CancelReply,
     CancelRequest,
     GoalReply,
     RobotStateMsg,
@@ -85,12 +94,12 @@ class ZenohEdgeLink:
         self._seq_at_result: dict[str, int] = {}
         """The newest scene seq when each result arrived: a later seq was published after the result."""
         self._keep = keep_results
-        self._memory_pub = bus.publisher(self.k.memory, TaskMemorySnapshot)
-        bus.subscribe(self.k.scene, self._on_scene, SceneGraph, history=True)
-        bus.subscribe(self.k.state, self._on_state, RobotStateMsg)
-        bus.subscribe(self.k.action_result, self._on_result, ActionResult)
+        self._memory_pub = bus.publisher(streams.MEMORY, self.k)
+        bus.subscribe(streams.SCENE, self.k, self._on_scene)
+        bus.subscribe(streams.STATE, self.k, self._on_state)
+        bus.subscribe(streams.RESULT, self.k, self._on_result)
         if camera:
-            bus.subscribe(self.k.camera_jpeg(camera), self._on_image, CameraPreview)
+            bus.subscribe(streams.CAMERA, self.k, self._on_image, at=camera)
 
     # --- callbacks (Zenoh threads) ---------------------------------------------------------------
     def _on_scene(self, _key: str, msg: SceneGraph) -> None:
@@ -136,7 +145,7 @@ class ZenohEdgeLink:
             return self._scene if after() else None
 
     def send_goal(self, goal: ActionGoal, timeout_s: float) -> GoalReply:
-        return self.bus.query(self.k.action_goal, goal, GoalReply, timeout_s)
+        return self.bus.query(streams.GOAL, self.k, goal, timeout_s)
 
     def wait_result(self, goal_id: str, timeout_s: float) -> ActionResult | None:
         with self._cond:
@@ -148,7 +157,7 @@ class ZenohEdgeLink:
 
     def cancel(self, goal_id: str) -> bool:
         try:
-            reply = self.bus.query(self.k.action_cancel, CancelRequest(goal_id=goal_id), CancelReply, 1.0)
+            reply = self.bus.query(streams.CANCEL, self.k, CancelRequest(goal_id=goal_id), 1.0)
         except QueryTimeoutError:
             return False
         return reply.canceled
@@ -165,7 +174,7 @@ class StatsReporter:
 
     def __init__(self, bus: Bus, robot: str, planner: Planner) -> None:
         self.bus, self.planner = bus, planner
-        self._pub = bus.publisher(keys.RobotKeys(robot).stats("cloud"), Stats, drop=True)
+        self._pub = bus.publisher(streams.STATS, robot, at="cloud")
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="cloud-stats", daemon=True)
 
@@ -253,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         settings = session_settings(args)
         with MemoryStore(args.state_dir) as store, Bus(settings) as bus:
             link = ZenohEdgeLink(bus, args.robot, camera=args.camera)
-            bus.declare_token(keys.cloud_alive(args.cloud_id))
+            bus.declare_token(streams.CLOUD_ALIVE, args.robot, at=args.cloud_id)
             decomposer = VLMDecomposer(vlm) if args.vlm_decompose else RuleDecomposer()
             planner = Planner(vlm, TaskMemory(store), link, config, decomposer)
             with StatsReporter(bus, args.robot, planner):

@@ -6,7 +6,9 @@ Reads: any key matching KEYEXPR (default ``progvlm/**``), and liveliness tokens
 under it. Writes: nothing. Each sample becomes
 ``{"key", "schema", "version", "seq", "stamp_ns", "body"}``; a payload that
 does not decode becomes ``{"key", "error", "detail", "bytes"}`` and tapping goes
-on; liveliness changes become ``{"liveliness": "up"|"down", "key"}``.
+on; liveliness changes become ``{"liveliness": "up"|"down", "key"}``. Goals and their replies are
+queries, which no subscriber sees; the edge publishes each answered goal on ``action/log``
+(``goal_log``), so they show here too.
 """
 
 from __future__ import annotations
@@ -63,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     with Bus(session_settings(args)) as bus:
         bus.subscribe_raw(args.keyexpr, on_sample)
         if not args.no_liveliness:
-            bus.watch_liveliness(args.keyexpr, on_alive)
+            bus.watch_liveliness_raw(args.keyexpr, on_alive)
         deadline = time.monotonic() + args.duration if args.duration > 0 else None
         try:
             while not done.wait(0.1):

@@ -21,9 +21,9 @@ import pytest
 from cloud_stub_edge import StubWorld, ZenohStubEdge, load_fixture
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.store import MemoryStore
-from progvlm.common import keys
+from progvlm.common import keys, stats_catalog, streams
 from progvlm.common.bus import Bus
-from progvlm.common.messages import ActionGoal
+from progvlm.common.messages import ActionGoal, Stats
 from progvlm.common.settings import SessionSettings
 
 ROBOT = "fr3t"
@@ -61,11 +61,13 @@ def edge(request: pytest.FixtureRequest) -> Any:
 @pytest.mark.parametrize("edge", ["docking_scene"], indirect=True)
 def test_cloud_process_completes_the_task(edge: Any, tmp_path: Path) -> None:
     port, world, stub, _, bus = edge
+    stats: list[Stats] = []
+    bus.subscribe(streams.STATS, ROBOT, lambda _k, msg: stats.append(msg), at="cloud")
     proc = spawn(cloud_cmd(port, tmp_path / "state", "--report", str(tmp_path / "report.json")))
     alive_seen = False
     deadline = time.monotonic() + 60
     while proc.poll() is None and time.monotonic() < deadline:
-        alive_seen = alive_seen or bool(bus.alive(keys.cloud_alive("c1"), timeout_s=0.3))
+        alive_seen = alive_seen or bool(bus.alive(streams.CLOUD_ALIVE, ROBOT, at="c1", timeout_s=0.3))
         time.sleep(0.1)
     out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err[-2000:]
@@ -75,6 +77,8 @@ def test_cloud_process_completes_the_task(edge: Any, tmp_path: Path) -> None:
     assert alive_seen
     assert stub.snapshots and stub.snapshots[-1].done  # memory published on its key
     assert Counter(k for k, _ in world.events) == {"grasped": 1, "seated": 1, "released_seated": 1}
+    assert stats and all(stats_catalog.undocumented("cloud", s.counters, s.gauges) == [] for s in stats)
+    assert stats[-1].counters["goals_sent"] >= 1
 
 
 KILL_POINTS = [(2, "received"), (4, "executed"), (6, "published"), (8, "received"), (10, "executed")]
@@ -148,8 +152,8 @@ def test_link_sees_the_scene_that_follows_a_result() -> None:
     with Bus(SessionSettings(mode="peer", listen=[f"tcp/127.0.0.1:{port}"])) as edge_bus, \
             Bus(SessionSettings(mode="peer", connect=[f"tcp/127.0.0.1:{port}"])) as cloud_bus:
         k = keys.RobotKeys(ROBOT)
-        scene_pub = edge_bus.publisher(k.scene, SceneGraph, cache_last=True)
-        result_pub = edge_bus.publisher(k.action_result, ActionResult)
+        scene_pub = edge_bus.publisher(streams.SCENE, k)
+        result_pub = edge_bus.publisher(streams.RESULT, k)
         link = ZenohEdgeLink(cloud_bus, ROBOT)
         time.sleep(0.5)
 

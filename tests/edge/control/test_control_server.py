@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 from control_scene_standin import perceived_scene_standin
 from progvlm.common import keys as K
+from progvlm.common import streams
 from progvlm.common.bus import Bus
+from progvlm.common.jsonview import payload_view
 from progvlm.common.messages import (
     ActionCall,
     ActionFeedback,
@@ -23,7 +25,6 @@ from progvlm.common.messages import (
     CancelReply,
     CancelRequest,
     GoalReply,
-    SceneGraph,
 )
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
@@ -41,9 +42,9 @@ class Cloud:
         self.results: list[ActionResult] = []
         self.feedback: list[ActionFeedback] = []
         self.got = threading.Condition()
-        bus.subscribe(KEYS.action_result, self._on_result, ActionResult)
-        bus.subscribe(KEYS.action_feedback, lambda _k, m: self.feedback.append(m), ActionFeedback)
-        self.scene_pub = bus.publisher(KEYS.scene, SceneGraph, cache_last=True)
+        bus.subscribe(streams.RESULT, KEYS, self._on_result)
+        bus.subscribe(streams.FEEDBACK, KEYS, lambda _k, m: self.feedback.append(m))
+        self.scene_pub = bus.publisher(streams.SCENE, KEYS)
 
     def _on_result(self, _k: str, msg: ActionResult) -> None:
         with self.got:
@@ -52,10 +53,10 @@ class Cloud:
 
     def goal(self, goal_id: str, calls: list[dict], scene_seq: int = 1, mode: str = "coarse") -> GoalReply:
         goal = ActionGoal(goal_id=goal_id, scene_seq=scene_seq, mode=mode, calls=[ActionCall(**c) for c in calls])
-        return self.bus.query(KEYS.action_goal, goal, GoalReply, timeout_s=5.0)
+        return self.bus.query(streams.GOAL, KEYS, goal, timeout_s=5.0)
 
     def cancel(self, goal_id: str) -> CancelReply:
-        return self.bus.query(KEYS.action_cancel, CancelRequest(goal_id=goal_id), CancelReply, timeout_s=5.0)
+        return self.bus.query(streams.CANCEL, KEYS, CancelRequest(goal_id=goal_id), timeout_s=5.0)
 
     def result(self, goal_id: str, timeout_s: float = 60.0) -> ActionResult:
         deadline = time.monotonic() + timeout_s
@@ -121,6 +122,35 @@ def test_refusals_come_back_at_once_with_a_reason_and_nothing_moves(rig) -> None
     assert before.stamp_ns < moved.stamp_ns  # only the accepted goal moved the arm
 
 
+def test_a_tap_sees_each_answered_goal_with_its_reply(rig, port: int) -> None:  # type: ignore[no-untyped-def]
+    """Goals are queries, which no subscriber sees; the edge publishes each answered goal on action/log, where
+    a raw subscriber decoding as ``progvlm tap`` does reads the goal, the verdict and the reason."""
+    _robot, server, cloud, _ = rig
+    lines: list[dict] = []
+    got = threading.Condition()
+
+    def on_sample(sample) -> None:  # type: ignore[no-untyped-def]
+        view = payload_view(str(sample.key_expr), sample.payload.to_bytes())
+        if view.get("schema") == "goal_log":
+            with got:
+                lines.append(view)
+                got.notify_all()
+
+    with Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as tap:
+        tap.subscribe_raw(K.ALL, on_sample)
+        assert server._log.wait_matched(timeout_s=10.0)  # noqa: SLF001 - the tap's subscription reached the edge
+        assert not cloud.goal("seen-far", [_move(x=0.85)]).accepted  # first: while one runs, others are "busy"
+        assert cloud.goal("seen-ok", [_move()]).accepted
+        with got:
+            assert got.wait_for(lambda: len(lines) >= 2, timeout=10.0), lines
+    by_id = {line["body"]["goal_id"]: line for line in lines}
+    assert by_id["seen-ok"]["key"] == KEYS.action_log and by_id["seen-ok"]["body"]["accepted"] is True
+    assert by_id["seen-ok"]["body"]["calls"][0]["name"] == "move_to"
+    far = by_id["seen-far"]["body"]
+    assert far["accepted"] is False and far["reason_code"] == "workspace" and far["reason"]
+    cloud.result("seen-ok")
+
+
 def test_cancel_stops_a_running_goal(rig) -> None:  # type: ignore[no-untyped-def]
     robot, _server, cloud, _ = rig
     assert cloud.goal("long", [_move(0.6, -0.25, 0.12, speed=0.05)]).accepted
@@ -140,7 +170,7 @@ def test_cancel_stops_a_running_goal(rig) -> None:  # type: ignore[no-untyped-de
 def test_cloud_loss_finishes_the_primitive_then_holds(rig, port: int) -> None:  # type: ignore[no-untyped-def]
     robot, server, cloud, _ = rig
     with Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as presence:
-        presence.declare_token(K.cloud_alive("planner"))
+        presence.declare_token(streams.CLOUD_ALIVE, KEYS, at="planner")
         deadline = time.monotonic() + 5
         while not server._seen_cloud and time.monotonic() < deadline:
             time.sleep(0.02)
