@@ -1,33 +1,32 @@
-"""The planner's settings, validated when built ("tau_m must be positive, got 0")."""
+"""The planner's settings, validated when built: ``PlannerConfig(tau_m=0)`` raises
+``ConfigError: PlannerConfig.tau_m must be in (0, 1], got 0`` (see :mod:`progvlm.common.config`)."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from progvlm.common.config import Config
+from pydantic import Field
 
-from progvlm.common.errors import ConfigError
 
-
-@dataclass(frozen=True)
-class PlannerConfig:
-    tau_m: float = 0.06
+class PlannerConfig(Config):
+    tau_m: float = Field(0.06, gt=0.0, le=1.0)
     """Coarse/fine switch on |target - ee|: the paper sets tau = r1, the edge's near-zone radius (0.06 m)."""
-    pick_height_m: float = 0.05
-    insert_height_m: float = 0.08
-    max_iterations: int = 60
-    max_fine_attempts: int = 6
-    max_coarse_failures: int = 3
-    max_plan_failures: int = 3
-    max_reasks: int = 2
-    goal_timeout_s: float = 2.0
-    result_timeout_s: float = 60.0
-    scene_timeout_s: float = 10.0
-    reconcile_wait_s: float = 2.0
-    slip_mm_max: float = 1.0
-    rebind_radius_m: float = 0.04
+    pick_height_m: float = Field(0.05, ge=0.0, le=0.5)
+    insert_height_m: float = Field(0.08, ge=0.0, le=0.5)
+    max_iterations: int = Field(60, ge=1)
+    max_fine_attempts: int = Field(6, ge=1)
+    max_coarse_failures: int = Field(3, ge=1)
+    max_plan_failures: int = Field(3, ge=1)
+    max_reasks: int = Field(2, ge=0)
+    goal_timeout_s: float = Field(2.0, gt=0.0)
+    result_timeout_s: float = Field(60.0, gt=0.0)
+    scene_timeout_s: float = Field(10.0, gt=0.0)
+    reconcile_wait_s: float = Field(2.0, gt=0.0)
+    slip_mm_max: float = Field(1.0, ge=0.0)
+    rebind_radius_m: float = Field(0.04, ge=0.0, le=1.0)
     """An object the edge re-identifies under a new id is matched to the old one within this distance."""
-    max_unseen_steps: int = 4
+    max_unseen_steps: int = Field(4, ge=1)
     """A subtask whose object stays out of view (and unmatched) this many iterations fails."""
-    revalidate_tol_m: float = 0.005
+    revalidate_tol_m: float = Field(0.005, ge=0.0, le=1.0)
     """A plan made on an older scene is sent against the newest one if the subtask's objects and the
     end effector moved less than this since (the edge refuses goals on scenes older than ~2 s)."""
     memory: bool = True
@@ -35,13 +34,3 @@ class PlannerConfig:
     interaction: bool = True
     with_tools: bool = True
     attach_image: bool = False
-
-    def __post_init__(self) -> None:
-        for name in ("tau_m", "goal_timeout_s", "result_timeout_s", "scene_timeout_s", "reconcile_wait_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("max_iterations", "max_fine_attempts", "max_coarse_failures", "max_plan_failures"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.max_reasks < 0:
-            raise ConfigError(f"max_reasks must be >= 0, got {self.max_reasks}")

@@ -5,9 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from progvlm.common.errors import ConfigError
 from progvlm.common.settings import SessionSettings
-from pydantic import ValidationError
 
 
 def add_session_args(p: argparse.ArgumentParser, default_config: Path | None = None) -> None:
@@ -22,14 +20,12 @@ def add_session_args(p: argparse.ArgumentParser, default_config: Path | None = N
 
 
 def session_settings(args: argparse.Namespace) -> SessionSettings:
-    try:
-        return SessionSettings(
-            config_file=args.config,
-            mode=args.mode,
-            connect=args.connect,
-            listen=args.listen,
-            multicast_scouting=args.multicast,
-            **({"lease_ms": args.lease_ms} if getattr(args, "lease_ms", None) is not None else {}),
-        )
-    except ValidationError as exc:
-        raise ConfigError(str(exc)) from None
+    """The session the options ask for; a bad option raises ConfigError naming it."""
+    return SessionSettings(
+        config_file=args.config,
+        mode=args.mode,
+        connect=args.connect,
+        listen=args.listen,
+        multicast_scouting=args.multicast,
+        **({"lease_ms": args.lease_ms} if getattr(args, "lease_ms", None) is not None else {}),
+    )

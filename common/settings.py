@@ -1,29 +1,28 @@
-"""Validated settings shared by every process."""
+"""Validated settings shared by every process (a bad value raises ConfigError, see common/config.py)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from progvlm.common.config import Config
+from pydantic import Field, field_validator
 
 # The deploy/ folder of a source checkout; installed wheels pass paths explicitly.
 DEPLOY_DIR = Path(__file__).resolve().parent.parent / "deploy"
 
 
-class SessionSettings(BaseModel):
+class SessionSettings(Config):
     """How a process opens its Zenoh session.
 
     ``config_file`` is a Zenoh JSON5 config (see deploy/); the other fields
     override it, so ``--connect tcp/10.0.0.2:7447`` works without editing files.
     """
 
-    model_config = ConfigDict(extra="forbid")
-
     config_file: Path | None = None
     mode: Literal["peer", "client", "router"] | None = None
-    connect: list[str] = []
-    listen: list[str] = []
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
     multicast_scouting: bool = False
     """Off unless asked for: tests and multi-robot cells must not discover strangers."""
     lease_ms: Annotated[int, Field(ge=100, le=60_000)] = 1000
@@ -31,7 +30,7 @@ class SessionSettings(BaseModel):
 
     @field_validator("connect", "listen")
     @classmethod
-    def _endpoints(cls, value: list[str]) -> list[str]:
+    def _endpoints(cls, value: tuple[str, ...]) -> tuple[str, ...]:
         for ep in value:
             proto, sep, rest = ep.partition("/")
             if not sep or not rest or proto not in {"tcp", "udp", "tls", "quic", "ws", "unixsock-stream"}:

@@ -6,10 +6,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+from progvlm.common.config import Config
 from progvlm.sim.transforms import FloatArray, make_T
+from pydantic import Field, model_validator
 
 HAND_TCP_OFFSET_M = 0.1034
 """Franka's flange-to-EE distance; the ``tcp`` site sits this far along the hand's z."""
@@ -37,24 +37,21 @@ T_EE_CAM: FloatArray = make_T(R_hand_optical(), CAM_POS_HAND - np.array([0.0, 0.
 R_OPT_MJCAM = np.diag([1.0, -1.0, -1.0])
 
 
-@dataclass(frozen=True)
-class CameraConfig:
+class CameraConfig(Config):
     """Wrist camera settings. D405-like: 58 deg vertical field of view at any resolution."""
 
-    width: int = 640
-    height: int = 480
-    fovy_deg: float = 58.0
-    rate_hz: float = 30.0
-    min_range_m: float = 0.07
-    max_range_m: float = 1.5
+    width: int = Field(640, ge=1, le=8192)
+    height: int = Field(480, ge=1, le=8192)
+    fovy_deg: float = Field(58.0, ge=10.0, le=120.0)
+    rate_hz: float = Field(30.0, gt=0.0, le=1000.0)
+    min_range_m: float = Field(0.07, ge=0.0, le=10.0)
+    max_range_m: float = Field(1.5, gt=0.0, le=20.0)
 
-    def __post_init__(self) -> None:
-        if self.width <= 0 or self.height <= 0:
-            raise ValueError(f"camera width and height must be positive, got {self.width}x{self.height}")
-        if not 10.0 <= self.fovy_deg <= 120.0:
-            raise ValueError(f"fovy_deg must be in [10, 120], got {self.fovy_deg}")
-        if self.rate_hz <= 0:
-            raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
+    @model_validator(mode="after")
+    def _ordered(self) -> CameraConfig:
+        if not self.min_range_m < self.max_range_m:
+            raise ValueError(f"min_range_m must be less than max_range_m, got {self.min_range_m} and {self.max_range_m}")
+        return self
 
     @property
     def K(self) -> FloatArray:

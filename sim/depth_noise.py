@@ -15,41 +15,36 @@ from the range cut, which is a property of the sensor, not noise.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-
 import numpy as np
 import numpy.typing as npt
+from progvlm.common.config import Config
+from pydantic import Field, model_validator
 
 DepthImage = npt.NDArray[np.float32]
 
 
-@dataclass(frozen=True)
-class DepthNoiseConfig:
+class DepthNoiseConfig(Config):
     enabled: bool = True
-    sigma_ref_m: float = 0.001
-    ref_range_m: float = 0.3
-    exponent: float = 2.0
-    quantum_m: float = 0.0001
-    edge_jump_m: float = 0.01
-    edge_jump_rel: float = 0.03
-    edge_dropout_prob: float = 0.5
-    min_range_m: float = 0.07
-    max_range_m: float = 1.5
-    scale: float = 1.0
+    sigma_ref_m: float = Field(0.001, ge=0.0, le=0.1)
+    ref_range_m: float = Field(0.3, gt=0.0, le=10.0)
+    exponent: float = Field(2.0, ge=0.0, le=4.0)
+    quantum_m: float = Field(0.0001, ge=0.0, le=0.01)
+    edge_jump_m: float = Field(0.01, ge=0.0, le=1.0)
+    edge_jump_rel: float = Field(0.03, ge=0.0, le=1.0)
+    edge_dropout_prob: float = Field(0.5, ge=0.0, le=1.0)
+    min_range_m: float = Field(0.07, ge=0.0, le=10.0)
+    max_range_m: float = Field(1.5, gt=0.0, le=20.0)
+    scale: float = Field(1.0, ge=0.0, le=100.0)
     """Multiplies sigma; the ``depth_noise_scale`` fault sets it."""
 
-    def __post_init__(self) -> None:
-        if self.sigma_ref_m < 0 or self.scale < 0:
-            raise ValueError(f"sigma_ref_m and scale must be >= 0, got {self.sigma_ref_m}, {self.scale}")
-        if self.ref_range_m <= 0 or self.quantum_m < 0:
-            raise ValueError("ref_range_m must be positive and quantum_m >= 0")
-        if not 0.0 <= self.edge_dropout_prob <= 1.0:
-            raise ValueError(f"edge_dropout_prob must be in [0, 1], got {self.edge_dropout_prob}")
-        if not 0.0 <= self.min_range_m < self.max_range_m:
-            raise ValueError(f"need 0 <= min_range_m < max_range_m, got {self.min_range_m}, {self.max_range_m}")
+    @model_validator(mode="after")
+    def _ordered(self) -> DepthNoiseConfig:
+        if not self.min_range_m < self.max_range_m:
+            raise ValueError(f"min_range_m must be less than max_range_m, got {self.min_range_m} and {self.max_range_m}")
+        return self
 
     def scaled(self, factor: float) -> DepthNoiseConfig:
-        return replace(self, scale=self.scale * factor)
+        return self.model_copy(update={"scale": self.scale * factor})
 
     def sigma_m(self, z_m: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Noise standard deviation at range ``z_m``."""

@@ -18,32 +18,21 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+from progvlm.common.config import Config
 from progvlm.sim.transforms import FloatArray, make_T, rot_y, rot_z
+from pydantic import Field
 
 
-@dataclass(frozen=True)
-class FaultConfig:
-    slip_mm: float = 0.0
-    slip_tilt_deg: float = 0.0
-    slip_yaw_deg: float = 0.0
-    nudge_mm: float = 0.0
-    nudge_trigger_m: float = 0.03
-    nudge_duration_s: float = 0.05
-    drop_frame_prob: float = 0.0
-    depth_noise_scale: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.drop_frame_prob < 1.0:
-            raise ValueError(f"drop_frame_prob must be in [0, 1), got {self.drop_frame_prob}")
-        if self.depth_noise_scale < 0.0:
-            raise ValueError(f"depth_noise_scale must be >= 0, got {self.depth_noise_scale}")
-        if self.nudge_trigger_m <= 0.0 or self.nudge_duration_s <= 0.0:
-            raise ValueError("nudge_trigger_m and nudge_duration_s must be positive")
-        if abs(self.slip_mm) > 20.0 or abs(self.slip_tilt_deg) > 30.0 or abs(self.slip_yaw_deg) > 45.0:
-            raise ValueError("slip must be within 20 mm, 30 deg tilt and 45 deg yaw")
+class FaultConfig(Config):
+    slip_mm: float = Field(0.0, ge=-20.0, le=20.0)
+    slip_tilt_deg: float = Field(0.0, ge=-30.0, le=30.0)
+    slip_yaw_deg: float = Field(0.0, ge=-45.0, le=45.0)
+    nudge_mm: float = Field(0.0, ge=-50.0, le=50.0)
+    nudge_trigger_m: float = Field(0.03, gt=0.0, le=1.0)
+    nudge_duration_s: float = Field(0.05, gt=0.0, le=10.0)
+    drop_frame_prob: float = Field(0.0, ge=0.0, lt=1.0)
+    depth_noise_scale: float = Field(1.0, ge=0.0, le=100.0)
 
     @property
     def any_active(self) -> bool:

@@ -29,11 +29,11 @@ Build a world with ``World(task="connector-docking", seed=0)``; it owns one
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass, field
 from importlib import resources
 
 import mujoco
 import numpy as np
+from progvlm.common.config import Config
 from progvlm.sim.camera_model import (
     CAM_POS_HAND,
     HAND_TCP_OFFSET_M,
@@ -46,6 +46,7 @@ from progvlm.sim.faults import FaultConfig
 from progvlm.sim.tasks import TaskScene, build_task
 from progvlm.sim.tasks.base import CONTACT_SOLREF, LayoutError
 from progvlm.sim.transforms import FloatArray, make_T, mat_to_quat
+from pydantic import Field
 
 ARM_JOINTS: tuple[str, ...] = tuple(f"fr3_joint{i}" for i in range(1, 8))
 FINGER_JOINTS: tuple[str, str] = ("finger_joint1", "finger_joint2")
@@ -57,16 +58,11 @@ Q_HOME: FloatArray = np.array([0.0, -0.785398, 0.0, -2.356194, 0.0, 1.570796, 0.
 """Franka's 'ready' pose: TCP about 0.31 m in front of the base, 0.49 m up, pointing down."""
 
 
-@dataclass(frozen=True)
-class WorldConfig:
+class WorldConfig(Config):
     """Physics settings. 1 kHz keeps sub-millimetre contacts stable."""
 
-    timestep_s: float = 0.001
-    camera: CameraConfig = field(default_factory=CameraConfig)
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.timestep_s <= 0.002:
-            raise ValueError(f"timestep_s must be in (0, 0.002], got {self.timestep_s}")
+    timestep_s: float = Field(0.001, gt=0.0, le=0.002)
+    camera: CameraConfig = CameraConfig()
 
 
 def load_fr3_spec() -> mujoco.MjSpec:

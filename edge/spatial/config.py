@@ -1,8 +1,9 @@
 """Validated settings for every stage of the spatial pipeline, with wrist-camera defaults.
 
 Each stage has its own model; :class:`SpatialConfig` groups them. A bad value
-fails when the model is built, and the message names the field, the value and
-the valid range: ``r1_m must be in (0, 1] m, got -0.3``.
+raises :class:`~progvlm.common.errors.ConfigError` when the model is built (see
+:mod:`progvlm.common.config`), naming the field, its range and the value:
+``SpatialConfig.zones.r1_m must be in (0, 1], got -0.3``.
 
 Defaults, for a RealSense D405-class camera on the FR3 wrist (about 0.1 m
 behind the tool centre point, objects 0.1-0.5 m away):
@@ -35,51 +36,22 @@ envelopes.gamma       16.0      Mahalanobis² gate: 4σ, i.e. 1.33× the envelop
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationInfo, model_validator
-
-Finite = Annotated[float, Field(allow_inf_nan=False)]
-
-
-def bounded(lo: float, hi: float, unit: str = "", lo_open: bool = False, hi_open: bool = False) -> Any:
-    """Use as ``Annotated[Finite, bounded(...)]``: a float checked against ``[lo, hi]``
-    (open ends as asked) with a message naming the field, the value and the range."""
-
-    def check(value: float, info: ValidationInfo) -> float:
-        ok_lo = value > lo if lo_open else value >= lo
-        ok_hi = value < hi if hi_open else value <= hi
-        if not (ok_lo and ok_hi):
-            rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
-            raise ValueError(f"{info.field_name} must be in {rng}{' ' + unit if unit else ''}, got {value!r}")
-        return value
-
-    return AfterValidator(check)
+from progvlm.common.config import Config
+from pydantic import Field, model_validator
 
 
-def bounded_int(lo: int, hi: int) -> Any:
-    def check(value: int, info: ValidationInfo) -> int:
-        if not lo <= value <= hi:
-            raise ValueError(f"{info.field_name} must be an integer in [{lo}, {hi}], got {value!r}")
-        return value
-
-    return AfterValidator(check)
-
-
-class _Config(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class ZoneConfig(_Config):
+class ZoneConfig(Config):
     """Three concentric zones around the interaction focus and their cubic element edges."""
 
-    r1_m: Annotated[Finite, bounded(0.0, 1.0, "m", lo_open=True)] = 0.06
+    r1_m: float = Field(0.06, gt=0.0, le=1.0)
     """Near zone: distance < r1."""
-    r2_m: Annotated[Finite, bounded(0.0, 5.0, "m", lo_open=True)] = 0.60
+    r2_m: float = Field(0.60, gt=0.0, le=5.0)
     """Mid zone: r1 <= distance < r2; far zone beyond."""
-    l1_m: Annotated[Finite, bounded(1e-4, 0.1, "m")] = 0.001
-    l2_m: Annotated[Finite, bounded(1e-4, 0.2, "m")] = 0.004
-    l3_m: Annotated[Finite, bounded(1e-4, 0.5, "m")] = 0.016
+    l1_m: float = Field(0.001, ge=1e-4, le=0.1)
+    l2_m: float = Field(0.004, ge=1e-4, le=0.2)
+    l3_m: float = Field(0.016, ge=1e-4, le=0.5)
 
     @model_validator(mode="after")
     def _ordered(self) -> ZoneConfig:
@@ -90,99 +62,101 @@ class ZoneConfig(_Config):
         return self
 
 
-class SegmentConfig(_Config):
-    min_pixels: Annotated[int, bounded_int(1, 1_000_000)] = 40
+class SegmentConfig(Config):
+    min_pixels: int = Field(40, ge=1, le=1_000_000)
     """Segments with fewer pixels (at full resolution) are ignored."""
-    background_fraction: Annotated[Finite, bounded(0.0, 1.0, lo_open=True)] = 0.2
+    background_fraction: float = Field(0.2, gt=0.0, le=1.0)
     """A segment covering more of the image than this is the support surface, not an object."""
-    fallback_plane_m: Annotated[Finite, bounded(0.0, 0.05, "m", lo_open=True)] = 0.004
+    fallback_plane_m: float = Field(0.004, gt=0.0, le=0.05)
     """Depth-clustering fallback: pixels this far above the dominant plane are object pixels."""
-    fallback_edge_rel: Annotated[Finite, bounded(0.0, 1.0, lo_open=True)] = 0.02
+    fallback_edge_rel: float = Field(0.02, gt=0.0, le=1.0)
     """Depth-clustering fallback: a jump of this fraction of the depth between neighbours is an edge."""
 
 
-class RegistrationConfig(_Config):
-    samples_per_element: Annotated[Finite, bounded(0.5, 16.0)] = 1.5
+class RegistrationConfig(Config):
+    samples_per_element: float = Field(1.5, ge=0.5, le=16.0)
     """Pixels sampled per element edge: the pixel stride is l / (samples · pixel footprint)."""
-    max_stride: Annotated[int, bounded_int(1, 32)] = 8
-    mad_k: Annotated[Finite, bounded(1.0, 20.0)] = 4.0
+    max_stride: int = Field(8, ge=1, le=32)
+    mad_k: float = Field(4.0, ge=1.0, le=20.0)
     """Depth outliers along the rays: beyond the median ± mad_k · 1.4826 · MAD ..."""
-    depth_band_m: Annotated[Finite, bounded(0.0, 1.0, "m")] = 0.03
+    depth_band_m: float = Field(0.03, ge=0.0, le=1.0)
     """... or beyond ± depth_band_m, whichever is wider (an object's own depth extent)."""
-    neighbour_radius: Annotated[Finite, bounded(1.0, 4.0, "element edges")] = 1.0
+    neighbour_radius: float = Field(1.0, ge=1.0, le=4.0)
     """1: the 6 face neighbours; ≥ √3: all 26."""
-    min_neighbours: Annotated[int, bounded_int(0, 26)] = 1
+    min_neighbours: int = Field(1, ge=0, le=26)
     """An element with fewer occupied neighbours within neighbour_radius edges is isolated and removed."""
 
 
-class EnvelopeConfig(_Config):
-    gamma: Annotated[Finite, bounded(1.0, 400.0, "(Mahalanobis²)")] = 16.0
-    alpha: Annotated[Finite, bounded(0.0, 1.0, hi_open=True)] = 0.5
+class EnvelopeConfig(Config):
+    gamma: float = Field(16.0, ge=1.0, le=400.0)
+    """Mahalanobis² gate of the envelope update."""
+    alpha: float = Field(0.5, ge=0.0, lt=1.0)
     """Centre smoothing: mu_t = alpha·mu_{t-1} + (1 - alpha)·centre_t."""
-    sigma_scale: Annotated[Finite, bounded(1.0, 6.0, "σ")] = 3.0
+    sigma_scale: float = Field(3.0, ge=1.0, le=6.0)
     """The enclosing ellipsoid is the sigma_scale-σ surface of the published covariance."""
-    unit_sigma_m: Annotated[Finite, bounded(1e-4, 1.0, "m")] = 0.02
+    unit_sigma_m: float = Field(0.02, ge=1e-4, le=1.0)
     """The unit envelope is Σ = unit_sigma_m² · I."""
-    tol_near: Annotated[Finite, bounded(1e-6, 0.1)] = 1e-3
+    tol_near: float = Field(1e-3, ge=1e-6, le=0.1)
     """Khachiyan duality gap in the near zone: volume within (1 + tol)^{3/2} of the optimum."""
-    tol_mid: Annotated[Finite, bounded(1e-6, 0.5)] = 1e-2
-    delta_mid_m: Annotated[Finite, bounded(0.0, 0.1, "m")] = 0.002
+    tol_mid: float = Field(1e-2, ge=1e-6, le=0.5)
+    delta_mid_m: float = Field(0.002, ge=0.0, le=0.1)
     """Mid zone converges when the centre moves less than this between refits ..."""
-    eps_mid: Annotated[Finite, bounded(0.0, 1.0)] = 0.05
+    eps_mid: float = Field(0.05, ge=0.0, le=1.0)
     """... and ‖ΔΣ‖_F / ‖Σ‖_F is below this; a converged envelope is only re-checked, not refit.
     Relative, unlike the paper's absolute ε, so one value serves a 16 mm plug and a 120 mm bar."""
-    eps_max: Annotated[Finite, bounded(0.0, 1.0)] = 0.01
+    eps_max: float = Field(0.01, ge=0.0, le=1.0)
     """Near zone: ‖ΔΣ‖_F / ‖Σ‖_F below this counts as converged."""
-    gate_iterations: Annotated[int, bounded_int(1, 20)] = 6
+    gate_iterations: int = Field(6, ge=1, le=20)
     """Gate-fit rounds per frame so a new envelope can grow from the unit size to the object."""
     support_completion: bool = True
     """Extend resting objects down to the support plane (a single view only sees their top)."""
-    support_gap_m: Annotated[Finite, bounded(0.0, 0.5, "m")] = 0.08
+    support_gap_m: float = Field(0.08, ge=0.0, le=0.5)
     """Only objects whose lowest visible point is this close to the support are completed
     (a camera above a 36 mm bar may see nothing but its top face)."""
 
 
-class ViewUnionConfig(_Config):
+class ViewUnionConfig(Config):
     """The union of a still object's near-zone views (:mod:`~progvlm.edge.spatial.view_union`)."""
 
     fuse_envelopes: bool = True
     """Fit a still object's near-zone envelope over the union of its views (False: this view alone)."""
-    still_m: Annotated[Finite, bounded(0.0, 0.05, "m", lo_open=True)] = 0.003
+    still_m: float = Field(0.003, gt=0.0, le=0.05)
     """An object whose single-view envelope centre stays this close (along the support) to where its
     union started has not moved. Views of a still plug from around it put it within 1 mm; a nudge
     that moves it further restarts the union."""
-    min_frames: Annotated[int, bounded_int(1, 100)] = 2
+    min_frames: int = Field(2, ge=1, le=100)
     """An earlier frame's element joins the fit once seen in this many frames (speckle is seen once)."""
-    max_elements: Annotated[int, bounded_int(100, 1_000_000)] = 60_000
+    max_elements: int = Field(60_000, ge=100, le=1_000_000)
     """Elements kept per union (the least recently seen go first): a 12 cm bar's surface is ~20k."""
-    max_points: Annotated[int, bounded_int(100, 1_000_000)] = 20_000
+    max_points: int = Field(20_000, ge=100, le=1_000_000)
     """Raw points kept per union for the component analysis (the newest)."""
 
 
-class NetworkConfig(_Config):
-    assoc_gamma: Annotated[Finite, bounded(1.0, 1e4, "(Mahalanobis²)")] = 25.0
-    assoc_max_m: Annotated[Finite, bounded(0.0, 1.0, "m", lo_open=True)] = 0.06
+class NetworkConfig(Config):
+    assoc_gamma: float = Field(25.0, ge=1.0, le=1e4)
+    """Mahalanobis² gate of a detection joining a track."""
+    assoc_max_m: float = Field(0.06, gt=0.0, le=1.0)
     """A detection never joins a track whose centre is farther than this."""
-    confidence_tau_s: Annotated[Finite, bounded(0.01, 3600.0, "s")] = 5.0
+    confidence_tau_s: float = Field(5.0, ge=0.01, le=3600.0)
     """Out-of-view confidence decays as exp(-age / tau)."""
-    in_view_miss_tau_s: Annotated[Finite, bounded(0.01, 3600.0, "s")] = 0.5
+    in_view_miss_tau_s: float = Field(0.5, ge=0.01, le=3600.0)
     """A track in view but not detected decays faster."""
-    min_confidence: Annotated[Finite, bounded(0.0, 1.0)] = 0.05
-    grasp_radius_m: Annotated[Finite, bounded(0.0, 0.3, "m", lo_open=True)] = 0.05
+    min_confidence: float = Field(0.05, ge=0.0, le=1.0)
+    grasp_radius_m: float = Field(0.05, gt=0.0, le=0.3)
     """At grasp time the task object nearest to the tool, within this radius, is taken as grasped."""
 
 
-class FrameConfig(_Config):
-    min_valid_fraction: Annotated[Finite, bounded(0.0, 1.0)] = 0.05
+class FrameConfig(Config):
+    min_valid_fraction: float = Field(0.05, ge=0.0, le=1.0)
     """A frame with a smaller fraction of finite, positive depth is rejected."""
-    max_state_skew_ms: Annotated[Finite, bounded(0.0, 10_000.0, "ms")] = 100.0
+    max_state_skew_ms: float = Field(100.0, ge=0.0, le=10_000.0)
     """Frame and robot-state stamps must agree within this, unless the frame carries T_base_ee."""
     on_bad_frame: Literal["raise", "skip"] = "skip"
-    min_depth_m: Annotated[Finite, bounded(0.0, 10.0, "m")] = 0.05
-    max_depth_m: Annotated[Finite, bounded(0.0, 20.0, "m", lo_open=True)] = 3.0
+    min_depth_m: float = Field(0.05, ge=0.0, le=10.0)
+    max_depth_m: float = Field(3.0, gt=0.0, le=20.0)
 
 
-class SpatialConfig(_Config):
+class SpatialConfig(Config):
     zones: ZoneConfig = ZoneConfig()
     segments: SegmentConfig = SegmentConfig()
     registration: RegistrationConfig = RegistrationConfig()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 from cloud_stub_edge import InProcessLink, StubWorld, load_fixture
+from config_cases import check_ranges
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.planner import Planner, PlannerConfig, RunReport
 from progvlm.cloud.store import MemoryStore
@@ -132,10 +133,11 @@ def test_resume_from_memory_does_not_repeat_finished_subtasks(tmp_path: Path) ->
 
 
 def test_config_is_validated() -> None:
-    with pytest.raises(ConfigError, match="tau_m must be positive"):
+    with pytest.raises(ConfigError, match=r"^PlannerConfig.tau_m must be in \(0, 1\], got 0$"):
         PlannerConfig(tau_m=0)
-    with pytest.raises(ConfigError, match="max_iterations"):
+    with pytest.raises(ConfigError, match=r"^PlannerConfig.max_iterations must be >= 1, got 0$"):
         PlannerConfig(max_iterations=0)
+    assert check_ranges(PlannerConfig) >= 15
 
 
 class StrictLink(InProcessLink):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from progvlm.common.errors import ConfigError
 from progvlm.sim.depth_noise import DepthNoiseConfig, apply_depth_noise, depth_edges
 
 
@@ -72,7 +73,7 @@ def test_noise_is_deterministic_per_seed_and_never_negative(z: float, seed: int)
 
 
 def test_invalid_config_is_refused() -> None:
-    with pytest.raises(ValueError, match="edge_dropout_prob"):
+    with pytest.raises(ConfigError, match=r"^DepthNoiseConfig.edge_dropout_prob must be in \[0, 1\], got 1.5$"):
         DepthNoiseConfig(edge_dropout_prob=1.5)
-    with pytest.raises(ValueError, match="min_range_m"):
+    with pytest.raises(ConfigError, match=r"^DepthNoiseConfig: min_range_m must be less than max_range_m"):
         DepthNoiseConfig(min_range_m=2.0, max_range_m=1.0)

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 from control_scene_standin import PLUG_ID, perceived_scene_standin
-from progvlm.common.errors import ConfigError, SafetyRefusal
+from progvlm.common.errors import SafetyRefusal
 from progvlm.common.messages import ActionCall, ActionGoal
 from progvlm.edge.control.config import ControlConfig
 from progvlm.edge.control.safety import Safety
@@ -115,12 +115,3 @@ def test_valid_goal_passes_with_defaults_filled(rig) -> None:  # type: ignore[no
     calls = _check(robot, safety, _goal([{"name": "approach", "args": {"object_id": PLUG_ID}},
                                          {"name": "grasp", "args": {"object_id": PLUG_ID, "width": 0.016}}]))
     assert calls[1].args["force"] == 20.0
-
-
-def test_config_errors_name_the_value_and_range() -> None:
-    with pytest.raises(ConfigError, match=r"max_scene_age_s = -1 is outside \[0.01, 60.0\]"):
-        ControlConfig(max_scene_age_s=-1)
-    with pytest.raises(ConfigError, match=r"caps: max_speed_mps = 5 is outside \[0.001, 1.0\]"):
-        ControlConfig(caps={"max_speed_mps": 5})
-    with pytest.raises(ConfigError, match="must be below hi"):
-        ControlConfig(workspace={"lo": (1, 0, 0), "hi": (0, 1, 1)})

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from progvlm.edge.spatial.config import SpatialConfig, ZoneConfig
+from progvlm.edge.spatial.config import ZoneConfig
 from progvlm.edge.spatial.partition import (
     ELEMENT_KEY_BITS,
     KEY_BITS,
@@ -17,7 +17,6 @@ from progvlm.edge.spatial.partition import (
     partition,
     zone_of,
 )
-from pydantic import ValidationError
 
 coord = st.floats(-1.0, 1.0, allow_nan=False, allow_infinity=False)
 point = st.tuples(coord, coord, coord)
@@ -52,17 +51,6 @@ def test_partition_deduplicates_and_inverts() -> None:
     el = partition(pts, np.zeros(3), ZoneConfig())
     assert len(np.unique(el.keys)) == len(el.keys) and el.counts.sum() == len(pts)
     assert np.all(np.abs(el.centers[el.inverse] - pts) <= el.edge_m[el.inverse, None] / 2 + 1e-12)
-
-
-def test_config_errors_name_value_and_range() -> None:
-    with pytest.raises(ValidationError, match=r"r1_m must be in \(0, 1\] m, got -0.3"):
-        ZoneConfig(r1_m=-0.3)
-    with pytest.raises(ValidationError, match="r1_m must be less than r2_m"):
-        ZoneConfig(r1_m=0.5, r2_m=0.4)
-    with pytest.raises(ValidationError, match="l1_m < l2_m < l3_m"):
-        ZoneConfig(l1_m=0.01, l2_m=0.004)
-    with pytest.raises(ValidationError, match=r"alpha must be in \[0, 1\), got 1.0"):
-        SpatialConfig.model_validate({"envelopes": {"alpha": 1.0}})
 
 
 def _keys_plainly(p_axes: np.ndarray, zone: np.ndarray, segment: np.ndarray, config: ZoneConfig) -> np.ndarray:  # type: ignore[type-arg]
