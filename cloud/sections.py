@@ -21,7 +21,9 @@ from typing import Any
 import numpy as np
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.store import MotionRow, SubtaskRow
-from progvlm.cloud.topology import TopologyGraph, is_refined
+from progvlm.cloud.topology import TopologyGraph
+from progvlm.common import geometry
+from progvlm.common.geometry import is_refined, principal_yaw_deg
 from progvlm.common.messages import Component, SceneGraph, SceneObject
 
 NOMINAL_K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
@@ -42,14 +44,6 @@ def r(v: Any, nd: int = 4) -> Any:
     return round(float(v), nd)
 
 
-def principal_yaw_deg(obj: SceneObject) -> float:
-    """Yaw of the envelope's longest horizontal axis, in [-90, 90)."""
-    w, vecs = np.linalg.eigh(np.asarray(obj.cov)[:2, :2])
-    ax = vecs[:, int(np.argmax(w))]
-    yaw = math.degrees(math.atan2(ax[1], ax[0]))
-    return (yaw + 90.0) % 180.0 - 90.0
-
-
 def component_json(c: Component) -> dict[str, Any]:
     out: dict[str, Any] = {"name": c.name, "kind": c.kind, "center": r(c.center), "axis": r(c.axis, 3)}
     if c.radius_m:
@@ -66,7 +60,7 @@ def object_json(o: SceneObject, components: bool = False) -> dict[str, Any]:
     refined = is_refined(o)
     out: dict[str, Any] = {
         "id": o.id, "category": o.category, "state": o.state, "zone": o.zone, "p_base": r(o.mean),
-        "extent_m": r(np.sqrt(np.clip(np.linalg.eigvalsh(o.cov), 0.0, None))[::-1]) if refined else None,
+        "extent_m": r(geometry.principal_sigmas_m(o)) if refined else None,
         "yaw_deg": round(principal_yaw_deg(o), 1) if refined else None,
     }
     if components and refined:  # S_local: the horizontal spread (major, minor) and the vertical one, as sigma
@@ -98,13 +92,8 @@ def robot_json(scene: SceneGraph) -> dict[str, Any]:
 
 
 def entry_point(target: SceneObject) -> np.ndarray:
-    """Where an insertion starts: the bore or slot centre, else the top of the envelope."""
-    for c in target.components:
-        if c.kind in ("bore", "slot", "throat"):
-            return np.asarray(c.center, dtype=float)
-    top = 2.0 * math.sqrt(max(float(np.asarray(target.cov)[2, 2]), 0.0)) if is_refined(target) else 0.0
-    centre: np.ndarray = np.asarray(target.mean, dtype=float) + np.array([0.0, 0.0, top])
-    return centre
+    """Where an insertion into ``target`` starts, as the edge computes it (:func:`geometry.entry_point`)."""
+    return geometry.entry_point(target).p_base
 
 
 MEASURED_SYNONYMS = {"finger_width_m": "grasp_width_m", "force_n": "contact_force_n"}

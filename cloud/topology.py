@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from progvlm.common.geometry import is_refined
 from progvlm.common.messages import RelationType, SceneGraph, SceneObject
 
 THRESHOLDS: tuple[tuple[RelationType, float, float], ...] = (
@@ -34,8 +35,6 @@ THRESHOLDS: tuple[tuple[RelationType, float, float], ...] = (
     ("separate", 6.0, math.inf),
 )
 RELATION_TYPES: tuple[RelationType, ...] = tuple(t for t, _, _ in THRESHOLDS)
-_PLACEHOLDER_EIG_M2 = 0.25
-"""No real object has a 0.5 m standard deviation: an envelope that big has not been refined."""
 
 
 def envelope_distance(mu_i: np.ndarray, cov_i: np.ndarray, mu_j: np.ndarray, cov_j: np.ndarray) -> float:
@@ -62,14 +61,6 @@ def validate_geometry(d_ij: float, relation: str) -> bool:
     if relation not in RELATION_TYPES or not d_ij >= 0.0:
         return False
     return relation_for_distance(d_ij) == relation
-
-
-def is_refined(obj: SceneObject) -> bool:
-    """False for a far-zone placeholder envelope that cannot verify relations: the unit envelope
-    (Sigma = s^2 I, isotropic; the edge uses s = 2 cm) or anything implausibly large."""
-    eig = np.linalg.eigvalsh(obj.cov)
-    isotropic = float(eig.max()) <= 1.01 * float(eig.min())
-    return not ((obj.zone == "far" and isotropic) or float(eig.max()) >= _PLACEHOLDER_EIG_M2)
 
 
 @dataclass(frozen=True)

@@ -46,10 +46,10 @@ PREGRASP_M = 0.04
 """Height above the grasp pose from which grasp descends."""
 
 
-def _geometry(scene: SceneGraph | None, object_id: int, sigma: float, floor_z: float | None) -> ObjectGeometry:
+def _geometry(scene: SceneGraph | None, object_id: int, floor_z: float | None) -> ObjectGeometry:
     if scene is None:
         raise SafetyRefusal("no_scene", f"object {object_id} needs a scene graph, and none has arrived")
-    return object_geometry(find_object(scene, object_id), sigma, floor_z)
+    return object_geometry(find_object(scene, object_id), floor_z)
 
 
 def entry_pose(
@@ -71,10 +71,9 @@ def _over_centre(geo: ObjectGeometry, T0: FloatArray, pred: Predicted, standoff:
     return tcp_down(np.array([geo.center[0], geo.center[1], geo.top_z + standoff + tip]), yaw)
 
 
-def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigma: float,
-            floor_z: float | None = None) -> CallPlan:
-    """The poses ``call`` will move through from ``pred``, and the state it leaves (envelopes at
-    ``sigma`` standard deviations, clipped at the work surface ``floor_z``)."""
+def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, floor_z: float | None = None) -> CallPlan:
+    """The poses ``call`` will move through from ``pred``, and the state it leaves (object extents
+    clipped at the work surface ``floor_z``)."""
     a = call
     T0 = pred.T_base_tcp
     name = call.name
@@ -90,13 +89,13 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigm
         held = None if name == "release" else pred.held
         return CallPlan(name, [], Predicted(T0, held))
     if name == "look_at":  # over the target's centre at a wrist heading, held part or not
-        geo = _geometry(scene, a.integer("target_id"), sigma, floor_z)
+        geo = _geometry(scene, a.integer("target_id"), floor_z)
         tip = pred.held.tip_below_tcp_m if pred.held is not None else 0.0
         p = np.array([geo.center[0], geo.center[1], geo.top_z + a.number("standoff") + tip])
         T = tcp_down(p, look_yaw(tcp_yaw(T0), geo, math.radians(a.number("yaw_deg"))))
         return CallPlan(name, [T], Predicted(T, pred.held), geo)
     if name == "approach":
-        geo = _geometry(scene, a.integer("object_id"), sigma, floor_z)
+        geo = _geometry(scene, a.integer("object_id"), floor_z)
         if pred.held is not None:  # carrying a part: over the target's entry (its envelope top if none is seen)
             T, _ = entry_pose(geo, pred, a.number("standoff"), (0.0, 0.0), math.radians(a.number("yaw_deg")))
         else:
@@ -105,7 +104,7 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigm
     if name == "grasp":
         if pred.held is not None:
             raise SafetyRefusal("bad_argument", f"grasp: the gripper already holds object {pred.held.object_id}")
-        geo = _geometry(scene, a.integer("object_id"), sigma, floor_z)
+        geo = _geometry(scene, a.integer("object_id"), floor_z)
         yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(a.number("yaw_deg")))
         z = grasp_height(geo)
         T_grasp = tcp_down(np.array([geo.center[0], geo.center[1], z]), yaw)
@@ -124,7 +123,7 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, sigm
     if name in ("align", "insert"):
         if pred.held is None:
             raise SafetyRefusal("bad_argument", f"{name}: the gripper holds nothing to insert")
-        geo = _geometry(scene, a.integer("target_id"), sigma, floor_z)
+        geo = _geometry(scene, a.integer("target_id"), floor_z)
         off = (a.number("offset_x"), a.number("offset_y"))
         yaw_off = math.radians(a.number("yaw_offset_deg"))
         standoff = a.number("standoff") if name == "align" else INSERT_STANDOFF_M

@@ -92,8 +92,6 @@ class ControlConfig(Config):
     cartesian_jerk_mps3: float = Field(20.0, ge=0.1, le=1000.0)
     obstacle_clearance_m: float = Field(0.05, ge=0.0, le=0.5)
     """Via-points pass this high above obstacles."""
-    envelope_sigma: float = Field(2.0, ge=0.5, le=5.0)
-    """Object extent = this x sqrt(eig(Sigma))."""
     tcp_offset_m: float = Field(0.1034, ge=0.0, le=0.5)
     support_z_m: float | None = Field(0.0, ge=-1.0, le=1.0)
     """Work-surface height in the base frame. Objects stand on it: envelopes are clipped to it (None: do

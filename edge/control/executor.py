@@ -99,7 +99,7 @@ class Executor:
     def execute(self, call: ValidatedCall, scene: SceneGraph | None) -> Measured:
         """One call; returns what it measured, raises a ``ControlError`` on failure."""
         a = call
-        plan = resolve(call, scene, self.predicted(), self.config.envelope_sigma, self.config.support_z_m)
+        plan = resolve(call, scene, self.predicted(), self.config.support_z_m)
         speed = a.number("speed", 0.5)
         if call.name in ("move_to", "approach", "look_at"):
             return self._reach(self.move_coarse(plan.poses[0], speed, scene, exclude=plan.geometry), plan.poses[0])
@@ -249,8 +249,7 @@ class Executor:
     def _vias(self, T_from: FloatArray, T_to: FloatArray, scene: SceneGraph | None, exclude: object) -> list[FloatArray]:
         skip = {i for i in (getattr(exclude, "id", None), self.held.object_id if self.held else None) if i is not None}
         tip = self.held.tip_below_tcp_m if self.held is not None else 0.0
-        return via_poses(T_from, T_to, scene, skip, tip, self.config.obstacle_clearance_m, self.config.envelope_sigma,
-                         self.config.support_z_m)
+        return via_poses(T_from, T_to, scene, skip, tip, self.config.obstacle_clearance_m, self.config.support_z_m)
 
     def _reach(self, st: RobotState, T_goal: FloatArray) -> Measured:
         dp, dr = pose_error(st.T_base_ee, T_goal)

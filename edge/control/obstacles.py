@@ -17,8 +17,7 @@ from progvlm.edge.control.targets import object_geometry
 
 
 def via_poses(T_from: FloatArray, T_to: FloatArray, scene: SceneGraph | None, skip_ids: set[int],
-              tip_below_tcp_m: float, clearance: float, sigma: float,
-              floor_z: float | None = None) -> list[FloatArray]:
+              tip_below_tcp_m: float, clearance: float, floor_z: float | None = None) -> list[FloatArray]:
     """``[]`` when the way is clear, else the lift and traverse poses (the caller then descends to ``T_to``)."""
     if scene is None:
         return []
@@ -28,7 +27,7 @@ def via_poses(T_from: FloatArray, T_to: FloatArray, scene: SceneGraph | None, sk
     for obj in scene.objects:  # every other object counts: distractors, neighbours, the other parts
         if obj.id in skip_ids:
             continue
-        geo = object_geometry(obj, sigma, floor_z)
+        geo = object_geometry(obj, floor_z)
         if np.linalg.norm(geo.center - a) < 0.1 and geo.center[2] > a[2] - tip_below_tcp_m - 0.01:
             continue  # at the tool itself (a held part tracked under another id): not something to pass over
         s = float(np.clip(np.dot(geo.center[:2] - a[:2], ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0))

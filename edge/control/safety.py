@@ -168,7 +168,7 @@ class Safety:
         pred = Predicted(T_base_tcp, held)
         q_prev = np.asarray(q, dtype=float)
         for c in calls:
-            plan = resolve(c, scene, pred, self.config.envelope_sigma, self.config.support_z_m)
+            plan = resolve(c, scene, pred, self.config.support_z_m)
             for T in plan.poses:
                 p = T[:3, 3]
                 if not np.all(np.isfinite(T)):

@@ -1,9 +1,11 @@
 """From catalogue calls and the perceived scene graph to TCP poses (base frame).
 
-Only the scene graph is used: object envelopes (mean ``mu``, covariance ``Sigma``)
-give an object's extent as ``envelope_sigma * sqrt(eig(Sigma))``, and near-zone
-components give a bore's or slot's axis, centre and key direction. Safety and the
-executor both call :func:`resolve`, so what is checked is what will be executed.
+Only the scene graph is used, read through :mod:`progvlm.common.geometry` (the cloud reads it
+the same way, so its coarse/fine switch and these poses agree on where a target's entry is):
+an object's extent and principal axes from its envelope, its entry from its near-zone
+opening (bore, slot) or its top, and its key direction from its components. Safety and the
+executor both call :func:`~progvlm.edge.control.calls.resolve`, so what is checked is what
+will be executed.
 
 The TCP points down for every pose made here: ``R_base_tcp = Rz(yaw) diag(1, -1, -1)``
 (the Franka ready pose has yaw 0). A held object's *heading* is the angle, in that
@@ -17,6 +19,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from progvlm.common import geometry
 from progvlm.common.errors import SafetyRefusal
 from progvlm.common.messages import Component, SceneGraph, SceneObject
 from progvlm.edge.control.kinematics import FloatArray
@@ -50,7 +53,7 @@ class ObjectGeometry:
     id: int
     center: FloatArray
     half_extents: FloatArray
-    """Axis-aligned half sizes of the envelope (x, y, z) in the base frame."""
+    """Axis-aligned half sizes of the object (x, y, z) in the base frame (:func:`geometry.extent`)."""
     minor_yaw: float
     """Base-frame angle of the narrowest horizontal direction (where fingers close)."""
     major_yaw: float
@@ -60,6 +63,8 @@ class ObjectGeometry:
     """Angle of the object's key direction, when perception reports one."""
     entry: Component | None
     """The bore or slot to insert into, when the object has one."""
+    entry_base: geometry.Entry
+    """Where an insertion into the object starts and its direction (:func:`geometry.entry_point`)."""
 
     @property
     def top_z(self) -> float:
@@ -74,27 +79,15 @@ class ObjectGeometry:
         return float(np.hypot(self.half_extents[0], self.half_extents[1]))
 
 
-def object_geometry(obj: SceneObject, sigma: float, floor_z: float | None = None) -> ObjectGeometry:
+def object_geometry(obj: SceneObject, floor_z: float | None = None) -> ObjectGeometry:
     """Extent from the envelope; ``floor_z`` (the work surface) clips the bottom, since a Gaussian
     envelope of a partly seen object reaches below the surface it stands on."""
-    cov = np.asarray(obj.cov, dtype=float)
-    half = sigma * np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    center = np.asarray(obj.mean, dtype=float).copy()
-    if floor_z is not None and center[2] - half[2] < floor_z < center[2] + half[2]:
-        top = center[2] + half[2]
-        center[2], half[2] = (top + floor_z) / 2, (top - floor_z) / 2
-    w, v = np.linalg.eigh(cov[:2, :2])
-    minor = math.atan2(float(v[1, 0]), float(v[0, 0]))
-    major = math.atan2(float(v[1, 1]), float(v[0, 1]))
-    heading = None
-    entry = None
-    for comp in obj.components:
-        if comp.key_dir is not None and heading is None:
-            heading = math.atan2(float(comp.key_dir[1]), float(comp.key_dir[0]))
-        if comp.kind in ("bore", "slot", "throat") and entry is None:
-            entry = comp
-    elong = math.sqrt(max(float(w[1]), 0.0) / max(float(w[0]), 1e-12))
-    return ObjectGeometry(obj.id, center, half, minor, major, elong, heading, entry)
+    box = geometry.extent(obj, floor_z)
+    axes = geometry.horizontal_axes(obj)
+    key = next((c.key_dir for c in obj.components if c.key_dir is not None), None)
+    heading = None if key is None else math.atan2(float(key[1]), float(key[0]))
+    return ObjectGeometry(obj.id, box.center_base, box.half_extents_m, axes.minor_yaw_rad, axes.major_yaw_rad,
+                          axes.elongation, heading, geometry.opening(obj), geometry.entry_point(obj))
 
 
 def find_object(scene: SceneGraph, object_id: int) -> SceneObject:
@@ -140,21 +133,8 @@ class CallPlan:
 
 
 def entry_point(geo: ObjectGeometry) -> tuple[FloatArray, FloatArray]:
-    """Expected entry centre (on the bore axis, at the envelope top) and the insertion direction (into the bore)."""
-    if geo.entry is None:
-        return np.array([geo.center[0], geo.center[1], geo.top_z]), np.array([0.0, 0.0, -1.0])
-    axis = np.asarray(geo.entry.axis, dtype=float)
-    axis = axis / max(float(np.linalg.norm(axis)), 1e-9)
-    if geo.entry.kind == "slot":  # its axis runs along the length; insertion is down into it at its rim
-        return np.asarray(geo.entry.center, dtype=float).copy(), np.array([0.0, 0.0, -1.0])
-    if geo.entry.kind == "throat":  # a throat alone: its centre is on the pocket floor, the rim unknown
-        return np.array([geo.entry.center[0], geo.entry.center[1], geo.top_z]), np.array([0.0, 0.0, -1.0])
-    into = -axis if axis[2] > 0 else axis
-    c = np.asarray(geo.entry.center, dtype=float)
-    # The component centre may be the mouth or the bore's middle: the entry is taken at the
-    # higher of it and the envelope top (too high only lengthens the guarded approach).
-    t = min((geo.top_z - c[2]) / into[2], 0.0) if abs(into[2]) > 1e-3 else 0.0
-    return c + into * t, into
+    """Expected entry point and the insertion direction (into the opening), base frame."""
+    return geo.entry_base.p_base.copy(), geo.entry_base.into_base.copy()
 
 
 def target_heading(geo: ObjectGeometry) -> tuple[float | None, float]:
