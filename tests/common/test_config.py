@@ -117,6 +117,7 @@ def test_every_config_uses_the_base() -> None:
 
     names = [m.name for m in pkgutil.walk_packages(progvlm.__path__, "progvlm.")
              if not m.name.startswith(("progvlm.edge.devices", "progvlm.edge.spatial.bench", "progvlm.cloud.vlm.litellm"))]
+    assert {"progvlm.cloud.config", "progvlm.edge.spatial.config", "progvlm.sim.faults"} <= set(names)
     stray = []
     for name in names:
         module = importlib.import_module(name)
