@@ -19,6 +19,12 @@ For a near-zone object (the paper's ``V_i = {Voxelize(P_j, 1 mm)}``):
    inserted part's bottom ends up, so ``slot.center - throat.center`` is the insertion depth)
    and its width is twice the distance from the slot's centre line to the nearest inner wall
    in the lower half of the pocket.
+
+The survey over frames (:func:`survey_near`, :func:`keep_while_still`) decides what a track's
+components are after each view: this view's analysis, else the still part's gathered views
+(:mod:`~progvlm.edge.spatial.view_union`), else a rib from them, else what earlier views found
+while the part has not moved; a mid- or far-zone view keeps them only while the object stays
+within ``COMPONENTS_STILL_M`` of where they were measured.
 """
 
 from __future__ import annotations
@@ -29,10 +35,14 @@ import numpy as np
 import numpy.typing as npt
 from progvlm.common.messages import Component
 from progvlm.edge.spatial.envelopes import SupportPlane
+from progvlm.edge.spatial.network import Track
+from progvlm.edge.spatial.view_union import Fused
 from scipy import ndimage
 
 FloatArray = npt.NDArray[np.float64]
 VOXEL_M = 0.001
+COMPONENTS_STILL_M = 0.01
+"""A tracked object whose coarser envelope moved less than this keeps its near-zone components."""
 
 
 def _plane_basis(normal: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -244,3 +254,37 @@ def rib(points: FloatArray, plane: SupportPlane | None, min_proud_m: float = 0.0
     centre = c - up * (top - float(np.median(h[band])))
     return Component(name="rib0", kind="rib", center=centre + kd * (r_body + min_proud_m), axis=up, key_dir=kd,
                      radius_m=r_body, n_voxels=int(len(out)))
+
+
+def survey_near(track: Track, points: FloatArray, plane: SupportPlane | None, *, gathered: FloatArray | None,
+                fused: Fused | None, holding: bool, fuse_envelopes: bool) -> None:
+    """Set ``track``'s components from a near-zone view: ``points`` are this view's, ``gathered``
+    and ``fused`` the still part's union of views (None: no union, e.g. a grasped part), ``holding``
+    whether the gripper holds a part (then what shows is only what the held part leaves in view)."""
+    still = fused is not None and fused.still
+    found = analyze(points, plane)
+    if not track.grasped and gathered is not None:
+        if not found and still and not holding:
+            # One noisy frame may leave gaps in a rim 20 cm away, so the opening is not
+            # enclosed; the views gathered while the part stays put fill them.
+            found = analyze(gathered, plane)
+        if not found and fused is not None:
+            # The rib from every view's element means, each surface millimetre once: the raw
+            # points hold only the newest few views and weigh the side facing the camera most.
+            found_rib = rib(fused.centers if fuse_envelopes else gathered, plane)
+            found = [found_rib] if found_rib is not None else []
+        if not found and still:
+            # Nothing seen now on a part that has not moved (a held part over the bore
+            # hides its rim): what the earlier views found still holds.
+            found = track.components
+    track.components = found
+    track.components_at = track.envelope.mean.copy() if found else None
+    track.surveyed = bool(found) and (track.surveyed or not holding)
+
+
+def keep_while_still(track: Track) -> None:
+    """After a mid- or far-zone view: such a view cannot refine near-zone components, but while the
+    object stays where they were measured they still hold (a slot surveyed before the pick)."""
+    if track.components_at is None or float(np.linalg.norm(
+            track.envelope.mean[:2] - track.components_at[:2])) > COMPONENTS_STILL_M:
+        track.components, track.components_at, track.surveyed = [], None, False

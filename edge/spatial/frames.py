@@ -4,14 +4,27 @@ A frame that fails never reaches the spatial network, so a NaN depth map, an
 empty mask or a frame older than the last one cannot become garbage in the
 scene graph. The pipeline counts each failure by class and, by default, skips
 the frame (``FrameConfig.on_bad_frame``).
+
+A wrist camera also sees the robot's own gripper in every frame, unlabelled like the table:
+:func:`in_hand_box` marks the points inside the hand's box in the tool frame, so that no fit
+of the scene (the support plane) takes the fingers for part of it.
 """
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
+import numpy.typing as npt
 from progvlm.common.errors import EmptyMaskError, FrameShapeError, InvalidDepthError, OutOfOrderFrameError
 from progvlm.edge.interfaces import RGBDFrame, RobotState
 from progvlm.edge.spatial.config import FrameConfig
+from progvlm.edge.spatial.projection import transform_points
+
+FloatArray = npt.NDArray[np.float64]
+HAND_BOX_CENTER_EE = np.array([0.0, 0.0, -0.05])
+HAND_BOX_HALF_M = np.array([0.04, 0.07, 0.07])
+"""Region of the gripper (hand and fingers) in the tool frame: its centre and half-extents."""
 
 
 def _finite_matrix(name: str, value: object, shape: tuple[int, int]) -> None:
@@ -60,3 +73,11 @@ def check_frame(frame: RGBDFrame, state: RobotState, config: FrameConfig, last_s
         # The 1/16 grid is a subset of the 1/4 one, so an instance on it settles the question.
         if not np.any(mask[::4, ::4] > 0) and not np.any(mask[::2, ::2] > 0):
             raise EmptyMaskError("the instance mask holds no instance (all zeros)")
+
+
+def in_hand_box(p_base: FloatArray, T_base_ee: FloatArray) -> npt.NDArray[np.bool_]:
+    """Which of the points ``p_base`` (N, 3) lie inside the gripper's box (:data:`HAND_BOX_HALF_M`
+    about :data:`HAND_BOX_CENTER_EE`, tool frame) with the end-effector at ``T_base_ee``."""
+    p_ee = transform_points(cast(FloatArray, np.linalg.inv(T_base_ee)), p_base)
+    out: npt.NDArray[np.bool_] = np.all(np.abs(p_ee - HAND_BOX_CENTER_EE) <= HAND_BOX_HALF_M, axis=1)
+    return out

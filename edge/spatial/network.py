@@ -17,6 +17,13 @@ Unmatched tracks keep their last envelope; confidence decays as
 into the current image and is not hidden behind nearer depth. A track that falls below
 ``min_confidence`` while in view is dropped; one out of view is kept, however stale. A grasped track rides with the end-effector:
 each frame its envelope is moved by ``T_base_ee(t) · T_base_ee(t−1)⁻¹``.
+
+What a detection may change (:meth:`SpatialNetwork.triage`): a **whole** view refits its
+track's envelope; a **partial** view (cut by the image border on a track once seen whole,
+occluded, or a surveyed target under a held part) only votes on the label, at
+``TRUNCATED_VOTE``; an **in-hand** view (inside the held part's gate: the part seen past the
+fingers) neither opens a track nor refits the held envelope, which rides with the
+end-effector. A label votes by its confidence, at least ``MIN_LABEL_VOTE``.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
+from enum import Enum
 
 import numpy as np
 import numpy.typing as npt
@@ -34,6 +42,24 @@ from progvlm.edge.spatial.jit import njit
 from scipy.optimize import linear_sum_assignment
 
 FloatArray = npt.NDArray[np.float64]
+TRUNCATED_VOTE = 0.1
+"""Label vote of a partial view (its footprint, so its length and shape, is cut short)."""
+MIN_LABEL_VOTE = 0.05
+"""Floor of a label's vote weight, so that a track's first label always counts."""
+
+
+def label_vote(score: float, partial: bool) -> float:
+    """A frame's label counts by its confidence: an ambiguous frame (two blue bars in view, one cut
+    by the border) cannot outvote the confident views a track already has; a partial view counts less."""
+    return (TRUNCATED_VOTE if partial else 1.0) * max(float(score), MIN_LABEL_VOTE)
+
+
+class ViewUse(Enum):
+    """What one detection may change in the network (see the module docstring)."""
+
+    WHOLE = "whole"
+    PARTIAL = "partial"
+    IN_HAND = "in_hand"
 
 
 @dataclass
@@ -143,6 +169,41 @@ class SpatialNetwork:
                 out[r] = ids[c]
         return out
 
+    def held_track(self) -> Track | None:
+        """The grasped track, if any."""
+        return next((t for t in self.tracks.values() if t.grasped), None)
+
+    def triage(self, owner: int | None, candidate: Candidate, truncated: bool, occluded: bool) -> ViewUse:
+        """How a detection associated to ``owner`` (None: no track) folds in; ``truncated``: cut by
+        the image border, ``occluded``: cut by something nearer."""
+        held = self.held_track()
+        if held is not None and owner in (None, held.id) and inside_gate(held.envelope, candidate,
+                                                                         self.config.assoc_gamma):
+            return ViewUse.IN_HAND
+        known = self.tracks.get(owner) if owner is not None else None
+        # A partial view would drag a whole-object envelope towards the visible part. While the
+        # gripper holds a part, a target under it is seen only around the part (its outline is
+        # not always cut where the occluder test looks), so a target surveyed in the near zone
+        # keeps that survey.
+        if known is not None and ((truncated and known.complete) or (occluded and not known.grasped)
+                                  or (held is not None and known.surveyed and not known.grasped)):
+            return ViewUse.PARTIAL
+        return ViewUse.WHOLE
+
+    def vote(self, use: ViewUse, owner: int | None, category: str, task_relevant: bool, score: float,
+             stamp_ns: int) -> Track:
+        """Fold an in-hand or partial view (:meth:`triage`): the track keeps its envelope; a partial
+        view votes on the label, an in-hand one only counts as seen."""
+        if use is ViewUse.IN_HAND:
+            held = self.held_track()
+            assert held is not None
+            return self.observe(held.id, held.category, held.task_relevant, held.envelope, stamp_ns, weight=0.0)
+        if use is not ViewUse.PARTIAL or owner is None:
+            raise ValueError(f"vote folds an in-hand or partial view of a track, got {use.value} (owner {owner})")
+        known = self.tracks[owner]
+        return self.observe(known.id, category, task_relevant, known.envelope, stamp_ns,
+                            weight=label_vote(score, partial=True))
+
     def new_track(self, category: str, task_relevant: bool, envelope: Envelope, stamp_ns: int, weight: float = 1.0) -> Track:
         track = Track(self._next_id, category, task_relevant, envelope, stamp_ns, stamp_ns)
         track.votes[category] += weight  # type: ignore[assignment]
@@ -194,6 +255,13 @@ class SpatialNetwork:
 
     def snapshot(self) -> list[Track]:
         return [replace(t) for t in sorted(self.tracks.values(), key=lambda t: t.id)]
+
+
+def inside_gate(env: Envelope, cand: Candidate, gamma: float) -> bool:
+    """The candidate's centre lies within the envelope's association gate."""
+    diff = cand.center - env.mean
+    S = env.cov + cand.spread + np.eye(3) * 1e-8
+    return float(diff @ np.linalg.solve(S, diff)) <= gamma
 
 
 @njit

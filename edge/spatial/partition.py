@@ -13,6 +13,10 @@ zone and the three cube indices (16 bits each at the zone's edge: ±32 m at
 sort, and the 13 bits above stay free for a segment index
 (:func:`~progvlm.edge.spatial.registration.register_segments` de-duplicates all
 segments' elements in one sort).
+
+A tracked object sitting on a zone boundary would flip strategy every frame with depth noise;
+:func:`zone_with_hysteresis` keeps the finer of its two zones until it is ``ZONE_HYSTERESIS_M``
+clear of both boundaries.
 """
 
 from __future__ import annotations
@@ -33,6 +37,8 @@ KEY_BITS = _BITS
 """Bits per cube index in a packed key: x << 32 | y << 16 | z, plus the zone above."""
 ELEMENT_KEY_BITS = 3 * _BITS + 2
 """A packed key (zone and cube indices) is below ``2**ELEMENT_KEY_BITS``."""
+ZONE_HYSTERESIS_M = 0.03
+"""Distance from a zone boundary within which a tracked object keeps the finer of its two zones."""
 _OFFSET = 1 << (_BITS - 1)
 _MASK = (1 << _BITS) - 1
 
@@ -59,6 +65,16 @@ def zone_of(distance_m: npt.ArrayLike, config: ZoneConfig) -> npt.NDArray[np.int
     zone = np.full(d.shape, Zone.FAR, dtype=np.int8)
     zone[d < config.r2_m] = Zone.MID
     zone[d < config.r1_m] = Zone.NEAR
+    return zone
+
+
+def zone_with_hysteresis(zone: Zone, previous: Zone, distance_m: float, config: ZoneConfig,
+                         margin_m: float = ZONE_HYSTERESIS_M) -> Zone:
+    """The zone an object ``distance_m`` from the focus is processed in, given ``zone`` (the
+    object's zone now) and ``previous`` (its envelope's): the finer of the two while within
+    ``margin_m`` of either boundary, else ``zone``."""
+    if previous != zone and min(abs(distance_m - b) for b in (config.r1_m, config.r2_m)) < margin_m:
+        return Zone(min(int(previous), int(zone)))
     return zone
 
 

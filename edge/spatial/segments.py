@@ -198,3 +198,14 @@ def mask_from_depth(
     mask[:] = labels
     mask[plane.reshape(h, w)] = n + 1
     return mask
+
+
+def unclaimed_pixels(mask: npt.NDArray[np.int32], segmentation: Segmentation, stride: int = 16) -> IntArray:
+    """Flat indices, on a ``stride`` grid, of the pixels no object segment claims: the largest
+    background segment's when the segmenter labels one, else the mask's zeros (a sim or a real
+    segmenter leaves the table, the robot and the background at 0)."""
+    if segmentation.background:
+        return sample_pixels(mask, max(segmentation.background, key=lambda s: s.n_pixels), stride)
+    vv, uu = np.nonzero(mask[::stride, ::stride] == 0)
+    out: IntArray = vv * stride * mask.shape[1] + uu * stride
+    return out

@@ -7,17 +7,38 @@ seeded: the same points give the same plane in every run, which Open3D's multi-t
 ``segment_plane`` did not, even re-seeded) finds the dominant plane despite robot links and clutter, and a
 least-squares (SVD) refit on its inliers, trimmed once, refines it. The normal is
 oriented towards the camera, so "height above the support" is positive for
-anything the camera can see resting on it. The table does not move in the base
-frame, so the pipeline refits it only every few frames.
+anything the camera can see resting on it.
+
+:class:`SupportTracker` holds the plane across frames. The table does not move in the base
+frame, so it is refit only every ``REFIT_EVERY`` frames, or when the camera is much closer than
+at the last fit (stereo noise grows as z², so a closer view is a better plane); a fit that
+tilts away from the held plane, or comes from a much farther view, is something else and is
+not taken.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+from progvlm.edge.spatial.config import FrameConfig
 from progvlm.edge.spatial.envelopes import SupportPlane
+from progvlm.edge.spatial.frames import in_hand_box
+from progvlm.edge.spatial.projection import DepthArray, backproject
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+PLANE_MAX_DEPTH_M = 0.55
+"""Stereo depth noise grows as z²; beyond this the table is too noisy to fit."""
+REFIT_EVERY = 30
+"""Frames between support-plane refits (the table is static in the base frame)."""
+MIN_RANGE_SAMPLES = 50
+"""Support pixels with usable depth needed to measure the view's range to the table."""
+CLOSER_REFIT = 0.8
+"""A view this much closer (range ratio) than the held plane's refits it."""
+FARTHER_REJECT = 1.25
+"""A fit from a view this much farther (range ratio) than the held plane's is not taken."""
+MIN_NORMAL_DOT = 0.9
+"""A fit whose normal is farther than this (cosine) from the held plane's is not the support."""
 RANSAC_SEED = 0
 """Every RANSAC call draws its samples from a generator seeded with this: a frame folds the same way every run."""
 
@@ -81,3 +102,28 @@ def fit_plane(points: FloatArray, camera_origin: FloatArray, trim_m: float = 0.0
     if float(camera_origin @ normal + offset) < 0:
         normal, offset = -normal, -offset
     return SupportPlane(normal=normal, offset=offset)
+
+
+class SupportTracker:
+    """The support plane across frames (see the module docstring for when it is refit)."""
+
+    def __init__(self) -> None:
+        self.plane: SupportPlane | None = None
+        self.range_m = np.inf
+        """Median range of the support pixels the held plane was fit from."""
+
+    def update(self, depth_flat: DepthArray, pixels: IntArray, rays: FloatArray, T_base_cam: FloatArray,
+               T_base_ee: FloatArray, frames: FrameConfig, frame_index: int) -> SupportPlane | None:
+        """Refit from this frame's support ``pixels`` (flat indices,
+        :func:`~progvlm.edge.spatial.segments.unclaimed_pixels`)
+        if a refit is due, the robot's own hand left out; return the plane held now."""
+        d = depth_flat[pixels]
+        keep = np.isfinite(d) & (d > frames.min_depth_m) & (d < min(frames.max_depth_m, PLANE_MAX_DEPTH_M))
+        range_m = float(np.median(d[keep])) if keep.sum() >= MIN_RANGE_SAMPLES else np.inf
+        if self.plane is None or range_m < CLOSER_REFIT * self.range_m or frame_index % REFIT_EVERY == 0:
+            p_base = backproject(depth_flat, rays, pixels[keep], T_base_cam)
+            plane = ransac_plane(p_base[~in_hand_box(p_base, T_base_ee)], T_base_cam[:3, 3])
+            tilted = plane is not None and self.plane is not None and float(plane.normal @ self.plane.normal) < MIN_NORMAL_DOT
+            if plane is not None and not tilted and (self.plane is None or range_m <= FARTHER_REJECT * self.range_m):
+                self.plane, self.range_m = plane, range_m
+        return self.plane

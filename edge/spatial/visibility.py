@@ -3,7 +3,7 @@
 A segment cut by the border or by a nearer occluder shows only part of its object, so the
 pipeline lets it vote but not refit a whole-object envelope; a track whose centre projects
 into the image, in front of the depth there, was looked for and missed (the network decays it
-faster); a detection inside the held part's gate is a view of the part past the fingers.
+faster).
 """
 
 from __future__ import annotations
@@ -12,9 +12,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from progvlm.edge.spatial.envelopes import Envelope
 from progvlm.edge.spatial.jit import njit
-from progvlm.edge.spatial.network import Candidate
 from progvlm.edge.spatial.projection import project_to_pixels
 from progvlm.edge.spatial.segments import Segment
 
@@ -144,10 +142,3 @@ def in_view(K: FloatArray, T_base_cam: FloatArray, depth_m: DepthArray, p_base: 
         return False
     d = float(depth_m[v, u])
     return not (np.isfinite(d) and 0 < d < z[0] - HIDDEN_BEHIND_M)
-
-
-def inside_gate(env: Envelope, cand: Candidate, gamma: float) -> bool:
-    """The candidate's centre lies within the envelope's association gate."""
-    diff = cand.center - env.mean
-    S = env.cov + cand.spread + np.eye(3) * 1e-8
-    return float(diff @ np.linalg.solve(S, diff)) <= gamma

@@ -28,7 +28,7 @@ def measure(task: str, seed: int) -> tuple[float, list[float], int, int]:
     with robot, camera:
         pipe = SpatialPipeline(instruction=robot.world.scene.instruction)
         graph = survey(robot, camera, pipe)
-        pred = [(o.category, o.mean) for o in graph.objects if o.task_relevant]
+        pred = [(o.label, o.mean) for o in graph.objects if o.task_relevant]
         slpc = scoring.score_slpc(pred, scoring.slpc_ground_truth(robot.world), tol_m=0.01)
         ids = match_objects(robot.world, graph)
         objs = {o.id: o for o in graph.objects}

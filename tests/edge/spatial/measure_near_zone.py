@@ -42,7 +42,7 @@ def measure(seed: int, yaws: tuple[float, ...], frames: int, fuse: bool = True) 
                 obj = next((o for o in graph.objects if o.zone == "near" and name in o.category), None)
                 if obj is None:  # the test would fail here: say what the pipeline saw instead
                     print(f"seed {seed} {name} yaw {yaw:.2f}: no near {name}; saw",
-                          [(o.category, o.zone, np.round(o.mean, 3).tolist()) for o in graph.objects])
+                          [(o.label, o.zone, np.round(o.mean, 3).tolist()) for o in graph.objects])
                     errs.append(float("nan"))
                     continue
                 errs.append(float(np.linalg.norm(obj.mean - envelope_centre(robot.world, name))) * 1e3)

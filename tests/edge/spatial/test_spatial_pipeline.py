@@ -37,7 +37,7 @@ def test_truss_labels_centres_and_wire_size() -> None:
     pipe = SpatialPipeline(SpatialConfig(), "attributes", TRUSS)
     graph = _run(pipe, 4, ee_looking_down(0.48, 0.0, 0.40), noise_m=0.0005)
     assert len(graph.objects) == 4
-    by_cat = {o.category: o for o in graph.objects}
+    by_cat = {o.label: o for o in graph.objects}
     assert {"long red truss bar", "short blue truss bar"} <= set(by_cat)
     assert np.linalg.norm(by_cat["long red truss bar"].mean - CENTRES[0]) < 0.005
     assert np.linalg.norm(by_cat["short blue truss bar"].mean - CENTRES[1]) < 0.005
@@ -53,11 +53,11 @@ def test_truss_labels_centres_and_wire_size() -> None:
 def test_ids_stable_while_the_camera_moves() -> None:
     pipe = SpatialPipeline(SpatialConfig(), "attributes", TRUSS)
     first = _run(pipe, 1, ee_looking_down(0.48, 0.0, 0.40))
-    ids = {o.category: o.id for o in first.objects if o.task_relevant}
+    ids = {o.label: o.id for o in first.objects if o.task_relevant}
     for k in range(2, 30):
         x = 0.48 + 0.03 * np.sin(k / 5)
         graph = _run(pipe, 1, ee_looking_down(x, 0.02 * np.cos(k / 7), 0.40 + 0.02 * np.sin(k / 3)), start=k)
-        assert {o.category: o.id for o in graph.objects if o.task_relevant} == ids
+        assert {o.label: o.id for o in graph.objects if o.task_relevant} == ids
         assert len(graph.objects) == 4
 
 
@@ -87,9 +87,9 @@ def test_bad_frames_are_skipped_with_a_count_or_raise() -> None:
 def test_depth_clustering_fallback_without_masks() -> None:
     pipe = SpatialPipeline(SpatialConfig(), "attributes", TRUSS)
     graph = _run(pipe, 3, ee_looking_down(0.48, 0.0, 0.40), with_mask=False)
-    cats = {o.category for o in graph.objects}
+    cats = {o.label for o in graph.objects}
     assert {"long red truss bar", "short blue truss bar"} <= cats
-    red = next(o for o in graph.objects if o.category == "long red truss bar")
+    red = next(o for o in graph.objects if o.label == "long red truss bar")
     assert np.linalg.norm(red.mean - CENTRES[0]) < 0.006
 
 

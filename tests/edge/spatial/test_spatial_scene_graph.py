@@ -46,3 +46,35 @@ def test_d_ij_formula() -> None:
     D = normalized_distances(means, covs)
     assert np.isclose(D[0, 1], 0.03 / np.sqrt(5e-4))
     assert np.isclose(normalized_distances(means, covs, "directional")[0, 1], 0.03 / np.sqrt(2e-4))
+
+
+def test_the_graph_is_built_as_the_wire_carries_it() -> None:
+    """Canonical categories with the labeler's phrase as the label, and every float already float32: the
+    decoded copy is the graph itself, so the edge acts on the numbers the cloud plans on."""
+    from progvlm.common.codec import decode_as, encode
+    from progvlm.common.messages import Component, SceneGraph
+    from progvlm.edge.spatial.config import EnvelopeConfig, NetworkConfig
+    from progvlm.edge.spatial.envelopes import unit_envelope
+    from progvlm.edge.spatial.network import SpatialNetwork
+    from progvlm.edge.spatial.partition import Zone
+    from progvlm.edge.spatial.scene_graph import build_scene_graph
+
+    rng = np.random.default_rng(7)
+    net = SpatialNetwork(NetworkConfig())
+    for k, phrase in enumerate(("aviation connector plug", "receptacle", "long red truss bar")):
+        env = unit_envelope(rng.normal(size=3) * 0.01 + [0.4 + 0.01 * k, 0.0, 0.02], Zone.NEAR, EnvelopeConfig())
+        track = net.new_track(phrase, True, env, 1_000)
+        track.confidence = float(rng.uniform(0.2, 0.9))
+        track.components = [Component(name="bore0", kind="bore", center=rng.normal(size=3) * 0.1,
+                                      axis=[0.0, 0.0, 1.0], radius_m=float(rng.uniform(0.004, 0.006)),
+                                      key_dir=[0.6, 0.8, 0.0])]
+    T = np.eye(4)
+    T[:3, 3] = rng.normal(size=3) * 0.3
+    graph = build_scene_graph(net, focus=rng.normal(size=3) * 0.3, T_base_ee=T, gripper_width_m=0.0123456789,
+                              frame_seq=3, stamp_ns=5_000, seq=2)
+    assert [(o.category, o.label) for o in graph.objects] == [
+        ("plug", "aviation connector plug"), ("receptacle", "receptacle"), ("truss_bar", "long red truss bar")]
+    assert graph.relations, "the parts are close: the graph must list relations for this test to cover d_ij"
+    stamped = graph.model_copy(update={"seq": 9, "stamp_ns": 5_000})
+    assert decode_as(encode(stamped, 9, 5_000), SceneGraph).model_dump_json() == stamped.model_dump_json()
+    assert graph.objects[0].mean[0] != float(net.tracks[0].envelope.mean[0])  # rounded, not the track's float64

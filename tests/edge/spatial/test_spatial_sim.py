@@ -22,7 +22,7 @@ def _slpc(task: str, seed: int) -> float:
     with robot, camera:
         pipe = SpatialPipeline(instruction=robot.world.scene.instruction)
         graph = survey(robot, camera, pipe)
-        pred = [(o.category, o.mean) for o in graph.objects if o.task_relevant]
+        pred = [(o.label, o.mean) for o in graph.objects if o.task_relevant]
         return scoring.score_slpc(pred, scoring.slpc_ground_truth(robot.world), tol_m=0.01)
 
 
@@ -32,7 +32,7 @@ def test_slpc_and_mid_zone_centres(task: str) -> None:
     with robot, camera:
         pipe = SpatialPipeline(instruction=robot.world.scene.instruction)
         graph = survey(robot, camera, pipe)
-        pred = [(o.category, o.mean) for o in graph.objects if o.task_relevant]
+        pred = [(o.label, o.mean) for o in graph.objects if o.task_relevant]
         assert scoring.score_slpc(pred, scoring.slpc_ground_truth(robot.world), tol_m=0.01) == 1.0
         ids = match_objects(robot.world, graph)
         objs = {o.id: o for o in graph.objects}
@@ -123,7 +123,7 @@ def test_slot_survey_measures_rim_floor_and_axis(seed: int) -> None:
     with robot, camera:
         pipe = SpatialPipeline(instruction=robot.world.scene.instruction)
         graph = survey(robot, camera, pipe)
-        slot = next(o for o in graph.objects if "left slot" in o.category)
+        slot = next(o for o in graph.objects if "left slot" in o.label)
         pipe.set_focus_object(slot.id)
         T_gt = robot.world.body_pose("slot_left")
         w, v = np.linalg.eigh(np.asarray(slot.cov)[:2, :2])
