@@ -4,7 +4,8 @@
     progvlm edge --robot franky --robot-arg host=172.16.0.2 --camera realsense --config deploy/edge.json5
 
 Backends come from the string-keyed registries in :mod:`progvlm.edge.interfaces` (imported
-lazily); the node's I/O contract and its two clocks are in :mod:`progvlm.edge.node`.
+lazily); the node's I/O contract is in :mod:`progvlm.edge.node`, its two clocks in
+:mod:`progvlm.edge.loops`.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from progvlm.common.cliargs import add_session_args, session_settings
 from progvlm.common.errors import ProgvlmError
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.interfaces import CAMERAS, ROBOTS
+from progvlm.edge.loops import LockstepLoop, WallClockLoop
 from progvlm.edge.node import EdgeNode
 from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.pipeline import SpatialPipeline
@@ -90,11 +92,12 @@ def main(argv: list[str] | None = None) -> int:
     with robot, camera, Bus(session_settings(args), clock=camera.now_ns) as bus:
         pipeline = SpatialPipeline(SpatialConfig(dual_layer=not args.no_dual_layer), instruction=instruction)
         node = EdgeNode(bus, args.name, robot, camera, pipeline, Executor(robot),
-                        instruction=instruction, lockstep=lockstep).start()
+                        instruction=instruction, inline_goals=lockstep).start()
+        loop = LockstepLoop(node) if lockstep else WallClockLoop(node)
         log.info("edge up: robot=%s camera=%s clock=%s keys=%s", args.robot, args.camera or args.robot,
                  "lockstep" if lockstep else "wall", node.keys.all)
         try:
-            node.run(stop, until=(lambda _n: time.monotonic() > deadline) if deadline else None)
+            loop.run(stop, until=(lambda _n: time.monotonic() > deadline) if deadline else None)
         except KeyboardInterrupt:
             pass
         finally:

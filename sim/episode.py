@@ -7,11 +7,11 @@ and at each scene the edge publishes, to score SLPC on the scenes the planner us
 (those a goal names as its ``scene_seq``) against where the objects were in that view.
 Nothing read from it is published to the edge or cloud.
 
-By default the edge runs in **lockstep** with the simulator (:class:`EdgeNode` with
-``lockstep=True``): goals run on this process's main loop and perception folds one frame
+By default the edge runs in **lockstep** with the simulator (:class:`~progvlm.edge.loops.LockstepLoop`
+over an :class:`EdgeNode` with ``inline_goals=True``): goals run on this process's main loop and perception folds one frame
 per observation, so sim time advances only inside the robot commands of goals, and stands
 still while the cloud thinks. A seed's physics and outcome then do not depend on machine
-load or on the cloud's latency. ``lockstep=False`` is the wall-clock mode a real robot runs.
+load or on the cloud's latency. ``lockstep=False`` is the wall-clock loop a real robot runs.
 
 Ends when the cloud's task memory says done, when the cloud's liveliness goes after
 it was seen, or at the wall-time limit. Writes ``episode.json`` and keyframes
@@ -35,6 +35,7 @@ from progvlm.common.bus import Bus
 from progvlm.common.messages import Stats, TaskMemorySnapshot
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
+from progvlm.edge.loops import LockstepLoop, WallClockLoop
 from progvlm.edge.node import EdgeNode
 from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.pipeline import SpatialPipeline
@@ -187,7 +188,8 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
     with robot, camera, Bus(settings, clock=camera.now_ns) as bus:
         pipeline = SpatialPipeline(SpatialConfig(dual_layer=spec.dual_layer), instruction=instruction)
         node = EdgeNode(bus, spec.robot_name, robot, camera, pipeline, Executor(robot), instruction=instruction,
-                        lockstep=spec.lockstep).start()
+                        inline_goals=spec.lockstep).start()
+        loop = LockstepLoop(node) if spec.lockstep else WallClockLoop(node)
         slpc = _SlpcRecorder(world)
         node.on_scene = slpc.on_scene
         on_accept = node.server.on_accept
@@ -209,7 +211,7 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
             if frames:
                 frames.keyframe("000_start", None)
             while time.monotonic() - t0 < spec.timeout_s:
-                node.step()
+                loop.step()
                 snap = memory[-1] if memory else None
                 if snap is not None and frames is not None and not node.busy:
                     for st in snap.subtasks:

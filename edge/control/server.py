@@ -110,6 +110,11 @@ class ActionServer:
                  tb: TracebackType | None) -> None:
         self.close()
 
+    @property
+    def busy(self) -> bool:
+        """A goal is accepted and has not finished running (its result is published right after)."""
+        return self._current is not None
+
     # --- presence -------------------------------------------------------------------------
     @property
     def holding(self) -> bool:

@@ -1,5 +1,5 @@
-"""The edge node in lockstep with the simulator: sim time advances only inside goals, and each
-observation folds exactly one frame. Real MuJoCo, real perception, real Zenoh on loopback."""
+"""The edge node under its lockstep loop with the simulator: sim time advances only inside goals, and
+each observation folds exactly one frame. Real MuJoCo, real perception, real Zenoh on loopback."""
 
 from __future__ import annotations
 
@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 from progvlm.common import keys as K
 from progvlm.common.bus import Bus
+from progvlm.common.errors import ConfigError
 from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalReply, SceneGraph
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
-from progvlm.edge.node import OBSERVE_FRAMES, EdgeNode
+from progvlm.edge.loops import OBSERVE_FRAMES, LockstepLoop, WallClockLoop
+from progvlm.edge.node import EdgeNode
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 
 sim_devices = pytest.importorskip("progvlm.sim.devices", reason="needs the simulator")
@@ -40,32 +42,32 @@ class Listener:
 
 
 @pytest.fixture
-def lockstep_rig(port: int) -> Iterator[tuple[EdgeNode, Listener, Bus]]:
+def lockstep_rig(port: int) -> Iterator[tuple[LockstepLoop, Listener, Bus]]:
     robot, camera = sim_devices.make_sim("connector-docking", seed=1)
     instruction = robot.world.scene.instruction
     with robot, camera, Bus(SessionSettings(listen=[f"tcp/127.0.0.1:{port}"]), clock=camera.now_ns) as edge_bus, \
             Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as cloud_bus:
         node = EdgeNode(edge_bus, "fr3", robot, camera, SpatialPipeline(instruction=instruction), Executor(robot),
-                        instruction=instruction, lockstep=True).start()
+                        instruction=instruction, inline_goals=True).start()
         try:
-            yield node, Listener(cloud_bus), cloud_bus
+            yield LockstepLoop(node), Listener(cloud_bus), cloud_bus
         finally:
             node.close()
 
 
-def _first_observation(node: EdgeNode, cloud: Listener) -> None:
+def _first_observation(loop: LockstepLoop, cloud: Listener) -> None:
     """Let the cloud session join, step once, and wait for the start-up scene the cloud plans on."""
     time.sleep(0.3)
-    node.step()
+    loop.step()
     cloud.wait(lambda: len(cloud.scenes) == 1)
 
 
 def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observed_once(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
-    node, cloud, bus = lockstep_rig
-    robot = node.robot
+    loop, cloud, bus = lockstep_rig
+    node, robot = loop.node, loop.node.robot
     time.sleep(0.3)  # let the cloud session join
     for _ in range(30):
-        node.step()
+        loop.step()
     assert node.counters["scenes"] == 1 and robot.sim_time_ns() == 0  # one observation, no time passed
     cloud.wait(lambda: len(cloud.scenes) == 1)
 
@@ -75,12 +77,12 @@ def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observe
     assert reply.accepted, reply
     time.sleep(0.2)
     assert robot.sim_time_ns() == 0, "an accepted goal must not run before the edge steps"
-    node.step()  # runs the goal on this thread, then observes once
+    loop.step()  # runs the goal on this thread, then observes once
     t_after = robot.sim_time_ns()
     assert t_after > 0
     np.testing.assert_allclose(robot.state().T_base_ee[:3, 3], [0.45, 0.05, 0.3], atol=1e-3)
     for _ in range(30):
-        node.step()
+        loop.step()
     assert robot.sim_time_ns() == t_after and node.counters["scenes"] == 2
     cloud.wait(lambda: len(cloud.scenes) == 2 and len(cloud.results) == 1)
     assert cloud.results[0].status == "succeeded"
@@ -88,31 +90,42 @@ def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observe
 
 
 def test_lockstep_refusal_is_followed_by_exactly_one_observation(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
-    node, cloud, bus = lockstep_rig
-    _first_observation(node, cloud)
+    loop, cloud, bus = lockstep_rig
+    node = loop.node
+    _first_observation(loop, cloud)
     far = ActionGoal(goal_id="far", scene_seq=cloud.scenes[0].seq,
                      calls=[ActionCall(name="move_to", args={"x": 0.95, "y": 0.0, "z": 0.3})])
     assert not bus.query(KEYS.action_goal, far, GoalReply, timeout_s=5.0).accepted
     for _ in range(10):
-        node.step()
+        loop.step()
     assert node.counters["scenes"] == 2 and node.robot.sim_time_ns() == 0
     cloud.wait(lambda: len(cloud.scenes) == 2 and len(cloud.results) == 1)
     assert cloud.results[0].status == "refused"
 
 
 def test_lockstep_observe_folds_its_still_frames_on_the_stepping_thread(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
-    node, cloud, bus = lockstep_rig
-    _first_observation(node, cloud)
+    loop, cloud, bus = lockstep_rig
+    node = loop.node
+    _first_observation(loop, cloud)
     goal = ActionGoal(goal_id="look", scene_seq=cloud.scenes[0].seq,
                       calls=[ActionCall(name="observe", args={"hold_s": 0.2})])
     assert bus.query(KEYS.action_goal, goal, GoalReply, timeout_s=5.0).accepted
-    node.step()  # no other thread folds: a wait here would time out instead
+    loop.step()  # no other thread folds: a wait here would time out instead
     assert node.counters["scenes"] == 1 + OBSERVE_FRAMES + 1  # start, the still frames, the re-observation
     cloud.wait(lambda: len(cloud.results) == 1 and len(cloud.scenes) == 1 + OBSERVE_FRAMES + 1)
     assert cloud.results[0].status == "succeeded"
     stamps = [sc.stamp_ns for sc in cloud.scenes]
     assert len(set(stamps[1:1 + OBSERVE_FRAMES])) == OBSERVE_FRAMES  # each a new frame of the held-still arm
     assert node.robot.sim_time_ns() < 0.2e9 + (OBSERVE_FRAMES + 1) * 0.05e9
+
+
+def test_a_loop_refuses_a_node_whose_goals_run_elsewhere(port: int) -> None:
+    robot, camera = sim_devices.make_sim("connector-docking", seed=1)
+    with robot, camera, Bus(SessionSettings(listen=[f"tcp/127.0.0.1:{port}"]), clock=camera.now_ns) as bus:
+        for inline, loop_cls in ((False, LockstepLoop), (True, WallClockLoop)):
+            node = EdgeNode(bus, "fr3", robot, camera, SpatialPipeline(), Executor(robot), inline_goals=inline)
+            with pytest.raises(ConfigError, match="inline_goals"):
+                loop_cls(node)
 
 
 def test_the_same_frame_folds_into_the_same_scene_graph_in_fresh_pipelines() -> None:
