@@ -18,7 +18,7 @@ if none exists yet), so build the robot first.
 Time and threads: sim time advances only inside robot commands (each holds
 ``world.command_lock`` for its whole duration) and when a camera caller wants a fresher
 frame than exists while no command runs. ``SimRobot.time_in_commands_only`` says so, and
-the edge then runs in lockstep with the sim (``progvlm.edge.node``): it reads the camera
+the edge then runs in lockstep with the sim (``progvlm.edge.loops``): it reads the camera
 only at observation points and runs goals on the same loop, so no sim time passes while
 the edge or the cloud is busy and a seed's episode is the same at any machine load. Robot commands and camera reads may come from
 different threads; physics steps and renders serialise on ``world.lock``. Ground truth

@@ -7,11 +7,12 @@ and at each scene the edge publishes, to score SLPC on the scenes the planner us
 (those a goal names as its ``scene_seq``) against where the objects were in that view.
 Nothing read from it is published to the edge or cloud.
 
-By default the edge runs in **lockstep** with the simulator (:class:`~progvlm.edge.loops.LockstepLoop`
-over an :class:`EdgeNode` with ``inline_goals=True``): goals run on this process's main loop and perception folds one frame
-per observation, so sim time advances only inside the robot commands of goals, and stands
-still while the cloud thinks. A seed's physics and outcome then do not depend on machine
-load or on the cloud's latency. ``lockstep=False`` is the wall-clock loop a real robot runs.
+By default the edge runs in **lockstep** with the simulator
+(:class:`~progvlm.edge.loops.LockstepLoop` over an :class:`EdgeNode` with ``inline_goals=True``):
+goals run on this process's main loop and perception folds one frame per observation, so sim
+time advances only inside the robot commands of goals, and stands still while the cloud thinks.
+A seed's physics and outcome then do not depend on machine load or on the cloud's latency.
+``lockstep=False`` is the wall-clock loop a real robot runs.
 
 Ends when the cloud's task memory says done, when the cloud's liveliness goes after
 it was seen, or at the wall-time limit. Writes ``episode.json`` and keyframes

@@ -65,7 +65,7 @@ class Executor:
         self.observing = threading.Event()
         """Set while an ``observe`` call holds the arm still: perception may run during the goal."""
         self.on_observe: Callable[[], None] | None = None
-        """Called after an ``observe`` hold; blocks until perception has seen the still scene (see EdgeNode)."""
+        """Called after an ``observe`` hold; blocks until perception has seen the still scene (see edge/loops.py)."""
 
     # --- public ------------------------------------------------------------------------
     def cancel(self) -> None:

@@ -143,3 +143,39 @@ def test_the_same_frame_folds_into_the_same_scene_graph_in_fresh_pipelines() -> 
         for oa, ob in zip(a.objects, b.objects, strict=True):
             np.testing.assert_array_equal(oa.mean, ob.mean)
             np.testing.assert_array_equal(oa.cov, ob.cov)
+
+
+def test_wall_clock_loop_folds_an_observe_calls_still_frames_and_re_observes_after_the_result(port: int) -> None:
+    """Goals on the server's worker: the loop folds frames while an ``observe`` call holds the arm (the
+    call waits for them), and the result is followed by a scene at least as new as it."""
+    robot, camera = sim_devices.make_sim("connector-docking", seed=1)
+    instruction = robot.world.scene.instruction
+    with robot, camera, Bus(SessionSettings(listen=[f"tcp/127.0.0.1:{port}"]), clock=camera.now_ns) as edge_bus, \
+            Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as cloud_bus:
+        node = EdgeNode(edge_bus, "fr3", robot, camera, SpatialPipeline(instruction=instruction), Executor(robot),
+                        instruction=instruction).start()
+        try:
+            loop, cloud = WallClockLoop(node), Listener(cloud_bus)
+            time.sleep(0.3)  # let the cloud session join
+            loop.step()
+            cloud.wait(lambda: len(cloud.scenes) >= 1)
+            goal = ActionGoal(goal_id="look", scene_seq=cloud.scenes[-1].seq,
+                              calls=[ActionCall(name="observe", args={"hold_s": 0.2})])
+            assert cloud_bus.query(KEYS.action_goal, goal, GoalReply, timeout_s=5.0).accepted
+            scenes_at_accept = node.counters["scenes"]
+            deadline = time.monotonic() + 60.0
+            while node.busy and time.monotonic() < deadline:
+                loop.step()
+                time.sleep(0.005)
+            assert not node.busy, "the observe goal did not finish"
+            assert node.counters["scenes"] - scenes_at_accept >= OBSERVE_FRAMES  # folded while it held still
+            cloud.wait(lambda: len(cloud.results) == 1)
+            assert cloud.results[0].status == "succeeded"
+            result_stamp = cloud.results[0].stamp_ns
+            deadline = time.monotonic() + 30.0
+            while not any(sc.stamp_ns >= result_stamp for sc in cloud.scenes) and time.monotonic() < deadline:
+                loop.step()
+                time.sleep(0.005)
+            assert any(sc.stamp_ns >= result_stamp for sc in cloud.scenes), "no re-observation after the result"
+        finally:
+            node.close()

@@ -122,8 +122,10 @@ def test_refusals_come_back_at_once_with_a_reason_and_nothing_moves(rig) -> None
 
 
 def test_cancel_stops_a_running_goal(rig) -> None:  # type: ignore[no-untyped-def]
-    robot, _server, cloud, _ = rig
+    robot, server, cloud, _ = rig
+    assert not server.busy
     assert cloud.goal("long", [_move(0.6, -0.25, 0.12, speed=0.05)]).accepted
+    assert server.busy  # from the acceptance on, before the worker picks the goal up
     time.sleep(0.2)
     dup = cloud.goal("long", [_move()])
     assert not dup.accepted and dup.reason_code == "duplicate_goal"
@@ -133,6 +135,7 @@ def test_cancel_stops_a_running_goal(rig) -> None:  # type: ignore[no-untyped-de
     assert reply.canceled, reply
     result = cloud.result("long")
     assert result.status == "canceled"
+    assert not server.busy  # the slot is free before the result is published
     assert np.linalg.norm(robot.state().T_base_ee[:3, 3] - [0.6, -0.25, 0.12]) > 0.02
     assert not cloud.cancel("long").canceled
 
