@@ -115,7 +115,7 @@ class EdgeNode:
         """Fold the current frame again, even if it was folded: labels follow a new instruction (the loop
         clears it when it folds)."""
         self.timings: dict[str, float] = {"perception_s": 0.0, "seeing_in_goals_s": 0.0}
-        """Wall seconds this node spent in perception (pipeline update and vocabulary mapping), and the part of
+        """Wall seconds this node spent in perception (the pipeline's update), and the part of
         goals' time spent reading and folding frames (an ``observe`` call's still frames, lockstep)."""
         self.counters: dict[str, int] = {"scenes": 0, "stale_frames": 0, "device_errors": 0}
         self._fixed_instruction = instruction
