@@ -190,17 +190,14 @@ class SpatialNetwork:
             return ViewUse.PARTIAL
         return ViewUse.WHOLE
 
-    def vote(self, use: ViewUse, owner: int | None, category: str, task_relevant: bool, score: float,
-             stamp_ns: int) -> Track:
-        """Fold an in-hand or partial view (:meth:`triage`): the track keeps its envelope; a partial
-        view votes on the label, an in-hand one only counts as seen."""
-        if use is ViewUse.IN_HAND:
-            held = self.held_track()
-            assert held is not None
-            return self.observe(held.id, held.category, held.task_relevant, held.envelope, stamp_ns, weight=0.0)
-        if use is not ViewUse.PARTIAL or owner is None:
-            raise ValueError(f"vote folds an in-hand or partial view of a track, got {use.value} (owner {owner})")
-        known = self.tracks[owner]
+    def vote_in_hand(self, held: Track, stamp_ns: int) -> Track:
+        """Fold an in-hand view (:meth:`triage`): the held track counts as seen and keeps its envelope,
+        which rides with the end-effector, and its label."""
+        return self.observe(held.id, held.category, held.task_relevant, held.envelope, stamp_ns, weight=0.0)
+
+    def vote_partial(self, track_id: int, category: str, task_relevant: bool, score: float, stamp_ns: int) -> Track:
+        """Fold a partial view (:meth:`triage`): the track keeps its envelope; the view votes on its label."""
+        known = self.tracks[track_id]
         return self.observe(known.id, category, task_relevant, known.envelope, stamp_ns,
                             weight=label_vote(score, partial=True))
 

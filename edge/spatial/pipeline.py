@@ -254,9 +254,14 @@ class SpatialPipeline:
         fitted: list[_Fitted] = []
         for d, lab, owner, cand in zip(dets, labels, owners, cands, strict=True):
             use = self.network.triage(owner, cand, d.truncated, d.occluded)
-            if use is not ViewUse.WHOLE:
-                self.network.vote(use, owner, lab.category, lab.task_relevant, lab.score, stamp_ns)
-                self.counters["in_hand_views" if use is ViewUse.IN_HAND else "truncated_views"] += 1
+            held_track = self.network.held_track()
+            if use is ViewUse.IN_HAND and held_track is not None:
+                self.network.vote_in_hand(held_track, stamp_ns)
+                self.counters["in_hand_views"] += 1
+                continue
+            if use is ViewUse.PARTIAL and owner is not None:
+                self.network.vote_partial(owner, lab.category, lab.task_relevant, lab.score, stamp_ns)
+                self.counters["truncated_views"] += 1
                 continue
             known = self.network.tracks.get(owner) if owner is not None else None
             # The first whole view replaces an envelope built from partial ones.

@@ -48,3 +48,30 @@ def test_each_detection_joins_its_own_track_and_a_far_one_opens_a_new_one() -> N
              Candidate("plug", True, np.array([0.398, -0.001, 0.02]), cov * 0.5),
              Candidate("plug", True, np.array([0.70, 0.2, 0.02]), cov * 0.5)]
     assert net.associate(cands) == [ids[1], ids[0], None]
+
+
+def test_triage_in_hand_partial_and_whole_views_and_what_a_vote_changes() -> None:
+    from progvlm.edge.spatial.network import MIN_LABEL_VOTE, TRUNCATED_VOTE, ViewUse, label_vote
+
+    net = SpatialNetwork(NetworkConfig())
+    cov = np.eye(3) * 1e-4
+    bar = net.new_track("red bar", True, Envelope(np.array([0.4, 0.0, 0.02]), cov, Zone.MID), 0)
+    slot = net.new_track("left slot", True, Envelope(np.array([0.5, 0.1, 0.01]), cov, Zone.MID), 0)
+    at = lambda p: Candidate("red bar", True, np.asarray(p, dtype=float), cov)  # noqa: E731
+    # Nothing held: a whole view refits; a truncated one only once the track was seen whole.
+    assert net.triage(bar.id, at(bar.envelope.mean), truncated=True, occluded=False) is ViewUse.WHOLE
+    bar.complete = True
+    assert net.triage(bar.id, at(bar.envelope.mean), truncated=True, occluded=False) is ViewUse.PARTIAL
+    assert net.triage(slot.id, at(slot.envelope.mean), truncated=False, occluded=True) is ViewUse.PARTIAL
+    assert net.triage(None, at([0.2, -0.2, 0.0]), truncated=False, occluded=False) is ViewUse.WHOLE
+    # Held: a view inside its gate is the part past the fingers; a surveyed target under it is partial.
+    bar.grasped, slot.surveyed = True, True
+    assert net.held_track() is bar
+    assert net.triage(None, at(bar.envelope.mean + 0.001), truncated=False, occluded=False) is ViewUse.IN_HAND
+    assert net.triage(slot.id, at(slot.envelope.mean), truncated=False, occluded=False) is ViewUse.PARTIAL
+    env_before, votes_before = bar.envelope, dict(bar.votes)
+    net.vote_in_hand(bar, 5)
+    assert bar.envelope is env_before and dict(bar.votes) == votes_before and bar.last_seen_ns == 5
+    net.vote_partial(slot.id, "right slot", True, 0.8, 6)
+    assert slot.votes["right slot"] == TRUNCATED_VOTE * 0.8 and slot.category == "left slot"
+    assert label_vote(0.0, partial=False) == MIN_LABEL_VOTE
