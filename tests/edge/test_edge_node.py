@@ -1,5 +1,5 @@
-"""The edge node in lockstep with the simulator: sim time advances only inside goals, and each
-observation folds exactly one frame. Real MuJoCo, real perception, real Zenoh on loopback."""
+"""The edge node under its lockstep loop with the simulator: sim time advances only inside goals, and
+each observation folds exactly one frame. Real MuJoCo, real perception, real Zenoh on loopback."""
 
 from __future__ import annotations
 
@@ -12,10 +12,12 @@ import pytest
 from progvlm.common import keys as K
 from progvlm.common import stats_catalog, streams
 from progvlm.common.bus import Bus
+from progvlm.common.errors import ConfigError
 from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, SceneGraph, Stats
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
-from progvlm.edge.node import OBSERVE_FRAMES, EdgeNode
+from progvlm.edge.loops import OBSERVE_FRAMES, LockstepLoop, WallClockLoop
+from progvlm.edge.node import EdgeNode
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 
 sim_devices = pytest.importorskip("progvlm.sim.devices", reason="needs the simulator")
@@ -41,32 +43,32 @@ class Listener:
 
 
 @pytest.fixture
-def lockstep_rig(port: int) -> Iterator[tuple[EdgeNode, Listener, Bus]]:
+def lockstep_rig(port: int) -> Iterator[tuple[LockstepLoop, Listener, Bus]]:
     robot, camera = sim_devices.make_sim("connector-docking", seed=1)
     instruction = robot.world.scene.instruction
     with robot, camera, Bus(SessionSettings(listen=[f"tcp/127.0.0.1:{port}"]), clock=camera.now_ns) as edge_bus, \
             Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as cloud_bus:
         node = EdgeNode(edge_bus, "fr3", robot, camera, SpatialPipeline(instruction=instruction), Executor(robot),
-                        instruction=instruction, lockstep=True).start()
+                        instruction=instruction, inline_goals=True).start()
         try:
-            yield node, Listener(cloud_bus), cloud_bus
+            yield LockstepLoop(node), Listener(cloud_bus), cloud_bus
         finally:
             node.close()
 
 
-def _first_observation(node: EdgeNode, cloud: Listener) -> None:
+def _first_observation(loop: LockstepLoop, cloud: Listener) -> None:
     """Let the cloud session join, step once, and wait for the start-up scene the cloud plans on."""
     time.sleep(0.3)
-    node.step()
+    loop.step()
     cloud.wait(lambda: len(cloud.scenes) == 1)
 
 
 def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observed_once(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
-    node, cloud, bus = lockstep_rig
-    robot = node.robot
+    loop, cloud, bus = lockstep_rig
+    node, robot = loop.node, loop.node.robot
     time.sleep(0.3)  # let the cloud session join
     for _ in range(30):
-        node.step()
+        loop.step()
     assert node.counters["scenes"] == 1 and robot.sim_time_ns() == 0  # one observation, no time passed
     cloud.wait(lambda: len(cloud.scenes) == 1)
 
@@ -76,12 +78,12 @@ def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observe
     assert reply.accepted, reply
     time.sleep(0.2)
     assert robot.sim_time_ns() == 0, "an accepted goal must not run before the edge steps"
-    node.step()  # runs the goal on this thread, then observes once
+    loop.step()  # runs the goal on this thread, then observes once
     t_after = robot.sim_time_ns()
     assert t_after > 0
     np.testing.assert_allclose(robot.state().T_base_ee[:3, 3], [0.45, 0.05, 0.3], atol=1e-3)
     for _ in range(30):
-        node.step()
+        loop.step()
     assert robot.sim_time_ns() == t_after and node.counters["scenes"] == 2
     cloud.wait(lambda: len(cloud.scenes) == 2 and len(cloud.results) == 1)
     assert cloud.results[0].status == "succeeded"
@@ -89,25 +91,27 @@ def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observe
 
 
 def test_lockstep_refusal_is_followed_by_exactly_one_observation(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
-    node, cloud, bus = lockstep_rig
-    _first_observation(node, cloud)
+    loop, cloud, bus = lockstep_rig
+    node = loop.node
+    _first_observation(loop, cloud)
     far = ActionGoal(goal_id="far", scene_seq=cloud.scenes[0].seq,
                      calls=[ActionCall(name="move_to", args={"x": 0.95, "y": 0.0, "z": 0.3})])
     assert not bus.query(streams.GOAL, KEYS, far, timeout_s=5.0).accepted
     for _ in range(10):
-        node.step()
+        loop.step()
     assert node.counters["scenes"] == 2 and node.robot.sim_time_ns() == 0
     cloud.wait(lambda: len(cloud.scenes) == 2 and len(cloud.results) == 1)
     assert cloud.results[0].status == "refused"
 
 
 def test_lockstep_observe_folds_its_still_frames_on_the_stepping_thread(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
-    node, cloud, bus = lockstep_rig
-    _first_observation(node, cloud)
+    loop, cloud, bus = lockstep_rig
+    node = loop.node
+    _first_observation(loop, cloud)
     goal = ActionGoal(goal_id="look", scene_seq=cloud.scenes[0].seq,
                       calls=[ActionCall(name="observe", args={"hold_s": 0.2})])
     assert bus.query(streams.GOAL, KEYS, goal, timeout_s=5.0).accepted
-    node.step()  # no other thread folds: a wait here would time out instead
+    loop.step()  # no other thread folds: a wait here would time out instead
     assert node.counters["scenes"] == 1 + OBSERVE_FRAMES + 1  # start, the still frames, the re-observation
     cloud.wait(lambda: len(cloud.results) == 1 and len(cloud.scenes) == 1 + OBSERVE_FRAMES + 1)
     assert cloud.results[0].status == "succeeded"
@@ -117,8 +121,9 @@ def test_lockstep_observe_folds_its_still_frames_on_the_stepping_thread(lockstep
 
 
 def test_every_statistic_the_edge_publishes_is_in_the_catalogue(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
-    node, cloud, bus = lockstep_rig
-    _first_observation(node, cloud)
+    loop, cloud, bus = lockstep_rig
+    node = loop.node
+    _first_observation(loop, cloud)
     got: list[Stats] = []
 
     def on_stats(_k: str, msg: Stats) -> None:
@@ -130,12 +135,21 @@ def test_every_statistic_the_edge_publishes_is_in_the_catalogue(lockstep_rig) ->
     deadline = time.monotonic() + 10.0
     with cloud.cond:
         while not got and time.monotonic() < deadline:  # again until heard: statistics are a drop stream
-            node._publish_stats()  # noqa: SLF001 - the 1 Hz statistics, now rather than after a second of stepping
+            node.publish_stats()  # the 1 Hz statistics, now rather than after a second of stepping
             cloud.cond.wait(0.2)
     assert got, "no statistics arrived"
     stats = got[0]
     assert stats.counters["scenes"] == 1 and stats.counters["frames"] == 1 and "t_graph_s" in stats.gauges
     assert stats_catalog.undocumented("edge", stats.counters, stats.gauges) == []
+
+
+def test_a_loop_refuses_a_node_whose_goals_run_elsewhere(port: int) -> None:
+    robot, camera = sim_devices.make_sim("connector-docking", seed=1)
+    with robot, camera, Bus(SessionSettings(listen=(f"tcp/127.0.0.1:{port}",)), clock=camera.now_ns) as bus:
+        for inline, loop_cls in ((False, LockstepLoop), (True, WallClockLoop)):
+            node = EdgeNode(bus, "fr3", robot, camera, SpatialPipeline(), Executor(robot), inline_goals=inline)
+            with pytest.raises(ConfigError, match="inline_goals"):
+                loop_cls(node)
 
 
 def test_the_same_frame_folds_into_the_same_scene_graph_in_fresh_pipelines() -> None:
@@ -153,3 +167,39 @@ def test_the_same_frame_folds_into_the_same_scene_graph_in_fresh_pipelines() -> 
         for oa, ob in zip(a.objects, b.objects, strict=True):
             np.testing.assert_array_equal(oa.mean, ob.mean)
             np.testing.assert_array_equal(oa.cov, ob.cov)
+
+
+def test_wall_clock_loop_folds_an_observe_calls_still_frames_and_re_observes_after_the_result(port: int) -> None:
+    """Goals on the server's worker: the loop folds frames while an ``observe`` call holds the arm (the
+    call waits for them), and the result is followed by a scene at least as new as it."""
+    robot, camera = sim_devices.make_sim("connector-docking", seed=1)
+    instruction = robot.world.scene.instruction
+    with robot, camera, Bus(SessionSettings(listen=[f"tcp/127.0.0.1:{port}"]), clock=camera.now_ns) as edge_bus, \
+            Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as cloud_bus:
+        node = EdgeNode(edge_bus, "fr3", robot, camera, SpatialPipeline(instruction=instruction), Executor(robot),
+                        instruction=instruction).start()
+        try:
+            loop, cloud = WallClockLoop(node), Listener(cloud_bus)
+            time.sleep(0.3)  # let the cloud session join
+            loop.step()
+            cloud.wait(lambda: len(cloud.scenes) >= 1)
+            goal = ActionGoal(goal_id="look", scene_seq=cloud.scenes[-1].seq,
+                              calls=[ActionCall(name="observe", args={"hold_s": 0.2})])
+            assert cloud_bus.query(streams.GOAL, KEYS, goal, timeout_s=5.0).accepted
+            scenes_at_accept = node.counters["scenes"]
+            deadline = time.monotonic() + 60.0
+            while node.busy and time.monotonic() < deadline:
+                loop.step()
+                time.sleep(0.005)
+            assert not node.busy, "the observe goal did not finish"
+            assert node.counters["scenes"] - scenes_at_accept >= OBSERVE_FRAMES  # folded while it held still
+            cloud.wait(lambda: len(cloud.results) == 1)
+            assert cloud.results[0].status == "succeeded"
+            result_stamp = cloud.results[0].stamp_ns
+            deadline = time.monotonic() + 30.0
+            while not any(sc.stamp_ns >= result_stamp for sc in cloud.scenes) and time.monotonic() < deadline:
+                loop.step()
+                time.sleep(0.005)
+            assert any(sc.stamp_ns >= result_stamp for sc in cloud.scenes), "no re-observation after the result"
+        finally:
+            node.close()
