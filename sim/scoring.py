@@ -117,7 +117,8 @@ def seated_state(world: World, goal: Goal) -> SeatedState:
         pos_ok = lateral <= goal.pos_tol_m and abs(depth) <= goal.depth_axis_tol_m
     else:
         pos_ok = float(np.linalg.norm(p)) <= goal.pos_tol_m
-    ok = pos_ok and yaw <= goal.yaw_tol_deg and tilt <= max(goal.yaw_tol_deg, 3.0)
+    tilt_tol = goal.tilt_tol_deg if goal.tilt_tol_deg is not None else max(goal.yaw_tol_deg, 3.0)
+    ok = pos_ok and yaw <= goal.yaw_tol_deg and tilt <= tilt_tol
     return SeatedState(goal.obj, goal.fixture, ok, lateral, depth, float(yaw), tilt)
 
 

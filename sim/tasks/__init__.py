@@ -7,7 +7,7 @@ seed fixes every placement; knobs widen or narrow the ranges (for example
 
     >>> from progvlm.sim.tasks import task_names, default_knobs
     >>> task_names()
-    ['connector-docking', 'truss-assembly']
+    ['connector-docking', 'family', 'truss-assembly']
     >>> default_knobs("truss-assembly")["n_distractors"]
     4.0
 """
@@ -21,7 +21,7 @@ from types import ModuleType
 import mujoco
 import numpy as np
 from progvlm.common.errors import ConfigError
-from progvlm.sim.tasks import connector_docking, truss_assembly
+from progvlm.sim.tasks import connector_docking, family, truss_assembly
 from progvlm.sim.tasks.base import Goal, TaskObject, TaskScene
 
 TaskBuilder = Callable[[mujoco.MjSpec, np.random.Generator, int, dict[str, float]], TaskScene]
@@ -39,7 +39,9 @@ def _entry(module: ModuleType) -> TaskEntry:
     return TaskEntry(module.NAME, module.INSTRUCTION, dict(module.KNOBS), module.build)
 
 
-TASKS: dict[str, TaskEntry] = {e.name: e for e in (_entry(connector_docking), _entry(truss_assembly))}
+TASKS: dict[str, TaskEntry] = {
+    e.name: e for e in (_entry(connector_docking), _entry(truss_assembly), _entry(family))
+}
 
 
 def task_names() -> list[str]:

@@ -61,6 +61,8 @@ class Goal:
     """Symmetry of the object about the insertion axis (180 for a box bar)."""
     depth_axis_tol_m: float | None = None
     """If set, the tolerance along fixture z (insertion depth); ``pos_tol_m`` then applies laterally."""
+    tilt_tol_deg: float | None = None
+    """Largest tilt of the insertion axis; unset: ``max(yaw_tol_deg, 3)``."""
 
 
 @dataclass(frozen=True)
