@@ -27,6 +27,7 @@ from typing import Any
 
 from progvlm.sim.metrics import __doc__ as METRICS_DOC
 from progvlm.sim.metrics import summarize
+from progvlm.sim.tasks import HELD_OUT_SEED_MIN
 
 TASKS = ("connector-docking", "truss-assembly")
 CONFIGS: dict[str, list[str]] = {
@@ -64,8 +65,9 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 
 
 def _episode_cmd(task: str, seed: int, out: Path, flags: Sequence[str], timeout_s: float) -> list[str]:
+    held_out = ["--held-out"] if seed >= HELD_OUT_SEED_MIN else []  # the one caller allowed held-out seeds
     return [sys.executable, "-m", "progvlm.sim.launch", "--task", task, "--episodes", "1", "--seed", str(seed),
-            "--out", str(out), "--quiet", "--no-keyframes", "--timeout", str(timeout_s), *flags]
+            "--out", str(out), "--quiet", "--no-keyframes", "--timeout", str(timeout_s), *held_out, *flags]
 
 
 def run_all(jobs: list[tuple[str, str, int, list[str]]], out: Path, parallel: int, timeout_s: float) -> None:

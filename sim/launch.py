@@ -29,12 +29,13 @@ from typing import Any
 from progvlm.common import keys as K
 from progvlm.common.bus import Bus
 from progvlm.common.demo import free_port
+from progvlm.common.errors import ConfigError
 from progvlm.common.messages import ActionResult, TaskMemorySnapshot
 from progvlm.common.recorder import MessageRecorder
 from progvlm.common.settings import SessionSettings
 from progvlm.sim.episode import EpisodeSpec, run_sim_edge
 from progvlm.sim.metrics import summarize
-from progvlm.sim.tasks import task_names
+from progvlm.sim.tasks import check_seeds, task_names
 
 ABLATIONS = ("no-memory", "no-dual-layer", "no-interaction")
 
@@ -162,6 +163,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "from its stats message")
     p.add_argument("--connect", default=None, metavar="EP", help="with --edge-only: endpoint to connect to")
     p.add_argument("--listen", default=None, metavar="EP", help="with --edge-only: endpoint to listen on")
+    p.add_argument("--held-out", action="store_true",
+                   help="allow held-out family seeds (>= 10000): for progvlm bench tasks only")
     p.add_argument("--no-keyframes", action="store_true")
     p.add_argument("--quiet", action="store_true")
     p.add_argument("--json", action="store_true", help="print summary.json as the last line")
@@ -213,7 +216,12 @@ def _report(args: argparse.Namespace, episodes: list[dict[str, Any]], out: Path,
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        check_seeds(args.task, range(args.seed, args.seed + args.episodes), held_out=args.held_out)
+    except ConfigError as e:
+        parser.error(str(e))
     out = args.out or Path("runs") / f"{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     episodes: list[dict[str, Any]] = []

@@ -21,10 +21,11 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 from PIL import Image
+from progvlm.common.errors import ConfigError
 from progvlm.sim.camera import SimCamera
 from progvlm.sim.depth_noise import DepthNoiseConfig
 from progvlm.sim.render import CameraRenderer
-from progvlm.sim.tasks import task_names
+from progvlm.sim.tasks import check_seeds, task_names
 from progvlm.sim.world import CameraConfig, World, WorldConfig
 
 
@@ -94,7 +95,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--no-noise", action="store_true", help="write the ideal rendered depth")
+    parser.add_argument("--held-out", action="store_true", help="allow a held-out family seed (>= 10000)")
     args = parser.parse_args(argv)
+    try:
+        check_seeds(args.task, [args.seed], held_out=args.held_out)
+    except ConfigError as e:
+        parser.error(str(e))
     for path in write_scene(args.task, args.seed, args.out, args.width, args.height, noise=not args.no_noise):
         print(path)
     return 0

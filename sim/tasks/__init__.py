@@ -58,6 +58,20 @@ def default_knobs(name: str) -> dict[str, float]:
     return dict(_entry_for(name).knobs)
 
 
+HELD_OUT_SEED_MIN = family.HELD_OUT_SEED_MIN
+
+
+def check_seeds(name: str, seeds: range | list[int], held_out: bool = False) -> None:
+    """Refuse held-out seeds of a task that has a held-out split (the family) unless ``held_out``:
+    only ``progvlm bench tasks`` asks for them."""
+    if name == family.NAME and not held_out:
+        bad = [s for s in seeds if family.is_held_out(s)]
+        if bad:
+            raise ConfigError(
+                f"seed {bad[0]} of task {name!r} is held out (seeds >= {HELD_OUT_SEED_MIN} are for evaluation "
+                f"only); use a seed below {HELD_OUT_SEED_MIN}, or --held-out (progvlm bench tasks passes it)")
+
+
 def build_task(name: str, spec: mujoco.MjSpec, seed: int, layout_attempt: int = 0, **knobs: float) -> TaskScene:
     """Add task ``name`` with seeded variation ``seed`` to ``spec``; unknown knobs are refused.
     ``layout_attempt`` > 0 redraws a layout that did not fit (see :class:`LayoutError`), still seeded."""
@@ -72,4 +86,7 @@ def build_task(name: str, spec: mujoco.MjSpec, seed: int, layout_attempt: int = 
     return entry.builder(spec, rng, seed, merged)
 
 
-__all__ = ["TASKS", "Goal", "TaskEntry", "TaskObject", "TaskScene", "build_task", "default_knobs", "task_names"]
+__all__ = [
+    "HELD_OUT_SEED_MIN", "TASKS", "Goal", "TaskEntry", "TaskObject", "TaskScene", "build_task", "check_seeds",
+    "default_knobs", "task_names",
+]

@@ -90,10 +90,10 @@ def _validate(knobs: dict[str, float]) -> None:
     for k, (lo, hi) in ranges.items():
         if not lo <= knobs[k] <= hi:
             raise ConfigError(f"family knob {k} must be in [{lo}, {hi}], got {knobs[k]}")
-    for lo, hi in (("min_insertions", "max_insertions"), ("min_distractors", "max_distractors"),
-                   ("clearance_min_mm", "clearance_max_mm")):
-        if knobs[lo] > knobs[hi]:
-            raise ConfigError(f"family knob {lo} ({knobs[lo]}) must not exceed {hi} ({knobs[hi]})")
+    for a, b in (("min_insertions", "max_insertions"), ("min_distractors", "max_distractors"),
+                 ("clearance_min_mm", "clearance_max_mm")):
+        if knobs[a] > knobs[b]:
+            raise ConfigError(f"family knob {a} ({knobs[a]}) must not exceed {b} ({knobs[b]})")
     if sum(knobs[f"weight_{k}"] for k in KINDS) <= 0 or any(knobs[f"weight_{k}"] < 0 for k in KINDS):
         raise ConfigError(f"family kind weights must be >= 0 with a positive sum, got "
                           f"{ {k: knobs[f'weight_{k}'] for k in KINDS} }")

@@ -45,7 +45,7 @@ def rectangle(half_x_m: float, half_y_m: float) -> FloatArray:
     return np.array([[half_x_m, -half_y_m], [half_x_m, half_y_m], [-half_x_m, half_y_m], [-half_x_m, -half_y_m]])
 
 
-def clip(poly: FloatArray, normal: Sequence[float], offset_m: float) -> FloatArray:
+def clip(poly: FloatArray, normal: Sequence[float] | FloatArray, offset_m: float) -> FloatArray:
     """The part of convex ``poly`` where ``normal . p <= offset_m`` (Sutherland-Hodgman, one edge)."""
     if len(poly) == 0:
         return poly
@@ -96,9 +96,16 @@ def pie_pieces(outline: FloatArray, hole: FloatArray, centre: Sequence[float] = 
 def subtract_convex(pieces: list[FloatArray], cut: FloatArray) -> list[FloatArray]:
     """``pieces`` minus convex ``cut``, each remainder split into disjoint convex parts."""
     out = []
+    lines = edge_lines(cut)
     for q in pieces:
+        inside = q
+        for n, d in lines:
+            inside = clip(inside, n, d)
+        if area(inside) <= 1e-12:  # untouched by the cut: keep it whole
+            out.append(q)
+            continue
         rest = q
-        for n, d in edge_lines(cut):
+        for n, d in lines:
             part = clip(rest, -n, -d)
             if area(part) > MIN_PIECE_AREA_M2:
                 out.append(part)
