@@ -121,14 +121,14 @@ def sample_insert(rng: np.random.Generator, kind: Kind, knobs: dict[str, float],
         return Insert("bar", sec, height, clearance, chamfer, u(0.006, min(0.012, height - 0.006)), wall, raised)
     if kind == "connector":
         r = u(0.0015, 0.0025)
-        cols = int(rng.integers(2, 4))
+        cols = int(rng.integers(2, 4)) if shape is None else int(shape.split("-")[0]) // 2
         px, py = 2 * r + u(0.003, 0.006), 2 * r + u(0.007, 0.010)
         pins = tuple(((c - (cols - 1) / 2) * px, s * py / 2) for c in range(cols) for s in (-1.0, 1.0))
         half = ((cols - 1) * px / 2 + r + u(0.004, 0.007), py / 2 + r + u(0.004, 0.007))
         return Insert("connector", Section("round", 2 * r, 2 * r), u(0.015, 0.030), clearance, min(chamfer, r / 2),
                       u(0.006, 0.012), wall, raised, pins=pins, housing_half_m=half)
     r = u(0.005, 0.012)
-    outer = "hexagonal" if rng.random() < 0.5 else "round"
+    outer = ("hexagonal" if rng.random() < 0.5 else "round") if shape is None else shape
     ring_w = min(2 * r + u(0.012, 0.030), 0.055)
     height = u(0.008, 0.020)
     return Insert("ring", Section("round", 2 * r, 2 * r), height, clearance, chamfer, u(max(0.04, 2 * height), 0.15),
@@ -143,7 +143,12 @@ def _kind(rng: np.random.Generator, knobs: dict[str, float], exclude: str | None
 
 
 def _shape(ins: Insert) -> str:
-    return ins.ring_outer if ins.kind == "ring" else ins.section.shape
+    """The shape a person names: a ring's outside, a connector's pin count, else the section."""
+    if ins.kind == "ring":
+        return ins.ring_outer
+    if ins.kind == "connector":
+        return f"{len(ins.pins)}-pin"
+    return ins.section.shape
 
 
 def _colour(rng: np.random.Generator, avoid: str | None = None) -> str:
@@ -205,13 +210,13 @@ def build(spec: mujoco.MjSpec, rng: np.random.Generator, seed: int, knobs: dict[
     for k, ins in enumerate(targets):
         add_part(f"part{k}", ins, part_colours[k], "target")
     for j in range(n_dis):
-        t = targets[j % n_ins]
+        t = targets[0]
         name = f"distractor{j}"
         if knobs["confusers"] and j == 0:  # the target's shape, another colour
-            add_part(name, sample_insert(rng, t.kind, knobs, shape=t.section.shape), _colour(rng, part_colours[0]),
+            add_part(name, sample_insert(rng, t.kind, knobs, shape=_shape(t)), _colour(rng, part_colours[0]),
                      "distractor")
         elif knobs["confusers"] and j == 1:  # the target's colour, another shape (or kind)
-            other = [s for s in SHAPES if s != t.section.shape]
+            other = [sh for sh in SHAPES if sh != t.section.shape]
             ins = (sample_insert(rng, "peg", knobs, shape=str(rng.choice(other))) if t.kind == "peg"
                    else sample_insert(rng, _kind(rng, knobs, exclude=t.kind), knobs))
             add_part(name, ins, part_colours[0], "distractor")

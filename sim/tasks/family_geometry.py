@@ -115,6 +115,17 @@ def subtract_convex(pieces: list[FloatArray], cut: FloatArray) -> list[FloatArra
     return out
 
 
+def split_by_cut(piece: FloatArray, cut: FloatArray) -> list[FloatArray]:
+    """``piece`` minus convex ``cut`` as one (possibly empty) convex part per edge of ``cut``, in edge order,
+    so two levels of a bevelled wall cut by the same-shaped cut pair up part by part."""
+    out = []
+    rest = piece
+    for n, d in edge_lines(cut):
+        out.append(clip(rest, -n, -d))
+        rest = clip(rest, n, d)
+    return out
+
+
 def voronoi_cell(outline: FloatArray, centres: FloatArray, k: int) -> FloatArray:
     """The part of ``outline`` nearer centre ``k`` than any other (for several holes in one block)."""
     cell = outline

@@ -27,9 +27,10 @@ PALETTE: dict[str, tuple[float, float, float]] = {
 SHAPE_WORDS: dict[str, tuple[str, ...]] = {
     "round": ("round", "cylindrical"), "square": ("square",), "rectangular": ("rectangular",),
     "hexagonal": ("hex", "hexagonal"), "d-shaped": ("D-shaped", "D-profile"), "keyed": ("keyed",),
+    "4-pin": ("four-pin", "4-pin"), "6-pin": ("six-pin", "6-pin"),
 }
 NOUN_WORDS: dict[str, tuple[str, ...]] = {
-    "peg": ("peg", "plug"), "bar": ("bar", "beam"), "connector": ("connector", "multi-pin connector"),
+    "peg": ("peg", "plug"), "bar": ("bar", "beam"), "connector": ("connector", "pin header"),
     "ring": ("ring", "nut"), "block": ("block",), "fixture": ("fixture", "stand"), "slot": ("slot",),
     "socket": ("socket", "header"), "post": ("standing peg", "post"),
 }

@@ -21,7 +21,9 @@ import mujoco
 import numpy as np
 from progvlm.sim.tasks.base import add_box, add_cylinder, add_fixture_body, add_free_body
 from progvlm.sim.tasks.family_geometry import (
+    MIN_PIECE_AREA_M2,
     MeshAdder,
+    area,
     circle_polygon,
     clip,
     edge_lines,
@@ -29,6 +31,7 @@ from progvlm.sim.tasks.family_geometry import (
     prism_vertices,
     rectangle,
     regular_polygon,
+    split_by_cut,
     subtract_convex,
     voronoi_cell,
 )
@@ -219,24 +222,24 @@ def build_part(spec: mujoco.MjSpec, meshes: MeshAdder, name: str, ins: Insert, x
             meshes.add(body, f"{name}_seg{k}", prism_vertices(p, 0.0, ins.height_m), rgba, mass=mass)
 
 
-def _lip_pieces(outline: FloatArray, hole: FloatArray, notches: list[FloatArray], chamfer_m: float,
-                centre: FloatArray) -> list[tuple[FloatArray, FloatArray]]:
+def _lip_pieces(outline: FloatArray, hole: FloatArray, notches: list[tuple[FloatArray, FloatArray]],
+                chamfer_m: float, centre: FloatArray) -> list[tuple[FloatArray, FloatArray]]:
     """(bottom, top) polygon pairs of the bore wall's lip layer: the same wedges as the straight wall,
-    each edge's line moved out by ``chamfer_m`` at the top, so the lip is a 45-degree countersink."""
+    each edge's line (and each keyway notch, given as its (bottom, top) outline) moved out by
+    ``chamfer_m`` at the top, so the lip is a 45-degree countersink. Each solid between the two levels
+    is an intersection of half-spaces, so the hull of its two slices lies inside it."""
     pairs = []
-    lines = edge_lines(hole)
-    for i, (n, d) in enumerate(lines):
+    for i, (n, d) in enumerate(edge_lines(hole)):
         a, b = hole[i] - centre, hole[(i + 1) % len(hole)] - centre
         wedge = clip(outline, [a[1], -a[0]], float(np.array([a[1], -a[0]]) @ centre))
         wedge = clip(wedge, [-b[1], b[0]], float(np.array([-b[1], b[0]]) @ centre))
-        lo, hi = clip(wedge, -n, -d), clip(wedge, -n, -(d + chamfer_m))
-        lo_parts, hi_parts = subtract_convex([lo], notches[0]) if notches else [lo], [hi]
-        if notches:
-            hi_parts = subtract_convex([hi], notches[0])
-        if len(lo_parts) == len(hi_parts):
-            pairs += [(p, q) for p, q in zip(lo_parts, hi_parts, strict=True) if len(p) and len(q)]
-        else:  # the notch splits the two levels differently: keep the straight wall (no bevel here)
-            pairs += [(p, p) for p in lo_parts]
+        los, his = [clip(wedge, -n, -d)], [clip(wedge, -n, -(d + chamfer_m))]
+        for cut_lo, cut_hi in notches:
+            los = [p for q in los for p in split_by_cut(q, cut_lo)]
+            his = [p for q in his for p in split_by_cut(q, cut_hi)]
+        # A part that vanishes before the top (a sliver beside a keyway) is left out: a notch in the bevel.
+        pairs += [(lo, hi) for lo, hi in zip(los, his, strict=True)
+                  if area(lo) > MIN_PIECE_AREA_M2 and area(hi) > MIN_PIECE_AREA_M2]
     return pairs
 
 
@@ -275,6 +278,8 @@ def build_receptacle(spec: mujoco.MjSpec, meshes: MeshAdder, name: str, ins: Ins
             meshes.add(body, f"{name}_wall{k_piece}", prism_vertices(p, z_floor, z_lip), rgba)
             k_piece += 1
         if ch > 0:
-            for lo, hi in _lip_pieces(cell, hole, notches, ch, c):
+            lip_notches = [(n + c, g + c) for n, g in zip(sec.bore_notches(ins.clearance_m),
+                                                          sec.bore_notches(ins.clearance_m, grow_m=ch), strict=True)]
+            for lo, hi in _lip_pieces(cell, hole, lip_notches, ch, c):
                 meshes.add(body, f"{name}_wall{k_piece}", prism_vertices(lo, z_lip, z_lip + ch, top=hi), rgba)
                 k_piece += 1
