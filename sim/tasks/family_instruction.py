@@ -30,7 +30,7 @@ SHAPE_WORDS: dict[str, tuple[str, ...]] = {
     "4-pin": ("four-pin", "4-pin"), "6-pin": ("six-pin", "6-pin"),
 }
 NOUN_WORDS: dict[str, tuple[str, ...]] = {
-    "peg": ("peg", "plug"), "bar": ("bar", "beam"), "connector": ("connector", "pin header"),
+    "peg": ("peg", "plug"), "bar": ("bar", "beam"), "connector": ("connector",),
     "ring": ("ring", "nut"), "block": ("block",), "fixture": ("fixture", "stand"), "slot": ("slot",),
     "socket": ("socket", "header"), "post": ("standing peg", "post"),
 }
