@@ -30,6 +30,7 @@ heading. A part resting tilted on the rim fails on depth and tilt.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 import mujoco
@@ -235,12 +236,21 @@ def build(spec: mujoco.MjSpec, rng: np.random.Generator, seed: int, knobs: dict[
     text = make_instruction([(s.part_phrase, s.receptacle_phrase, geometry[s.part].kind == "ring") for s in steps], rng)
     phrases = {s.part: s.part_phrase.text for s in steps} | {s.receptacle: s.receptacle_phrase.text for s in steps}
     labelled = tuple(
-        TaskObject(o.name, phrases.get(o.name, _plain_label(attrs[o.name])), o.keywords, o.role, o.kind, o.rgba,
+        TaskObject(o.name, phrases.get(o.name, _plain_label(attrs[o.name])),
+                   _content_words(phrases[o.name]) if o.name in phrases else o.keywords, o.role, o.kind, o.rgba,
                    o.size_m, o.movable) for o in objects
     )
     goals = tuple(_goal(s.part, s.receptacle, geometry[s.part]) for s in steps)
     return FamilyScene(NAME, seed, text, labelled, goals, dict(knobs), steps=tuple(steps), geometry=geometry,
                        attributes=attrs)
+
+
+def _content_words(phrase: str) -> tuple[str, ...]:
+    """The words a predicted label must carry to name this object (as ``scoring.count_slpc`` splits them)."""
+    return tuple(w for w in re.findall(r"[a-z]+", phrase.lower()) if w not in _STOP_WORDS)
+
+
+_STOP_WORDS = frozenset({"the", "in", "on", "of", "from", "to", "robot"})
 
 
 def _plain_label(a: Attributes) -> str:
