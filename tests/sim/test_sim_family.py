@@ -301,3 +301,10 @@ def test_scene_renders(tmp_path: Path) -> None:
     rgb = np.asarray(Image.open(out / "scene_rgb.png"))
     mask = np.asarray(Image.open(out / "wrist_mask.png"))
     assert rgb.std() > 10 and len(np.unique(mask)) > 2
+
+
+def test_only_bench_tasks_asks_for_held_out_seeds(tmp_path: Path) -> None:
+    from progvlm.sim.bench_tasks import _episode_cmd
+
+    assert "--held-out" in _episode_cmd("family", HELD_OUT_SEED_MIN, tmp_path, [], 60.0)
+    assert "--held-out" not in _episode_cmd("family", 100, tmp_path, [], 60.0)
