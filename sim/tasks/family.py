@@ -255,3 +255,17 @@ _STOP_WORDS = frozenset({"the", "in", "on", "of", "from", "to", "robot"})
 
 def _plain_label(a: Attributes) -> str:
     return f"{a.colour} {a.shape} {a.noun}"
+
+
+def describe_steps(scene: TaskScene) -> list[dict[str, object]]:
+    """Per insertion, what a benchmark breaks results down by: part kind and shape, clearance (mm),
+    chamfer, raised fixture, insertion depth (mm). Empty for scenes that are not family scenes."""
+    if not isinstance(scene, FamilyScene):
+        return []
+    out: list[dict[str, object]] = []
+    for s in scene.steps:
+        ins = scene.geometry[s.part]
+        out.append({"part": s.part, "receptacle": s.receptacle, "kind": ins.kind, "shape": _shape(ins),
+                    "clearance_mm": round(ins.clearance_m * 1e3, 4), "chamfer": ins.chamfer_m > 0,
+                    "raised": ins.raised_m > 0, "depth_mm": round(ins.depth_m * 1e3, 2)})
+    return out

@@ -308,3 +308,14 @@ def test_only_bench_tasks_asks_for_held_out_seeds(tmp_path: Path) -> None:
 
     assert "--held-out" in _episode_cmd("family", HELD_OUT_SEED_MIN, tmp_path, [], 60.0)
     assert "--held-out" not in _episode_cmd("family", 100, tmp_path, [], 60.0)
+
+
+def test_describe_steps_reports_kind_and_clearance_for_benchmarks() -> None:
+    from progvlm.sim.tasks.family import describe_steps
+
+    _, scene = family(3)
+    rows = describe_steps(scene)
+    assert [r["part"] for r in rows] == [s.part for s in scene.steps]
+    for r, s in zip(rows, scene.steps, strict=True):
+        assert r["clearance_mm"] == pytest.approx(scene.geometry[s.part].clearance_m * 1e3, abs=1e-3)
+    assert describe_steps(World("connector-docking", 0).scene) == []
