@@ -266,6 +266,7 @@ def test_part_dropped_onto_its_seat_stays_seated_and_tilted_on_rim_is_not(seed: 
     w.step(800)
     s = seated_state(w, goal)
     assert s.seated, f"{ins.kind} {ins.section.shape} dropped onto its seat: {s}"
+    assert abs(s.depth_err_m) < 0.3e-3, "the part did not come down onto its seat"
 
     # Tilted 20 deg with its tip in the mouth: resting on the rim, far above the seat.
     half_x = ins.part_extent_m()[0] / 2
