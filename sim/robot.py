@@ -33,6 +33,7 @@ from progvlm.edge.interfaces import GripperState, Robot, RobotState
 from progvlm.sim.faults import FaultConfig, FixtureNudge
 from progvlm.sim.grasp import GraspAssist, tool_wrench
 from progvlm.sim.shared import set_shared_world
+from progvlm.sim.tasks import check_seeds
 from progvlm.sim.transforms import FloatArray
 from progvlm.sim.world import ARM_JOINTS, World, WorldConfig
 from scipy.interpolate import CubicSpline
@@ -72,9 +73,11 @@ class SimRobot(Robot):
         faults: FaultConfig | None = None,
         config: WorldConfig | None = None,
         grasp_assist: bool = True,
+        held_out: bool = False,
         **knobs: float,
     ) -> None:
-        if world is None:
+        if world is None:  # built by name (``progvlm edge --robot sim --task T --seed S``): no held-out seeds
+            check_seeds(task, [int(seed)], held_out=held_out)
             world = World(task, seed, config=config, faults=faults, **knobs)
         elif faults is not None or config is not None or knobs:
             raise ConfigError("pass faults/config/knobs to World(...), not with world=")

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from progvlm.common.cli import main
 from progvlm.common.errors import ConfigError
+from progvlm.sim.robot import SimRobot
 from progvlm.sim.scoring import seated_state
 from progvlm.sim.tasks import HELD_OUT_SEED_MIN, check_seeds
 from progvlm.sim.tasks.family import FamilyScene
@@ -285,6 +286,8 @@ def test_held_out_seeds_are_refused_without_the_flag(capsys: pytest.CaptureFixtu
         check_seeds("family", [HELD_OUT_SEED_MIN])
     check_seeds("family", [HELD_OUT_SEED_MIN - 1])
     check_seeds("connector-docking", [HELD_OUT_SEED_MIN])  # the paper tasks have no split
+    with pytest.raises(ConfigError, match="held out"):
+        SimRobot("family", HELD_OUT_SEED_MIN)  # what `progvlm edge --robot sim --task family` builds
     for argv in (["scene", "--task", "family", "--seed", str(HELD_OUT_SEED_MIN), "--out", "/nonexistent"],
                  ["sim", "--task", "family", "--seed", str(HELD_OUT_SEED_MIN - 1), "--episodes", "2"]):
         with pytest.raises(SystemExit) as exc:
