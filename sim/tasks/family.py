@@ -19,8 +19,9 @@ receptacles. The instruction names every part and receptacle by its attributes
 (:mod:`progvlm.sim.tasks.family_instruction`), in the order the goals must be met.
 
 **Seed split.** Seeds below :data:`HELD_OUT_SEED_MIN` are for development; seeds from it up
-are held out: no test, threshold or tuning may look at them, and ``progvlm sim`` /
-``progvlm scene`` refuse them without ``--held-out`` (which ``progvlm bench tasks`` passes).
+are held out: no test, threshold or tuning may look at them, and ``progvlm sim``,
+``progvlm scene`` and a ``SimRobot`` built by task name refuse them without ``--held-out``
+(which only ``progvlm bench tasks`` passes); see :func:`progvlm.sim.tasks.check_seeds`.
 
 Seated (``sim/scoring.py``): along the fixture's z within ``min(1.5 mm, depth / 3)`` of full
 depth, laterally within ``clearance / 2 + 1 mm``, tilted less than the bore allows a seated
@@ -36,7 +37,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 from progvlm.common.errors import ConfigError
-from progvlm.sim.tasks.base import Goal, Placer, TaskObject, TaskScene
+from progvlm.sim.tasks.base import Goal, Placer, Role, TaskObject, TaskScene
 from progvlm.sim.tasks.family_geometry import MeshAdder
 from progvlm.sim.tasks.family_instruction import PALETTE, Attributes, Phrase, part_phrase, receptacle_phrase
 from progvlm.sim.tasks.family_instruction import instruction as make_instruction
@@ -185,7 +186,7 @@ def build(spec: mujoco.MjSpec, rng: np.random.Generator, seed: int, knobs: dict[
     attrs: dict[str, Attributes] = {}
     fixtures: list[str] = []
 
-    def add_receptacle(name: str, ins: Insert, colour: str, role: str) -> None:
+    def add_receptacle(name: str, ins: Insert, colour: str, role: Role) -> None:
         ex = ins.receptacle_extent_m()
         x, y = placer.place(0.5 * float(np.hypot(ex[0], ex[1])), X_RANGE, Y_RANGE)
         build_receptacle(spec, meshes, name, ins, x, y, float(rng.uniform(-yaw_r, yaw_r)), (*PALETTE[colour], 1.0))
@@ -193,15 +194,15 @@ def build(spec: mujoco.MjSpec, rng: np.random.Generator, seed: int, knobs: dict[
         attrs[name] = Attributes(colour, ins.section.shape, noun, float(max(ex)), (x, y))
         geometry[name] = ins
         fixtures.append(name)
-        objects.append(TaskObject(name, "", (colour, noun), role, noun, (*PALETTE[colour], 1.0), ex, False))  # type: ignore[arg-type]
+        objects.append(TaskObject(name, "", (colour, noun), role, noun, (*PALETTE[colour], 1.0), ex, False))
 
-    def add_part(name: str, ins: Insert, colour: str, role: str) -> None:
+    def add_part(name: str, ins: Insert, colour: str, role: Role) -> None:
         ex = ins.part_extent_m()
         x, y = placer.place(0.5 * float(np.hypot(ex[0], ex[1])), X_RANGE, Y_RANGE)
         build_part(spec, meshes, name, ins, x, y, float(rng.uniform(-yaw_p, yaw_p)), (*PALETTE[colour], 1.0))
         attrs[name] = Attributes(colour, _shape(ins), ins.kind, _size(ins), (x, y))
         geometry[name] = ins
-        objects.append(TaskObject(name, "", (colour, _shape(ins), ins.kind), role, ins.kind,  # type: ignore[arg-type]
+        objects.append(TaskObject(name, "", (colour, _shape(ins), ins.kind), role, ins.kind,
                                   (*PALETTE[colour], 1.0), ex, True))
 
     targets = [sample_insert(rng, _kind(rng, knobs), knobs) for _ in range(n_ins)]

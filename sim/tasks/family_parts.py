@@ -163,8 +163,7 @@ class Insert:
 
     def receptacle_extent_m(self) -> tuple[float, float, float]:
         o = self.receptacle_outline()
-        top = self.seat_z_m + (self.depth_m if self.kind != "connector" else self.depth_m)
-        return (float(np.ptp(o[:, 0])), float(np.ptp(o[:, 1])), top)
+        return (float(np.ptp(o[:, 0])), float(np.ptp(o[:, 1])), self.seat_z_m + self.depth_m)
 
 
 def _volume_mass(area_m2: float, height_m: float) -> float:
