@@ -43,6 +43,7 @@ import sys
 import threading
 import time
 from collections import OrderedDict
+from dataclasses import asdict
 from pathlib import Path
 
 from progvlm.cloud.config import PlannerConfig
@@ -50,7 +51,7 @@ from progvlm.cloud.decompose import RuleDecomposer, VLMDecomposer
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.planner import Planner
 from progvlm.cloud.store import MemoryStore
-from progvlm.cloud.vlm.base import VLMS, make_vlm
+from progvlm.cloud.vlm.registry import VLMS, make_vlm
 from progvlm.common import keys
 from progvlm.common.bus import Bus
 from progvlm.common.cliargs import add_session_args, session_settings
@@ -72,7 +73,7 @@ log = logging.getLogger("progvlm.cloud")
 
 
 class ZenohEdgeLink:
-    """The planner's :class:`~progvlm.cloud.planner.EdgeLink` over a :class:`Bus`."""
+    """The planner's :class:`~progvlm.cloud.link.EdgeLink` over a :class:`Bus`."""
 
     def __init__(self, bus: Bus, robot: str, camera: str | None = None, keep_results: int = 256) -> None:
         self.bus, self.k = bus, keys.RobotKeys(robot)
@@ -262,7 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"progvlm cloud: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     summary = {"status": report.status, "tpsr": round(report.tpsr, 4), "msr": round(report.msr, 4),
-               "duration_s": round(report.duration_s, 3), "counters": report.counters, "subtasks": report.subtasks,
+               "duration_s": round(report.duration_s, 3), "counters": report.counters,
+               "subtasks": [asdict(s) for s in report.subtasks],
                "tokens": report.tokens, "planning_s": round(planner.planning_s, 4),
                "transport_s": round(bus.transport_s, 4)}
     print(json.dumps(summary), flush=True)

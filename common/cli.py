@@ -21,13 +21,27 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "cloud": ("progvlm.cloud.node:main", "run the cloud planner (VLM, task memory, progressive planning)"),
 }
 
+# The benchmarks live in progvlm.bench (installed with the `bench` extra); nothing else imports them.
 BENCHES: dict[str, tuple[str, str]] = {
-    "tasks": ("progvlm.sim.bench_tasks:main", "the paper's tables in sim: configurations x tasks, plots"),
-    "transport": ("progvlm.common.bench_transport:main", "round trips: progvlm codec+bus vs raw Zenoh echo"),
-    "control": ("progvlm.edge.control.bench_control:main", "IK, Ruckig and fine-control per-cycle compute vs 1 ms"),
-    "sim": ("progvlm.sim.bench:main", "simulator real-time factor (physics+control) and wrist-frame render time"),
-    "spatial": ("progvlm.edge.spatial.bench_spatial:main", "spatial pipeline per-stage cost, rate vs 30 Hz, vs Open3D"),
+    "tasks": ("progvlm.bench.tasks:main", "the paper's tables in sim: configurations x tasks, plots"),
+    "transport": ("progvlm.bench.transport:main", "round trips: progvlm codec+bus vs raw Zenoh echo"),
+    "control": ("progvlm.bench.control:main", "IK, Ruckig and fine-control per-cycle compute vs 1 ms"),
+    "sim": ("progvlm.bench.sim:main", "simulator real-time factor (physics+control) and wrist-frame render time"),
+    "spatial": ("progvlm.bench.spatial:main", "spatial pipeline per-stage cost, rate vs 30 Hz, vs Open3D"),
+    "near-zone": ("progvlm.bench.near_zone:main", "near-zone envelope centre error over seeds, vs sim geometry"),
+    "mid-zone": ("progvlm.bench.mid_zone:main", "SLPC, mid-zone centre error, relation classes over seeds, vs sim geometry"),
 }
+
+
+def version() -> str:
+    """The installed distribution's version (what figures in docs/ are stated at)."""
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("progvlm")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def _load(target: str) -> Callable[[list[str]], int]:
@@ -38,7 +52,7 @@ def _load(target: str) -> Callable[[list[str]], int]:
 
 def _usage(table: dict[str, tuple[str, str]], prog: str) -> str:
     width = max(len(n) for n in table)
-    lines = [f"usage: {prog} <command> [options]", "", "commands:"]
+    lines = [f"usage: {prog}{' [--version]' if prog == 'progvlm' else ''} <command> [options]", "", "commands:"]
     lines += [f"  {name:<{width}}  {help_}" for name, (_, help_) in sorted(table.items())]
     return "\n".join(lines)
 
@@ -50,6 +64,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         table["bench"] = ("", "benchmarks: " + ", ".join(sorted(BENCHES)))
     if not args or args[0] in {"-h", "--help"}:
         print(_usage(table, "progvlm"))
+        return 0
+    if args[0] == "--version":
+        print(f"progvlm {version()}")
         return 0
     name, rest = args[0], args[1:]
     if name == "bench":
