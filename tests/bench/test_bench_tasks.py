@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from progvlm.bench.tasks import build_jobs, collect, vlm_config_name, wilson, write_outputs
+from progvlm.bench.tasks import _episode_cmd, build_jobs, collect, vlm_config_name, wilson, write_outputs
 from progvlm.sim.launch import build_parser, cloud_argv
+from progvlm.sim.tasks import HELD_OUT_SEED_MIN
 
 
 def test_wilson_interval() -> None:
@@ -47,3 +48,8 @@ def test_a_litellm_backend_is_one_more_configuration_of_the_full_system() -> Non
     assert cloud_argv(args)[-2:] == ["--api-base", "http://127.0.0.1:8000/v1"]
     hard = build_jobs([], ["truss-assembly"], 1, 7, hard=True)
     assert {c for _, c, _, _ in hard} == {"hard-distractors-6", "hard-slip-4mm", "hard-nudge"}
+
+
+def test_only_bench_tasks_asks_for_held_out_seeds(tmp_path: Path) -> None:
+    assert "--held-out" in _episode_cmd("family", HELD_OUT_SEED_MIN, tmp_path, [], 60.0)
+    assert "--held-out" not in _episode_cmd("family", 100, tmp_path, [], 60.0)

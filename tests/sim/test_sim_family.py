@@ -307,13 +307,6 @@ def test_scene_renders(tmp_path: Path) -> None:
     assert rgb.std() > 10 and len(np.unique(mask)) > 2
 
 
-def test_only_bench_tasks_asks_for_held_out_seeds(tmp_path: Path) -> None:
-    from progvlm.sim.bench_tasks import _episode_cmd
-
-    assert "--held-out" in _episode_cmd("family", HELD_OUT_SEED_MIN, tmp_path, [], 60.0)
-    assert "--held-out" not in _episode_cmd("family", 100, tmp_path, [], 60.0)
-
-
 def test_describe_steps_reports_kind_and_clearance_for_benchmarks() -> None:
     from progvlm.sim.tasks.family import describe_steps
 
