@@ -7,7 +7,7 @@ seed fixes every placement; knobs widen or narrow the ranges (for example
 
     >>> from progvlm.sim.tasks import task_names, default_knobs
     >>> task_names()
-    ['connector-docking', 'truss-assembly']
+    ['connector-docking', 'family', 'truss-assembly']
     >>> default_knobs("truss-assembly")["n_distractors"]
     4.0
 """
@@ -21,7 +21,7 @@ from types import ModuleType
 import mujoco
 import numpy as np
 from progvlm.common.errors import ConfigError
-from progvlm.sim.tasks import connector_docking, truss_assembly
+from progvlm.sim.tasks import connector_docking, family, truss_assembly
 from progvlm.sim.tasks.base import Goal, TaskObject, TaskScene
 
 TaskBuilder = Callable[[mujoco.MjSpec, np.random.Generator, int, dict[str, float]], TaskScene]
@@ -39,7 +39,9 @@ def _entry(module: ModuleType) -> TaskEntry:
     return TaskEntry(module.NAME, module.INSTRUCTION, dict(module.KNOBS), module.build)
 
 
-TASKS: dict[str, TaskEntry] = {e.name: e for e in (_entry(connector_docking), _entry(truss_assembly))}
+TASKS: dict[str, TaskEntry] = {
+    e.name: e for e in (_entry(connector_docking), _entry(truss_assembly), _entry(family))
+}
 
 
 def task_names() -> list[str]:
@@ -56,6 +58,20 @@ def default_knobs(name: str) -> dict[str, float]:
     return dict(_entry_for(name).knobs)
 
 
+HELD_OUT_SEED_MIN = family.HELD_OUT_SEED_MIN
+
+
+def check_seeds(name: str, seeds: range | list[int], held_out: bool = False) -> None:
+    """Refuse held-out seeds of a task that has a held-out split (the family) unless ``held_out``:
+    only ``progvlm bench tasks`` asks for them."""
+    if name == family.NAME and not held_out:
+        bad = [s for s in seeds if family.is_held_out(s)]
+        if bad:
+            raise ConfigError(
+                f"seed {bad[0]} of task {name!r} is held out (seeds >= {HELD_OUT_SEED_MIN} are for evaluation "
+                f"only); use a seed below {HELD_OUT_SEED_MIN}, or --held-out (progvlm bench tasks passes it)")
+
+
 def build_task(name: str, spec: mujoco.MjSpec, seed: int, layout_attempt: int = 0, **knobs: float) -> TaskScene:
     """Add task ``name`` with seeded variation ``seed`` to ``spec``; unknown knobs are refused.
     ``layout_attempt`` > 0 redraws a layout that did not fit (see :class:`LayoutError`), still seeded."""
@@ -70,4 +86,7 @@ def build_task(name: str, spec: mujoco.MjSpec, seed: int, layout_attempt: int = 
     return entry.builder(spec, rng, seed, merged)
 
 
-__all__ = ["TASKS", "Goal", "TaskEntry", "TaskObject", "TaskScene", "build_task", "default_knobs", "task_names"]
+__all__ = [
+    "HELD_OUT_SEED_MIN", "TASKS", "Goal", "TaskEntry", "TaskObject", "TaskScene", "build_task", "check_seeds",
+    "default_knobs", "task_names",
+]
