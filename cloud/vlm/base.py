@@ -1,4 +1,4 @@
-"""The VLM interface and its string-keyed registry.
+"""The VLM interface: one method from a prompt to an answer.
 
 Contract: ``complete(messages, tools) -> VLMResponse`` where ``messages`` are
 OpenAI-style chat messages (``content`` a string, or a list of ``text`` and

@@ -100,3 +100,12 @@ def test_readme_code_blocks_only_use_registered_commands() -> None:
             else:
                 assert cmd in COMMANDS, f"README shows unknown command {cmd!r}"
     assert seen >= 3
+
+
+def test_architecture_names_every_module() -> None:
+    """docs/architecture.md's module map names every module of every package, by its path."""
+    doc = (REPO / "docs" / "architecture.md").read_text()
+    missing = [str(p.relative_to(REPO)) for folder in ("common", "edge", "cloud", "sim", "bench")
+               for p in sorted((REPO / folder).rglob("*.py"))
+               if p.name != "__init__.py" and f"`{p.relative_to(REPO)}`" not in doc]
+    assert not missing, f"docs/architecture.md does not name: {missing}"
