@@ -111,12 +111,15 @@ def test_every_config_uses_the_base() -> None:
     """No module of edge, cloud or sim defines its own config class beside the base."""
     import importlib
     import inspect
-    import pkgutil
+    from pathlib import Path
 
-    import progvlm
-
-    names = [m.name for m in pkgutil.walk_packages(progvlm.__path__, "progvlm.")
-             if not m.name.startswith(("progvlm.edge.devices", "progvlm.edge.spatial.bench", "progvlm.cloud.vlm.litellm"))]
+    repo = Path(__file__).resolve().parents[2]
+    # The source folders, not progvlm.__path__: under the editable install that path is an import hook
+    # that pkgutil cannot walk, and the walk found nothing.
+    names = [f"progvlm.{'.'.join(p.relative_to(repo).with_suffix('').parts)}"
+             for folder in ("common", "edge", "cloud", "sim") for p in sorted((repo / folder).rglob("*.py"))
+             if p.name != "__init__.py"]
+    names = [n for n in names if not n.startswith(("progvlm.edge.devices", "progvlm.cloud.vlm.litellm"))]
     assert {"progvlm.cloud.config", "progvlm.edge.spatial.config", "progvlm.sim.faults"} <= set(names)
     stray = []
     for name in names:
