@@ -12,6 +12,10 @@
   goals planned on scenes older than its limit.
 * ``busy``, ``stale_scene``, ``no_scene`` and ``holding`` refusals are transient:
   they cost no failure; the planner re-observes and plans again.
+* Any other refusal (``workspace``, ``force``, ``unreachable``...) means nothing moved: it is
+  counted apart (``goals_refused``, the subtask's ``refusals``), never as a motion failure nor
+  against the subtask's motion retries; the subtask fails after ``max_plan_failures`` of them
+  (a refused plan is a plan the edge could not use).
 """
 
 from __future__ import annotations
@@ -66,8 +70,12 @@ class GoalRunner:
                 else:
                     time.sleep(0.2)
             else:
-                self.resolve(inflight, ActionResult(goal_id=goal.goal_id, status="refused",
-                                                    error_code=reply.reason_code, error=reply.reason))
+                n = int(sub.params.get("refusals", 0)) + 1
+                status = "failed" if n >= self.config.max_plan_failures else sub.status
+                log.warning("goal %s refused by the edge (%d of %d for %s): %s: %s", goal.goal_id, n,
+                            self.config.max_plan_failures, sub.id, reply.reason_code, reply.reason[:200])
+                self.memory.resolve_goal(inflight, "refused", {}, Outcome(status, {"refusals": n}, True),
+                                         f"{reply.reason_code}: {reply.reason}")
             return None
         self.memory.goal_accepted(goal.goal_id)
         res = self.link.wait_result(goal.goal_id, self.config.result_timeout_s)

@@ -3,40 +3,53 @@
 Accepted forms, tried in this order:
 
 1. tool calls (``ToolCall(name, arguments_json)``);
-2. one JSON object ``{"calls": [{"name": ..., "args": {...}}], "relations": [...], ...}``
-   (or a bare list of calls), optionally inside a fenced code block;
-3. function-call text, one call per line or separated by ``;``:
-   ``move_to(x=0.4, y=0.1, z=0.2)``. Each call is parsed with :mod:`ast` and its
-   arguments read with :func:`ast.literal_eval` only: keywords with literal
-   values, no names, attributes, nested calls, lambdas or starred arguments.
-   Nothing is ever evaluated.
+2. one JSON object ``{"calls": [{"name": ..., "args": {...}}], "relations": [...], "features": {...},
+   "reason": "..."}`` (or a bare list of calls, or one call), optionally inside a fenced code block;
+3. function-call text, one call per line or separated by ``;``: ``move_to(x=0.4, y=0.1, z=0.2)``
+   (:mod:`progvlm.cloud.answer_text`: :mod:`ast` literals only, ASCII only; nothing is evaluated).
 
-Every call is then checked with :func:`~progvlm.common.actions.validate_call`
-(catalogue, mode, types, bounds) and against the scene: object ids must exist,
-and where the subtask fixes them, name its own objects. Any fault raises
-:class:`~progvlm.common.errors.ParseError` with a message written to be sent
-back to the VLM; :func:`request_plan` re-asks a bounded number of times.
+Every form has the same size limit (``MAX_ANSWER`` characters over text, tool names and
+arguments) and call limit. Every call is then checked with
+:func:`~progvlm.common.actions.validate_call` against the catalogue narrowed to the edge's
+:class:`~progvlm.common.limits.Limits` (the scene's, else the defaults), and against the scene:
+object ids must exist and every object argument must name one of the subtask's own objects.
+``relations``, ``features`` and ``reason`` have closed schemas (:mod:`progvlm.cloud.answer_extras`).
+
+Any fault raises :class:`~progvlm.common.errors.ParseError` (and nothing else: an unexpected
+exception is turned into one with code ``unreadable``) with a message written to be sent back
+to the VLM; every rejection is logged on one line with its code and reason.
+:func:`request_plan` re-asks a bounded number of times.
 """
 
 from __future__ import annotations
 
-import ast
 import json
+import logging
 import math
-import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Collection, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from progvlm.cloud.answer_extras import ANSWER_KEYS, read_features, read_reason, read_relations
+from progvlm.cloud.answer_text import fenced_blocks, parse_call_text
 from progvlm.cloud.topology import SemanticRelation
 from progvlm.cloud.vlm.base import VLM, VLMResponse
 from progvlm.common.actions import CATALOG, ValidatedCall, validate_call
-from progvlm.common.errors import ActionError, ParseError, VLMError
+from progvlm.common.errors import ActionError, BoundsError, ParseError, UnknownFunctionError, VLMError
+from progvlm.common.limits import DEFAULT_LIMITS, Limits
 from progvlm.common.messages import ActionCall
 
-MAX_TEXT = 20_000
+__all__ = ["MAX_ANSWER", "MAX_CALLS", "Plan", "PlanStats", "SceneCheck", "parse_call_text", "parse_response",
+           "request_plan"]
+
+log = logging.getLogger(__name__)
+
+MAX_ANSWER = 20_000
+"""Characters per answer in every form: text, plus each tool call's name and arguments."""
+MAX_TEXT = MAX_ANSWER
 MAX_CALLS = 8
-_FENCE = re.compile(r"```(?:json|python)?\s*(.*?)```", re.S)
+MAX_LOGGED = 240
+"""Characters of a rejection's reason in its log line (and in the re-ask)."""
 
 
 @dataclass(frozen=True)
@@ -54,11 +67,22 @@ class Plan:
 
 @dataclass(frozen=True)
 class SceneCheck:
-    """What the calls may refer to: ids in the scene, and the subtask's own objects per argument."""
+    """What the calls may refer to and how far they may go.
+
+    ``allowed`` maps an object argument (``object_id``, ``target_id``; or ``function.argument`` for
+    one function, which comes first) to the id, or the ids, it may name in this subtask; an argument
+    not listed may name any object in the scene.
+    ``limits``: the edge's limits (None: the edge's defaults)."""
 
     object_ids: frozenset[int]
-    fixed: dict[str, int] = field(default_factory=dict)
-    """``{"target_id": 3}``: this argument, when present, must equal this id."""
+    allowed: Mapping[str, int | Collection[int]] = field(default_factory=dict)
+    limits: Limits | None = None
+
+    def ids_for(self, fn: str, arg: str) -> frozenset[int] | None:
+        want = self.allowed.get(f"{fn}.{arg}", self.allowed.get(arg))
+        if want is None:
+            return None
+        return frozenset({want}) if isinstance(want, int) else frozenset(want)
 
 
 def _no_constant(name: str) -> Any:
@@ -76,153 +100,124 @@ def _loads(text: str) -> Any:
     return json.loads(text, parse_constant=_no_constant, parse_float=_finite_float)
 
 
-_BULLET = re.compile(r"^\s*(?:[-*\u2022]|\d+[.)])\s*")
-_LOOKS_LIKE_CALL = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*\s*\(")
-
-
-def _call_from_node(node: ast.expr, src: str) -> dict[str, Any]:
-    if not isinstance(node, ast.Call) or not isinstance(node.func, ast.Name):
-        raise ParseError(f"{src[:60]!r}: only plain calls like move_to(x=0.4) are allowed")
-    if node.args:
-        raise ParseError(f"{node.func.id}: use keyword arguments only (name=value)")
-    args: dict[str, Any] = {}
-    for kw in node.keywords:
-        if kw.arg is None:
-            raise ParseError(f"{node.func.id}: **kwargs is not allowed")
-        try:
-            value = ast.literal_eval(kw.value)
-        except (ValueError, TypeError, SyntaxError, RecursionError, MemoryError):
-            raise ParseError(f"{node.func.id}({kw.arg}=...): value must be a literal number, string or bool") from None
-        if kw.arg in args:
-            raise ParseError(f"{node.func.id}: argument {kw.arg!r} given twice")
-        args[kw.arg] = value
-    return {"name": node.func.id, "args": args}
-
-
-def _parse_expr(src: str) -> ast.expr:
+def _json(text: str, what: str) -> Any:
     try:
-        return ast.parse(src, mode="eval").body
-    except (SyntaxError, ValueError, RecursionError, MemoryError) as exc:
-        raise ParseError(f"{src[:60]!r} is not a valid call: {type(exc).__name__}") from None
+        return _loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise ParseError(f"{what} is not valid JSON: {str(exc)[:80]}", "syntax") from None
 
 
-def parse_call_text(text: str) -> list[dict[str, Any]]:
-    """Function-call text -> ``[{"name", "args"}]`` using ``ast`` literals only, never evaluated.
-
-    The whole text may be a Python-like sequence of calls; otherwise each line (or ``;`` part)
-    that starts with ``name(`` must be exactly one call, lines without ``(`` are ignored as prose,
-    and any other line is rejected (attribute access, lambdas, expressions around calls)."""
-    try:
-        module = ast.parse(text, mode="exec")
-        if module.body and all(isinstance(st, ast.Expr) and isinstance(st.value, ast.Call) for st in module.body):
-            return [_call_from_node(st.value, text) for st in module.body]  # type: ignore[attr-defined]
-    except (SyntaxError, ValueError, RecursionError, MemoryError):
-        pass
-    out: list[dict[str, Any]] = []
-    for raw_line in re.split(r"[\n;]", text):
-        line = _BULLET.sub("", raw_line).strip().rstrip(",.")
-        if not line:
-            continue
-        if _LOOKS_LIKE_CALL.match(line):
-            out.append(_call_from_node(_parse_expr(line), line))
-        elif "(" in line or ")" in line:
-            raise ParseError(f"{line[:60]!r} is neither a plain call nor prose")
-    return out
+def _answer_size(resp: VLMResponse) -> int:
+    return len(str(resp.text)) + sum(len(str(t.name)) + len(str(t.arguments)) for t in resp.tool_calls)
 
 
 def _raw_calls(resp: VLMResponse) -> tuple[list[Any], dict[str, Any], str]:
     """The call list, the rest of a JSON answer, and the form used."""
+    size = _answer_size(resp)
+    if size > MAX_ANSWER:
+        raise ParseError(f"answer is {size} characters; the limit is {MAX_ANSWER}", "too_large")
     if resp.tool_calls:
+        if len(resp.tool_calls) > MAX_CALLS:
+            raise ParseError(f"{len(resp.tool_calls)} tool calls; at most {MAX_CALLS} per answer", "too_many_calls")
         calls = []
         for tc in resp.tool_calls:
-            try:
-                args = _loads(tc.arguments) if tc.arguments.strip() else {}
-            except (ValueError, RecursionError) as exc:
-                raise ParseError(f"tool call {tc.name}: arguments are not valid JSON ({exc})") from None
+            args = _json(tc.arguments, f"tool call {tc.name[:40]!r}: arguments") if tc.arguments.strip() else {}
             calls.append({"name": tc.name, "args": args})
         extra: dict[str, Any] = {}
-        if resp.text.strip().startswith("{"):
+        if resp.text.strip().startswith("{"):  # a JSON body beside the tools may hold relations/features
             try:
                 data = _loads(resp.text)
-                extra = data if isinstance(data, dict) else {}
             except (ValueError, RecursionError):
-                extra = {}
+                data = None  # prose that happens to start with a brace: ignored, as any prose is
+            if isinstance(data, dict):
+                extra = {k: v for k, v in data.items() if k != "calls"}
         return calls, extra, "tools"
     text = resp.text
-    if len(text) > MAX_TEXT:
-        raise ParseError(f"answer is {len(text)} characters; the limit is {MAX_TEXT}")
-    fenced = _FENCE.findall(text)
-    for candidate in [*fenced, text]:
+    for candidate in [*fenced_blocks(text), text]:
         stripped = candidate.strip()
-        if stripped[:1] in "{[":
-            try:
-                data = _loads(stripped)
-            except (ValueError, RecursionError) as exc:
-                raise ParseError(f"answer is not valid JSON: {exc}") from None
+        if stripped[:1] in ("{", "["):
+            data = _json(stripped, "answer")
             if isinstance(data, list):
                 return data, {}, "json"
             if isinstance(data, dict) and "calls" in data:
                 if not isinstance(data["calls"], list):
-                    raise ParseError("'calls' must be a list of {name, args} objects")
+                    raise ParseError("'calls' must be a list of {name, args} objects", "syntax")
                 return data["calls"], data, "json"
             if isinstance(data, dict) and "name" in data:
                 return [data], {}, "json"
-            raise ParseError("JSON answer must be an object with a 'calls' list")
-    calls = parse_call_text(text)
+            raise ParseError("JSON answer must be an object with a 'calls' list", "syntax")
+    calls = parse_call_text(text, MAX_CALLS)
     if not calls:
-        raise ParseError("no action calls found; answer with the tools or the JSON schema, not prose")
+        raise ParseError("no action calls found; answer with the tools or the JSON schema, not prose", "no_calls")
     return calls, {}, "text"
 
 
-def parse_response(resp: VLMResponse, mode: str, check: SceneCheck) -> Plan:
-    """Parse and validate one answer; raise :class:`ParseError` naming the first fault."""
+def _check_call(k: int, item: Any, mode: str, check: SceneCheck) -> ValidatedCall:
+    if not isinstance(item, dict) or not isinstance(item.get("name"), str):
+        raise ParseError(f"call {k}: must be an object with a string 'name' and an 'args' object", "syntax")
+    if set(item) - {"name", "args", "arguments"}:
+        extra = sorted(str(x)[:32] for x in set(item) - {"name", "args", "arguments"})[:8]
+        raise ParseError(f"call {k}: unexpected keys {extra}", "syntax")
+    name, args = item["name"], item.get("args", item.get("arguments", {}))
+    if not name.isascii() or (isinstance(args, dict) and not all(isinstance(a, str) and a.isascii() for a in args)):
+        raise ParseError(f"call {k}: function and argument names must be ASCII", "non_ascii")
+    try:
+        vc = validate_call({"name": name, "args": args}, mode, check.limits or DEFAULT_LIMITS)
+    except UnknownFunctionError as exc:
+        raise ParseError(f"call {k}: {exc}", "unknown_function") from None
+    except BoundsError as exc:
+        raise ParseError(f"call {k}: {exc}", "out_of_limits") from None
+    except ActionError as exc:
+        raise ParseError(f"call {k}: {exc}", "bad_argument") from None
+    except (OverflowError, ValueError, TypeError) as exc:  # int(inf), int(nan), unhashable values
+        raise ParseError(f"call {k}: {name}: bad argument value ({type(exc).__name__})", "bad_argument") from None
+    for a in vc.spec.args:
+        if a.type != "object_id":
+            continue
+        oid = vc.integer(a.name)
+        if oid not in check.object_ids:
+            raise ParseError(f"call {k}: {vc.name}({a.name}={oid}): no such object; ids: "
+                             f"{sorted(check.object_ids)[:64]}", "unknown_object")
+        want = check.ids_for(vc.name, a.name)
+        if want is not None and oid not in want:
+            raise ParseError(f"call {k}: {vc.name}({a.name}={oid}): this subtask's {a.name} is "
+                             f"{' or '.join(str(x) for x in sorted(want)) or 'none'}", "wrong_object")
+    return vc
+
+
+def _parse(resp: VLMResponse, mode: str, check: SceneCheck) -> Plan:
     raw, extra, source = _raw_calls(resp)
     if not raw:
-        raise ParseError("the answer holds no calls")
+        raise ParseError("the answer holds no calls", "no_calls")
     if len(raw) > MAX_CALLS:
-        raise ParseError(f"{len(raw)} calls; at most {MAX_CALLS} per answer")
-    calls: list[ValidatedCall] = []
-    for k, item in enumerate(raw):
-        if not isinstance(item, dict) or not isinstance(item.get("name"), str):
-            raise ParseError(f"call {k}: must be an object with a string 'name' and an 'args' object")
-        if set(item) - {"name", "args", "arguments"}:
-            raise ParseError(f"call {k}: unexpected keys {sorted(set(item) - {'name', 'args', 'arguments'})}")
-        args = item.get("args", item.get("arguments", {}))
-        try:
-            vc = validate_call({"name": item["name"], "args": args}, mode)
-        except ActionError as exc:
-            raise ParseError(f"call {k}: {exc}") from None
-        except (OverflowError, ValueError, TypeError) as exc:  # int(inf), int(nan), unhashable values
-            raise ParseError(f"call {k}: {item['name']}: bad argument value ({type(exc).__name__})") from None
-        for a in vc.spec.args:
-            if a.type != "object_id":
-                continue
-            oid = int(vc.args[a.name])  # type: ignore[arg-type]
-            if oid not in check.object_ids:
-                raise ParseError(f"call {k}: {vc.name}({a.name}={oid}): no such object; ids: {sorted(check.object_ids)}")
-            want = check.fixed.get(a.name)
-            if want is not None and oid != want:
-                raise ParseError(f"call {k}: {vc.name}({a.name}={oid}): this subtask's {a.name} is {want}")
-        calls.append(vc)
-    return Plan(tuple(calls), _relations(extra.get("relations"), check), _features(extra.get("features"), check),
-                str(extra.get("reason", ""))[:400], source)
+        raise ParseError(f"{len(raw)} calls; at most {MAX_CALLS} per answer", "too_many_calls")
+    unknown = set(extra) - ANSWER_KEYS
+    if unknown:
+        raise ParseError(f"unexpected answer keys {sorted(str(x)[:32] for x in unknown)[:8]}; "
+                         f"the schema has {sorted(ANSWER_KEYS)}", "syntax")
+    calls = tuple(_check_call(k, item, mode, check) for k, item in enumerate(raw))
+    return Plan(calls, read_relations(extra.get("relations"), check.object_ids),
+                read_features(extra.get("features"), check.object_ids), read_reason(extra.get("reason")), source)
 
 
-def _relations(raw: Any, check: SceneCheck) -> tuple[SemanticRelation, ...]:
-    out = []
-    for r in raw if isinstance(raw, list) else []:
-        if isinstance(r, dict) and isinstance(r.get("i"), int) and isinstance(r.get("j"), int) and isinstance(r.get("type"), str):
-            cons: dict[str, Any] = r["constraints"] if isinstance(r.get("constraints"), dict) else {}
-            out.append(SemanticRelation(r["i"], r["j"], r["type"], cons))
-    return tuple(out[:32])
+def _one_line(text: str, limit: int = MAX_LOGGED) -> str:
+    flat = " ".join(text.split())
+    return flat if len(flat) <= limit else flat[: limit - 3] + "..."
 
 
-def _features(raw: Any, check: SceneCheck) -> dict[int, dict[str, Any]]:
-    out: dict[int, dict[str, Any]] = {}
-    for k, v in (raw.items() if isinstance(raw, dict) else []):
-        if isinstance(k, str) and k.isdigit() and int(k) in check.object_ids and isinstance(v, dict):
-            out[int(k)] = v
-    return out
+def parse_response(resp: VLMResponse, mode: str, check: SceneCheck) -> Plan:
+    """Parse and validate one answer; raise :class:`ParseError` naming the first fault, and log it."""
+    form = "tools" if resp.tool_calls else "text"
+    try:
+        return _parse(resp, mode, check)
+    except ParseError as exc:
+        log.warning("rejected a %s answer (%d chars): %s: %s", form, _answer_size(resp), exc.code, _one_line(str(exc)))
+        raise
+    except Exception as exc:  # noqa: BLE001 - a backstop: no answer may crash the cloud; the corpus test keeps it unused
+        err = ParseError(f"the answer could not be read ({type(exc).__name__})", "unreadable")
+        log.error("rejected a %s answer (%d chars): unreadable: %s: %s", form, _answer_size(resp),
+                  type(exc).__name__, _one_line(str(exc)))
+        raise err from exc
 
 
 @dataclass
@@ -256,11 +251,12 @@ def request_plan(
         try:
             plan = parse_response(resp, mode, check)
         except ParseError as exc:
-            stats.errors.append(str(exc))
+            reason = _one_line(str(exc))
+            stats.errors.append(f"{exc.code}: {reason}")
             if on_attempt:
                 on_attempt(False)
             convo = [*convo, {"role": "assistant", "content": _echo(resp)},
-                     {"role": "user", "content": f"Your answer was rejected: {exc}. Answer again with valid calls."}]
+                     {"role": "user", "content": f"Your answer was rejected: {reason}. Answer again with valid calls."}]
             continue
         stats.valid += 1
         if on_attempt:
@@ -271,7 +267,8 @@ def request_plan(
 
 def _echo(resp: VLMResponse) -> str:
     if resp.tool_calls:
-        return json.dumps({"calls": [{"name": t.name, "arguments": t.arguments[:2000]} for t in resp.tool_calls]})
+        return json.dumps({"calls": [{"name": str(t.name)[:64], "arguments": str(t.arguments)[:2000]}
+                                     for t in resp.tool_calls[:MAX_CALLS]]})
     return resp.text[:4000]
 
 

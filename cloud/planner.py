@@ -327,12 +327,12 @@ class Planner:
         assert self.scene is not None
         raw = self.link.latest_image() if self.config.attach_image and self.vlm.accepts_images else None
         image = crop_jpeg(raw, mode) if raw else None
-        prompt = build_prompt(mode, self.sections(sub, mode), image_jpeg=image, with_tools=self.config.with_tools)
+        limits = self.scene.limits  # the edge's own bounds; None (an older edge): its defaults
+        prompt = build_prompt(mode, self.sections(sub, mode), image_jpeg=image, with_tools=self.config.with_tools,
+                              limits=limits)
         self.tokens.append((mode, prompt.tokens.total))
         self.prompts = [*self.prompts[-7:], prompt]
-        held, target = sec.subtask_ids(sub)
-        fixed = {"object_id": held} if sub.kind == "pick" else {"target_id": target} if target is not None else {}
-        check = SceneCheck(frozenset(o.id for o in self.scene.objects), fixed)
+        check = SceneCheck(frozenset(o.id for o in self.scene.objects), self.allowed_ids(sub), limits)
         plan, stats = request_plan(self.vlm, prompt.messages, prompt.tools, mode, check, self.config.max_reasks)
         self.memory.bump("plan_attempts", stats.attempts)
         self.memory.bump("plan_valid", stats.valid)
@@ -342,6 +342,21 @@ class Planner:
             for oid, feats in plan.features.items():
                 self.topology.set_features(oid, feats)
         return plan
+
+    def allowed_ids(self, sub: SubtaskRow) -> dict[str, frozenset[int]]:
+        """The ids each object argument may name in ``sub`` (``fn.arg`` before ``arg``): ``grasp`` only the
+        subtask's part; ``approach`` the part, or in an insert its target; ``align``/``insert`` only the
+        target; ``look_at`` the part, or its target(s) (a pick looks at where the part will go)."""
+        held, target = sec.subtask_ids(sub)
+        if sub.kind == "pick":
+            targets = {sec.subtask_ids(r)[1] for r in self.memory.subtasks()
+                       if r.kind == "insert" and r.status in ("pending", "active") and sec.subtask_ids(r)[0] == held}
+        else:
+            targets = {target}
+        goals = frozenset(t for t in targets if t is not None)
+        return {"object_id": frozenset({held}), "approach.object_id": frozenset({held}) | (goals if sub.kind != "pick"
+                                                                                            else frozenset()),
+                "target_id": goals, "look_at.target_id": frozenset({held}) | goals}
 
     def _attempt(self, sub: SubtaskRow, mode: str) -> ActionResult | None:
         assert self.scene is not None

@@ -25,7 +25,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from progvlm.cloud.answer_extras import MAX_REASON, output_schema_parts
 from progvlm.common.actions import CATALOG, prompt_catalogue, tool_schemas
+from progvlm.common.limits import DEFAULT_LIMITS, Limits
 
 ENCODING = "o200k_base"
 _ENCODING_URL = f"https://openaipublic.blob.core.windows.net/encodings/{ENCODING}.tiktoken"
@@ -43,14 +45,8 @@ def output_schema(mode: str) -> dict[str, Any]:
             "calls": {"type": "array", "minItems": 1, "maxItems": 8, "items": {
                 "type": "object", "properties": {"name": {"enum": names}, "args": {"type": "object"}},
                 "required": ["name", "args"], "additionalProperties": False}},
-            "relations": {"type": "array", "maxItems": 32, "items": {
-                "type": "object",
-                "properties": {"i": {"type": "integer"}, "j": {"type": "integer"},
-                               "type": {"enum": ["containing", "contact", "nearby", "separate"]},
-                               "constraints": {"type": "object"}},
-                "required": ["i", "j", "type"], "additionalProperties": False}},
-            "features": {"type": "object", "description": "object id -> JSON properties you perceive"},
-            "reason": {"type": "string", "maxLength": 400},
+            **output_schema_parts(),
+            "reason": {"type": "string", "maxLength": MAX_REASON},
         },
         "required": ["calls"],
         "additionalProperties": False,
@@ -71,12 +67,13 @@ _RULES = {
 }
 
 
-def system_message(mode: str) -> str:
+def system_message(mode: str, limits: Limits | None = None) -> str:
+    """Role, rules, the catalogue bounded by the edge's ``limits`` (None: its defaults), the output schema."""
     return "\n".join([
         "You guide a Franka arm through precise assembly. Positions are metres in the robot base frame, z up.",
         _RULES[mode],
         "Use only the object ids listed in the scene. Use only these functions, within their bounds:",
-        "\n".join(line for line in prompt_catalogue().splitlines()
+        "\n".join(line for line in prompt_catalogue(limits or DEFAULT_LIMITS).splitlines()
                   if line.startswith("#") or line.split("(")[0] in {f.name for f in CATALOG.values() if mode in f.modes}),
         "Answer with the tools, or with exactly one JSON object (no prose) matching this schema:",
         json.dumps(output_schema(mode), separators=(",", ":")),
@@ -112,9 +109,11 @@ class Prompt:
 
 
 def build_prompt(
-    mode: str, sections: dict[str, Any], *, image_jpeg: bytes | None = None, with_tools: bool = True
+    mode: str, sections: dict[str, Any], *, image_jpeg: bytes | None = None, with_tools: bool = True,
+    limits: Limits | None = None,
 ) -> Prompt:
-    """Render the sections of a coarse or fine prompt as chat messages and count their tokens."""
+    """Render the sections of a coarse or fine prompt as chat messages and count their tokens; the
+    catalogue and tools are bounded by the edge's ``limits`` (the scene's; None: the edge's defaults)."""
     if mode not in _RULES:
         raise ValueError(f"mode must be 'coarse' or 'fine', got {mode!r}")
     wanted = {"coarse": ("TTP_motion", "E_motion", "SS_motion", "S_global", "MSH_similar"),
@@ -124,13 +123,13 @@ def build_prompt(
         raise ValueError(f"{mode} prompt needs sections {list(wanted)}; missing {missing}")
     payload = {"mode": mode, **{k: sections[k] for k in wanted},
                **{k: v for k, v in sections.items() if k not in wanted}}
-    system = system_message(mode)
+    system = system_message(mode, limits)
     user_text = json.dumps(payload, separators=(",", ":"), sort_keys=False)
     content: Any = user_text
     if image_jpeg:
         url = "data:image/jpeg;base64," + base64.b64encode(image_jpeg).decode()
         content = [{"type": "text", "text": user_text}, {"type": "image_url", "image_url": {"url": url, "detail": "low"}}]
-    tools = tool_schemas(mode) if with_tools else []
+    tools = tool_schemas(mode, limits or DEFAULT_LIMITS) if with_tools else []
     messages = [{"role": "system", "content": system}, {"role": "user", "content": content}]
     method = counting_method()
     tokens = TokenCount(

@@ -9,11 +9,13 @@ configured cap. Bump ``CATALOG_VERSION`` on any change that alters a call's mean
 
 from __future__ import annotations
 
+import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
-from progvlm.common.errors import ArgumentError, UnknownFunctionError
+from progvlm.common.errors import ArgumentError, BoundsError, UnknownFunctionError
+from progvlm.common.limits import Limits
 from progvlm.common.messages import ActionCall, ArgValue
 
 CATALOG_VERSION = "1.2"
@@ -62,8 +64,17 @@ class ArgSpec:
             raise ArgumentError(f"{where}: object ids are non-negative, got {value}")
         number: int | float = value
         if (self.lo is not None and number < self.lo) or (self.hi is not None and number > self.hi):
-            raise ArgumentError(f"{where}: {number} {self.unit} is outside [{self.lo}, {self.hi}] {self.unit}".rstrip())
+            raise BoundsError(f"{where}: {number} {self.unit} is outside [{self.lo}, {self.hi}] {self.unit}".rstrip())
         return number
+
+    def narrowed(self, lo: float | None, hi: float | None) -> ArgSpec:
+        """This argument with its interval intersected with ``[lo, hi]``; a float default is moved inside."""
+        new_lo = self.lo if lo is None else lo if self.lo is None else max(self.lo, lo)
+        new_hi = self.hi if hi is None else hi if self.hi is None else min(self.hi, hi)
+        default = self.default
+        if isinstance(default, float) and new_lo is not None and new_hi is not None and new_lo <= new_hi:
+            default = min(max(default, new_lo), new_hi)
+        return replace(self, lo=new_lo, hi=new_hi, default=default)
 
     def json_schema(self) -> dict[str, Any]:
         kind = {"float": "number", "int": "integer", "object_id": "integer", "bool": "boolean", "str": "string"}
@@ -195,6 +206,21 @@ FUNCTIONS: tuple[FunctionSpec, ...] = (
 CATALOG: dict[str, FunctionSpec] = {f.name: f for f in FUNCTIONS}
 
 
+@functools.lru_cache(maxsize=16)
+def _bounded_functions(limits: Limits) -> tuple[FunctionSpec, ...]:
+    intervals = limits.intervals()
+    out = []
+    for f in FUNCTIONS:
+        args = tuple(a.narrowed(*intervals[(f.name, a.name)]) if (f.name, a.name) in intervals else a for a in f.args)
+        out.append(replace(f, args=args))
+    return tuple(out)
+
+
+def functions(limits: Limits | None = None) -> tuple[FunctionSpec, ...]:
+    """The catalogue, with every argument the edge limits narrowed to its limits (None: catalogue bounds only)."""
+    return FUNCTIONS if limits is None else _bounded_functions(limits)
+
+
 @dataclass(frozen=True)
 class ValidatedCall:
     """A call whose arguments are typed, in bounds, and completed with defaults."""
@@ -231,13 +257,15 @@ class ValidatedCall:
         return ActionCall(name=self.name, args=dict(self.args))
 
 
-def validate_call(call: ActionCall | dict[str, Any], mode: str | None = None) -> ValidatedCall:
-    """Check a call against the catalogue; raise a typed :class:`ActionError` naming the fault."""
+def validate_call(call: ActionCall | dict[str, Any], mode: str | None = None,
+                  limits: Limits | None = None) -> ValidatedCall:
+    """Check a call against the catalogue (narrowed to ``limits`` when given); raise a typed
+    :class:`ActionError` naming the fault (:class:`BoundsError` for a value outside its interval)."""
     name = call.name if isinstance(call, ActionCall) else call.get("name")
     args = call.args if isinstance(call, ActionCall) else call.get("args", {})
     if not isinstance(name, str) or name not in CATALOG:
-        raise UnknownFunctionError(f"unknown function {name!r}. Available: {', '.join(CATALOG)}")
-    spec = CATALOG[name]
+        raise UnknownFunctionError(f"unknown function {str(name)[:40]!r}. Available: {', '.join(CATALOG)}")
+    spec = CATALOG[name] if limits is None else next(f for f in _bounded_functions(limits) if f.name == name)
     if mode is not None and mode not in spec.modes:
         raise UnknownFunctionError(f"{name} is not available in {mode} mode (only {', '.join(sorted(spec.modes))})")
     if not isinstance(args, dict):
@@ -245,7 +273,8 @@ def validate_call(call: ActionCall | dict[str, Any], mode: str | None = None) ->
     known = {a.name for a in spec.args}
     extra = set(args) - known
     if extra:
-        raise ArgumentError(f"{name}: unknown argument(s) {sorted(extra)}; takes {sorted(known) or 'none'}")
+        shown = sorted(str(k)[:32] for k in extra)[:8]
+        raise ArgumentError(f"{name}: unknown argument(s) {shown}; takes {sorted(known) or 'none'}")
     out: dict[str, ArgValue] = {}
     for a in spec.args:
         if a.name in args:
@@ -257,12 +286,14 @@ def validate_call(call: ActionCall | dict[str, Any], mode: str | None = None) ->
     return ValidatedCall(name, out)
 
 
-def prompt_catalogue() -> str:
-    """The catalogue as prompt text: version and one signature line per function."""
+def prompt_catalogue(limits: Limits | None = None) -> str:
+    """The catalogue as prompt text: version and one signature line per function, bounded by ``limits``."""
     lines = [f"# action catalogue v{CATALOG_VERSION} (units: m, N, deg; base frame, z up)"]
-    lines += [f.signature() for f in FUNCTIONS]
+    if limits is not None:
+        lines.append(f"# speed=1.0 is {limits.max_speed_mps:g} m/s at the tool")
+    lines += [f.signature() for f in functions(limits)]
     return "\n".join(lines)
 
 
-def tool_schemas(mode: str | None = None) -> list[dict[str, Any]]:
-    return [f.tool_schema() for f in FUNCTIONS if mode is None or mode in f.modes]
+def tool_schemas(mode: str | None = None, limits: Limits | None = None) -> list[dict[str, Any]]:
+    return [f.tool_schema() for f in functions(limits) if mode is None or mode in f.modes]

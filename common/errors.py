@@ -115,6 +115,10 @@ class ArgumentError(ActionError):
     """An argument is missing, unknown, of the wrong type, non-finite or out of bounds."""
 
 
+class BoundsError(ArgumentError):
+    """A numeric argument lies outside its catalogue bounds, or outside the edge's limits."""
+
+
 # --- perception ---------------------------------------------------------------
 
 
@@ -205,7 +209,17 @@ class VLMTimeoutError(VLMError):
 
 
 class ParseError(CloudError):
-    """A VLM answer is not a valid action plan (syntax, catalogue, bounds or object ids)."""
+    """A VLM answer is not a valid action plan (syntax, catalogue, bounds or object ids).
+
+    ``code`` is stable and machine-readable, so rejections can be counted by class: ``too_large``,
+    ``syntax``, ``non_ascii``, ``not_a_call``, ``no_calls``, ``too_many_calls``, ``unknown_function``,
+    ``bad_argument``, ``out_of_limits``, ``unknown_object``, ``wrong_object``, ``bad_features``,
+    ``bad_relations``, ``unreadable`` (anything else the parser could not read).
+    """
+
+    def __init__(self, message: str, code: str = "syntax") -> None:
+        super().__init__(message)
+        self.code = code
 
 
 class MemoryStoreError(CloudError):

@@ -16,6 +16,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from progvlm.common.arrays import FLOAT32_MAX, Cov3f, Mat4, Mat4f, Vec3, Vec3f, Vec6, Vec7
+from progvlm.common.limits import Limits
 from pydantic import BaseModel, ConfigDict, Field, SerializationInfo, model_serializer
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -142,6 +143,8 @@ class SceneGraph(Message):
     relations: Annotated[list[Relation], Field(max_length=4096)] = empty_list()
     """Every pair closer than ``separate`` (d_ij <= 6) is listed; a pair that is not listed is separate."""
     instruction: Text = ""
+    limits: Limits | None = None
+    """The edge's workspace box and caps the cloud bounds its calls with; absent: the edge's defaults."""
 
 
 # --- robot ----------------------------------------------------------------------

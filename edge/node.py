@@ -308,7 +308,7 @@ class EdgeNode:
         return scene
 
     def _publish(self, graph: SceneGraph) -> SceneGraph:
-        scene = self.pub_scene.put(graph)
+        scene = self.pub_scene.put(graph.model_copy(update={"limits": self.server.safety.limits}))
         if self.lockstep:
             # Act on the scene as it crossed the wire (float32 on the wire), which is what the cloud planned
             # on and what the action server's own subscription stores too: else which copy the executor got

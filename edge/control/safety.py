@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from progvlm.common.actions import CATALOG, ValidatedCall, validate_call
 from progvlm.common.errors import ActionError, SafetyRefusal, UnknownFunctionError, UnreachableError
+from progvlm.common.limits import Limits
 from progvlm.common.messages import ActionCall, ActionGoal, SceneGraph
 from progvlm.edge.control.calls import resolve
 from progvlm.edge.control.config import ControlConfig
@@ -33,6 +34,13 @@ from progvlm.edge.control.kinematics import FloatArray, Fr3Kinematics
 from progvlm.edge.control.targets import Held, Predicted, find_object
 
 _OBJECT_ARGS = ("object_id", "target_id")
+
+
+def limits_of(config: ControlConfig) -> Limits:
+    """The limits this edge enforces, as the cloud is shown them (sent in every scene graph)."""
+    box, caps = config.workspace, config.caps
+    return Limits.of_box(box.lo, box.hi, max_insert_force_n=caps.max_insert_force_n,
+                         max_grasp_force_n=caps.max_grasp_force_n, max_speed_mps=caps.max_speed_mps)
 
 
 class SceneStore:
@@ -103,6 +111,8 @@ class Safety:
     def __init__(self, config: ControlConfig, kin: Fr3Kinematics | None = None,
                  scenes: SceneStore | None = None) -> None:
         self.config = config
+        self.limits = limits_of(config)
+        """What step 5 enforces and what the cloud is shown: one source for both."""
         self.kin = kin or Fr3Kinematics(config.tcp_offset_m)
         self.scenes = scenes or SceneStore()
         self._seen: OrderedDict[str, None] = OrderedDict()
@@ -136,7 +146,7 @@ class Safety:
         return calls
 
     def _check_caps(self, calls: list[ValidatedCall]) -> None:
-        caps = self.config.caps
+        caps = self.limits
         for c in calls:
             if c.name == "insert" and c.number("max_force") > caps.max_insert_force_n:
                 raise SafetyRefusal("force", f"insert max_force {c.args['max_force']} N exceeds the cap "

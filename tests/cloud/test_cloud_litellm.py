@@ -22,6 +22,7 @@ from progvlm.cloud.planner import Planner, PlannerConfig  # noqa: E402
 from progvlm.cloud.store import MemoryStore  # noqa: E402
 from progvlm.cloud.vlm.base import make_vlm  # noqa: E402
 from progvlm.common.errors import VLMError, VLMTimeoutError  # noqa: E402
+from progvlm.common.limits import DEFAULT_LIMITS  # noqa: E402
 
 
 class FakeOpenAI(ThreadingHTTPServer):
@@ -138,7 +139,7 @@ def test_request_carries_scene_tools_and_image(server: FakeOpenAI, only_loopback
     assert user[1]["type"] == "image_url" and user[1]["image_url"]["url"].startswith("data:image/jpeg;base64,/9j/")
     names = {t["function"]["name"] for t in body["tools"]}
     assert names == {"move_to", "move_linear", "approach", "look_at", "grasp", "release", "retreat", "observe"}
-    assert body["tools"][0]["function"]["parameters"]["properties"]["x"]["maximum"] == 0.9
+    assert body["tools"][0]["function"]["parameters"]["properties"]["x"]["maximum"] == DEFAULT_LIMITS.x_max_m  # the edge's box
     assert all(a[0] == "127.0.0.1" for a in only_loopback if isinstance(a, tuple))
 
 

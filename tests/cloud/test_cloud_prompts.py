@@ -34,7 +34,7 @@ def test_coarse_and_fine_sections(planner: Planner) -> None:
     assert user["S_global"]["objects"][0]["p_base"] == [0.42, -0.18, 0.032]
     assert fine.payload["S_local"]["held"]["components"][1]["key_dir"] == [1.0, 0.0, 0.0]
     system = coarse.messages[0]["content"]
-    assert "move_to(x:float[-0.9,0.9] m" in system and "insert(" not in system  # only coarse functions
+    assert "move_to(x:float[0.2,0.8] m" in system and "insert(" not in system  # only coarse functions; the edge's box
     assert "insert(target_id:object_id, depth:float[0.001,0.05] m" in fine.messages[0]["content"]
     assert {t["function"]["name"] for t in fine.tools} >= {"align", "insert", "grasp"}
     schema = prompts.output_schema("fine")
