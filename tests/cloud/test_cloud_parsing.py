@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import logging
 import math
+import sys
+from pathlib import Path
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from progvlm.cloud.parsing import SceneCheck, parse_call_text, parse_response, request_plan
+from progvlm.cloud.parsing import MAX_ANSWER, MAX_CALLS, SceneCheck, parse_call_text, parse_response, request_plan
 from progvlm.cloud.vlm.base import VLM, ToolCall, VLMResponse
-from progvlm.common.actions import CATALOG
+from progvlm.common.actions import CATALOG, functions
 from progvlm.common.errors import ParseError
+from progvlm.common.limits import DEFAULT_LIMITS, Limits
 
 CHECK = SceneCheck(frozenset({0, 1, 2, 3}), {"target_id": 1})
 
@@ -173,16 +178,151 @@ def test_rejects_hostile(mode: str, text: str) -> None:
         parse_response(_text(text), mode, CHECK)
 
 
-def test_parse_never_evaluates(tmp_path: object) -> None:
-    marker = {"hit": False}
+def test_parse_never_evaluates(tmp_path: Path) -> None:
+    """Answers that would leave a mark if any part were evaluated (a file written, a process or an
+    exec started): an audit hook sees every exec/spawn/open while they are parsed."""
+    marker = tmp_path / "evaluated"
+    touch = f"__import__('pathlib').Path({str(marker)!r}).touch()"
+    answers = [touch, f"retreat(dz={touch})", f"retreat(dz=0.1)\n{touch}", f"- {touch}",
+               f"```python\n{touch}\n```", "exec(\"__import__('os').system('true')\")",
+               "retreat(dz=eval('0.1'))", "__import__('subprocess').run(['true'])",
+               "retreat(dz=(lambda: open('/etc/hostname').read())())", "breakpoint()", "exit(3)",
+               json.dumps({"calls": [{"name": "retreat", "args": {"dz": touch}}]})]
+    seen: list[tuple[str, tuple[object, ...]]] = []
+    watching = [True]
+    watched = ("exec", "os.system", "subprocess.Popen", "os.posix_spawn", "os.exec", "os.fork", "builtins.breakpoint",
+               "open", "pathlib.Path.touch", "os.open", "socket.connect", "ctypes.dlopen")
 
-    def side_effect() -> None:  # pragma: no cover - must never run
-        marker["hit"] = True
+    def hook(event: str, args: tuple[object, ...]) -> None:
+        # "open" of "<unknown>" is a SyntaxError looking for its source line, not the answer's doing
+        if watching[0] and event in watched and not (event == "open" and args[:1] == ("<unknown>",)):
+            seen.append((event, args))
 
-    for text in ("side_effect()", "move_to(x=side_effect(), y=0, z=0)"):
+    sys.addaudithook(hook)  # hooks cannot be removed: this one only records while ``watching``
+    try:
+        for text in answers:
+            for mode in ("coarse", "fine"):
+                try:
+                    parse_response(_text(text), mode, CHECK)
+                except ParseError:
+                    pass
+    finally:
+        watching[0] = False
+    assert not marker.exists()
+    assert not seen, seen[:3]
+    exec("None")  # the hook is live: a real exec is seen (with watching on)
+    watching[0] = True
+    exec("None")
+    watching[0] = False
+    assert [e for e, _ in seen] == ["exec"]
+
+
+def test_unicode_digits_never_name_an_object() -> None:
+    for key in ("²", "٠", "０", "1²"):
+        body = {"calls": [{"name": "retreat", "args": {}}], "features": {key: {"role": "held"}}}
+        with pytest.raises(ParseError) as err:
+            parse_response(_text(json.dumps(body)), "fine", CHECK)
+        assert err.value.code == "bad_features"
         with pytest.raises(ParseError):
-            parse_response(_text(text), "coarse", CHECK)
-    assert not marker["hit"]
+            parse_response(_text(f"grasp(object_id={key})"), "fine", CHECK)
+    plan = parse_response(_text(json.dumps({"calls": [{"name": "retreat", "args": {}}],
+                                            "features": {"0": {"role": "held"}}})), "fine", CHECK)
+    assert plan.features == {0: {"role": "held"}}
+
+
+def test_features_cannot_overwrite_what_the_edge_perceived() -> None:
+    for feats in ({"1": {"category": "receptacle"}}, {"0": {"state": "seated"}}, {"0": {"note": "x" * 500}},
+                  {"0": {"deep": {"a": [1] * 100}}}):
+        answer = json.dumps({"calls": [{"name": "retreat", "args": {}}], "features": feats})
+        for resp in (_text(answer), VLMResponse(tool_calls=(ToolCall("retreat", "{}"),), text=answer)):
+            with pytest.raises(ParseError) as err:
+                parse_response(resp, "fine", CHECK)
+            assert err.value.code == "bad_features"
+
+
+def test_an_unclosed_fence_is_read_in_one_pass() -> None:
+    with pytest.raises(ParseError) as err:  # took 40 s with the backtracking regex; no time asserted here
+        parse_response(_text("```" + " " * (MAX_ANSWER - 3)), "coarse", CHECK)
+    assert err.value.code == "no_calls"
+
+
+def test_every_form_has_the_size_limit() -> None:
+    big = "p" * MAX_ANSWER
+    for resp in (_text("retreat(dz=0.1)\n" + big),
+                 VLMResponse(tool_calls=(ToolCall("retreat", json.dumps({"dz": 0.1, "pad": big})),)),
+                 VLMResponse(tool_calls=(ToolCall("retreat", "{}"),), text=json.dumps({"features": {"0": {"note": big}}}))):
+        with pytest.raises(ParseError) as err:
+            parse_response(resp, "fine", CHECK)
+        assert err.value.code == "too_large"
+    many = VLMResponse(tool_calls=tuple(ToolCall("observe", "{}") for _ in range(MAX_CALLS + 1)))
+    with pytest.raises(ParseError) as err:
+        parse_response(many, "fine", CHECK)
+    assert err.value.code == "too_many_calls"
+
+
+def test_confusable_names_are_rejected_in_every_form() -> None:
+    text = "ｍｏｖｅ＿ｔｏ(x=0.4, y=0.1, z=0.2)"
+    assert "move_to" in __import__("unicodedata").normalize("NFKC", text)  # what Python's parser would see
+    for resp in (_text(text), _text(json.dumps({"calls": [{"name": "ｍｏｖｅ＿ｔｏ", "args": {"x": 0.4, "y": 0.1, "z": 0.2}}]})),
+                 VLMResponse(tool_calls=(ToolCall("ｍｏｖｅ＿ｔｏ", json.dumps({"x": 0.4, "y": 0.1, "z": 0.2})),)),
+                 _text("move_to(ｘ=0.4, y=0.1, z=0.2)")):
+        with pytest.raises(ParseError) as err:
+            parse_response(resp, "coarse", CHECK)
+        assert err.value.code == "non_ascii", resp
+
+
+def test_the_scene_limits_bound_every_form() -> None:
+    narrow = dataclasses.replace(CHECK, limits=Limits(max_insert_force_n=12.0, x_max_m=0.5))
+    for form in ("insert(target_id=1, depth=0.01, max_force=20.0)",
+                 json.dumps({"calls": [{"name": "insert", "args": {"target_id": 1, "depth": 0.01, "max_force": 20.0}}]})):
+        assert parse_response(_text(form), "fine", CHECK).calls[0].number("max_force") == 20.0
+        with pytest.raises(ParseError) as err:
+            parse_response(_text(form), "fine", narrow)
+        assert err.value.code == "out_of_limits" and "[1.0, 12.0]" in str(err.value)
+    tc = VLMResponse(tool_calls=(ToolCall("move_to", json.dumps({"x": 0.6, "y": 0.0, "z": 0.3})),))
+    assert parse_response(tc, "coarse", CHECK).calls[0].number("x") == 0.6
+    with pytest.raises(ParseError):
+        parse_response(tc, "coarse", narrow)
+    with pytest.raises(ParseError) as err:  # within the catalogue (40 N), above the edge's default cap (30 N)
+        parse_response(_text("insert(target_id=1, depth=0.01, max_force=35.0)"), "fine", CHECK)
+    assert err.value.code == "out_of_limits"
+    narrowed = next(f for f in functions(narrow.limits) if f.name == "insert").arg("max_force")
+    assert narrowed.hi == 12.0 and narrowed.default == 12.0  # a default above the cap is brought inside
+
+
+def test_every_object_argument_is_checked_against_the_subtask() -> None:
+    insert = SceneCheck(frozenset({0, 1, 2}), {"object_id": 0, "approach.object_id": frozenset({0, 1}),
+                                                "target_id": 1})
+    for bad in ("grasp(object_id=1)", "insert(target_id=0, depth=0.01)", "approach(object_id=2)"):
+        with pytest.raises(ParseError) as err:
+            parse_response(_text(bad), "fine", insert)
+        assert err.value.code == "wrong_object"
+    assert parse_response(_text("approach(object_id=1)\ninsert(target_id=1, depth=0.01)"), "fine", insert).calls
+
+
+class _Records(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        self.records: list[logging.LogRecord] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.records.append(record)
+
+
+def test_every_rejection_is_logged_with_its_reason() -> None:
+    handler = _Records()
+    logging.getLogger("progvlm.cloud.parsing").addHandler(handler)
+    try:
+        for text in ("teleport(x=1)", "grasp(object_id=9)", "x" * (MAX_ANSWER + 1), "move_to(x=0.4,\ny=0.1)"):
+            handler.records.clear()
+            with pytest.raises(ParseError) as err:
+                parse_response(_text(text), "coarse", CHECK)
+            [record] = handler.records
+            line = record.getMessage()
+            assert record.levelno == logging.WARNING and f": {err.value.code}: " in line
+            assert "\n" not in line and len(line) < 400
+    finally:
+        logging.getLogger("progvlm.cloud.parsing").removeHandler(handler)
 
 
 @settings(max_examples=150, deadline=None)
@@ -195,10 +335,12 @@ def test_arbitrary_text_only_parse_error(text: str) -> None:
 
 
 @settings(max_examples=150, deadline=None)
-@given(x=st.floats(allow_nan=True, allow_infinity=True), y=st.floats(-0.9, 0.9), z=st.floats(-0.1, 1.2))
+@given(x=st.floats(allow_nan=True, allow_infinity=True), y=st.floats(-0.6, 0.6), z=st.floats(0.005, 0.7))
 def test_move_to_bounds_property(x: float, y: float, z: float) -> None:
+    """Bounded by the edge's workspace box (the default limits), not the catalogue's wider range."""
     text = f"move_to(x={x!r}, y={y!r}, z={z!r})".replace("nan", "float('nan')").replace("inf", "1e999")
-    ok = math.isfinite(x) and -0.9 <= x <= 0.9
+    box = DEFAULT_LIMITS
+    ok = math.isfinite(x) and box.x_min_m <= x <= box.x_max_m
     if ok:
         assert parse_response(_text(text), "coarse", CHECK).calls[0].args["x"] == pytest.approx(x)
     else:
