@@ -191,7 +191,8 @@ class StatsReporter:
         gauges = {"t_planning_s": self.planner.planning_s, "t_transport_s": self.bus.transport_s,
                   "final": 1.0 if final else 0.0}
         try:
-            self._pub.put(Stats(process="cloud", counters=counters, gauges=gauges))
+            self._pub.put(Stats(process="cloud", counters=counters, gauges=gauges,
+                                labels={"vlm": str(self.planner.vlm.name)[:128]}))
         except Exception:  # noqa: BLE001 - statistics must never stop the task
             log.debug("stats publish failed", exc_info=True)
 

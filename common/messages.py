@@ -278,6 +278,9 @@ class Stats(Message):
         dict[Annotated[str, Field(max_length=128)], Annotated[int, Field(ge=0)]], Field(max_length=256)
     ] = empty_dict()
     gauges: Annotated[dict[Annotated[str, Field(max_length=128)], FiniteFloat], Field(max_length=256)] = empty_dict()
+    labels: Annotated[dict[Annotated[str, Field(max_length=64)], Annotated[str, Field(max_length=128)]],
+                      Field(max_length=16)] = empty_dict()
+    """What the numbers are of, e.g. the cloud's ``{"vlm": "litellm:gpt-4o"}``."""
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (

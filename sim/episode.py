@@ -151,7 +151,8 @@ def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, clo
     counters = dict(cloud.counters) if cloud is not None else {}
     tokens = [[m, counters.pop(f"prompt_tokens.{m}", 0)] for m in ("coarse", "fine")]
     return {"stage_wall_s": {**stage_s, "physics": robot.physics_s}, "wall_share": shares,
-            "cloud_stats": {"counters": counters, "tokens": tokens, "gauges": dict(gauges)}}
+            "cloud_stats": {"counters": counters, "tokens": tokens, "gauges": dict(gauges),
+                            "labels": dict(cloud.labels) if cloud is not None else {}}}
 
 
 def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen: bool = False) -> None:

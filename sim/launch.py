@@ -141,7 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=1,
                    help="episodes run at once (lockstep outcomes do not depend on load, so this only saves time)")
     p.add_argument("--seed", type=int, default=0, help="first seed; episode k uses seed + k")
-    p.add_argument("--vlm", default="offline", help="offline (default) or litellm:MODEL")
+    p.add_argument("--vlm", default="offline", help="offline (default) or litellm:MODEL (with --edge-only the "
+                   "summary names the VLM the cloud reports in its stats)")
     p.add_argument("--api-base", default=None, help="with litellm: an OpenAI-compatible server (vLLM, Ollama)")
     p.add_argument("--out", type=Path, default=None, help="output folder (default runs/<task>-<time>)")
     p.add_argument("--timeout", type=float, default=900.0, help="wall-time limit per episode, s")
@@ -198,8 +199,16 @@ def _edge_only(args: argparse.Namespace, specs: list[EpisodeSpec], out: Path) ->
     return _report(args, [ep], out, 1)
 
 
+def _vlm_of(args: argparse.Namespace, episodes: list[dict[str, Any]]) -> str:
+    """The VLM the episodes ran with: ours, or with --edge-only the one the cloud reports in its stats."""
+    if not args.edge_only:
+        return str(args.vlm)
+    named = {str((e.get("cloud_stats") or {}).get("labels", {}).get("vlm", "")) for e in episodes} - {""}
+    return ", ".join(sorted(named)) or "unknown (the cloud sent no stats)"
+
+
 def _report(args: argparse.Namespace, episodes: list[dict[str, Any]], out: Path, n_specs: int) -> int:
-    summary = summarize(episodes, task=args.task, vlm=args.vlm)
+    summary = summarize(episodes, task=args.task, vlm=_vlm_of(args, episodes))
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"{args.task}: TSR {summary['TSR']:.1%}  MSR {summary['MSR']:.1%}  TPSR {summary['TPSR']:.1%}  "

@@ -68,6 +68,7 @@ def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observe
         node.step()
     assert node.counters["scenes"] == 1 and robot.sim_time_ns() == 0  # one observation, no time passed
     cloud.wait(lambda: len(cloud.scenes) == 1)
+    assert cloud.scenes[0].limits == node.server.safety.limits  # the cloud is shown the limits the edge enforces
 
     goal = ActionGoal(goal_id="g1", scene_seq=cloud.scenes[0].seq,
                       calls=[ActionCall(name="move_to", args={"x": 0.45, "y": 0.05, "z": 0.3, "speed": 0.5})])

@@ -130,7 +130,7 @@ def test_two_namespace_episode_matches_the_loopback_run(loopback, namespaces, tm
                 p.kill()
             p.wait(5)
     summary_ns = json.loads((tmp_path / "edge" / "summary.json").read_text())
-    assert summary_ns["TSR"] == 1.0
+    assert summary_ns["TSR"] == 1.0 and summary_ns["vlm"] == "offline"  # as the cloud reported it
     assert {k: summary_ns[k] for k in SAME} == {k: summary_lo[k] for k in SAME}
     assert json.loads((tmp_path / "cloud.json").read_text())["counters"] == \
         json.loads(next((tmp_path / "edge").glob("ep000-*/episode.json")).read_text())["cloud_stats"]["counters"]
