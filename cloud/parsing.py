@@ -46,7 +46,6 @@ log = logging.getLogger(__name__)
 
 MAX_ANSWER = 20_000
 """Characters per answer in every form: text, plus each tool call's name and arguments."""
-MAX_TEXT = MAX_ANSWER
 MAX_CALLS = 8
 MAX_LOGGED = 240
 """Characters of a rejection's reason in its log line (and in the re-ask)."""
