@@ -26,7 +26,8 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
 
-from progvlm.cloud.store import SubtaskRow
+from progvlm.cloud.state import SubtaskRow
+from progvlm.cloud.vlm.base import VLM
 from progvlm.common.errors import DecompositionError, VLMError
 from progvlm.common.messages import SceneGraph, SceneObject
 
@@ -78,10 +79,10 @@ def ttp_from_placements(placements: list[Placement], scene: SceneGraph, instruct
         cats = [objs[p.held].category, objs[p.target].category]
         g = f"g{k}"
         goal = f"insert {cats[0]} {p.held} into {cats[1]} {p.target}"
-        rows.append(SubtaskRow(f"{g}.pick", "pick", [p.held], g, [prev] if prev else [],
-                               {"categories": cats[:1], "goal": f"pick up {cats[0]} {p.held}"}))
-        rows.append(SubtaskRow(f"{g}.insert", "insert", [p.held, p.target], g, [f"{g}.pick"],
-                               {"categories": cats, "goal": goal}))
+        rows.append(SubtaskRow(f"{g}.pick", "pick", (p.held,), g, (prev,) if prev else (),
+                               categories=tuple(cats[:1]), goal=f"pick up {cats[0]} {p.held}"))
+        rows.append(SubtaskRow(f"{g}.insert", "insert", (p.held, p.target), g, (f"{g}.pick",),
+                               categories=tuple(cats), goal=goal))
         prev = f"{g}.insert"
     return rows
 
@@ -205,7 +206,7 @@ def decompose_messages(instruction: str, scene: SceneGraph) -> list[dict[str, An
 class VLMDecomposer(Decomposer):
     """Asks a VLM backend (any :class:`~progvlm.cloud.vlm.base.VLM`) for the placements."""
 
-    def __init__(self, vlm: Any, max_tries: int = 2) -> None:
+    def __init__(self, vlm: VLM, max_tries: int = 2) -> None:
         self.vlm, self.max_tries = vlm, max_tries
 
     def placements(self, instruction: str, scene: SceneGraph) -> list[Placement]:

@@ -11,6 +11,7 @@ from cloud_stub_edge import InProcessLink, StubWorld, load_fixture
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.parsing import SceneCheck, parse_response
 from progvlm.cloud.planner import Planner, PlannerConfig
+from progvlm.cloud.state import Progress
 from progvlm.cloud.store import MemoryStore
 from progvlm.cloud.vlm.base import VLMResponse
 from progvlm.cloud.vlm.offline import OfflineVLM
@@ -79,7 +80,7 @@ def test_the_scene_limits_reach_the_prompt_and_bound_every_goal(tmp_path: Path) 
 
 
 def test_a_refusal_is_not_a_motion_failure_nor_a_retry(tmp_path: Path) -> None:
-    def run(link: InProcessLink, name: str) -> tuple[dict[str, int], dict[str, Any], int]:
+    def run(link: InProcessLink, name: str) -> tuple[dict[str, int], Progress, int]:
         planner, store = _planner(tmp_path / name, link)
         try:
             report = planner.run()
@@ -87,15 +88,14 @@ def test_a_refusal_is_not_a_motion_failure_nor_a_retry(tmp_path: Path) -> None:
         finally:
             store.close()
         assert report.status == "done", report
-        return report.counters, pick.params, pick.failures
+        return report.counters, pick.progress, pick.failures
 
     plain, plain_pick, plain_failures = run(InProcessLink(StubWorld(load_fixture("docking_scene"))), "plain")
     link = RefusingLink(StubWorld(load_fixture("docking_scene")), n=2)
     refused, pick, failures = run(link, "refused")
-    assert refused["goals_refused"] == 2 and pick["refusals"] == 2 and "refusals" not in plain_pick
+    assert refused["goals_refused"] == 2 and pick.refusals == 2 and plain_pick.refusals == 0
     assert refused["motions_failed"] == plain["motions_failed"] and failures == plain_failures
-    for retries in ("coarse_failures", "fine_failures"):
-        assert pick.get(retries) == plain_pick.get(retries), retries
+    assert (pick.coarse_failures, pick.fine_failures) == (plain_pick.coarse_failures, plain_pick.fine_failures)
     assert refused["motions_ok"] + refused["motions_failed"] == len(link.results)  # only goals that ran
 
 
