@@ -238,7 +238,7 @@ class EdgeNode:
 
     def publish(self, graph: SceneGraph) -> SceneGraph:
         """Publish ``graph`` (already as the wire carries it) and hand the stamped copy to safety and ``on_scene``."""
-        scene = self.pub_scene.put(graph)
+        scene = self.pub_scene.put(graph.model_copy(update={"limits": self.server.safety.limits}))
         self.server.safety.scenes.update(scene)
         self.latest_scene = scene
         self.counters["scenes"] += 1
