@@ -21,6 +21,7 @@ PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text())
 MODULE_DIST = {
     "zenoh": "eclipse-zenoh", "numpy": "numpy", "msgpack": "msgpack", "msgspec": "msgspec", "pydantic": "pydantic",
     "pydantic_core": "pydantic",  # pydantic's own core
+    "annotated_types": "pydantic",  # a pydantic dependency: the Gt/Ge/Lt/Le constraints common/config.py reads
     "PIL": "pillow", "scipy": "scipy", "numba": "numba", "pinocchio": "pin", "ruckig": "ruckig",
     "litellm": "litellm", "tiktoken": "litellm",  # tiktoken: litellm's dependency, imported for token counts
     "mujoco": "mujoco", "franky_sim": "franky-sim", "matplotlib": "matplotlib", "franky": "franky-control",
