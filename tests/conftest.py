@@ -10,6 +10,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
+import kinds
 import pytest
 from netns_util import namespaces  # noqa: F401 - the network-namespace fixture, for tests/common and tests/sim
 
@@ -17,6 +18,18 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("LITELLM_LOCAL_MODEL_COST_MAP", "True")
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Mark each test ``unit`` or ``integration`` from tests/kinds.py, unless it carries one of its own."""
+    tests = Path(__file__).resolve().parent
+    for item in items:
+        if any(item.iter_markers(name="unit")) or any(item.iter_markers(name="integration")):
+            continue
+        name = getattr(item, "originalname", item.name)
+        kind = kinds.kind_of(item.path.resolve().relative_to(tests).as_posix(), name)
+        if kind is not None:
+            item.add_marker(kind)
 
 
 def free_port() -> int:

@@ -266,7 +266,7 @@ class ZenohStubEdge:
 
     def _run(self, goal: ActionGoal) -> None:
         try:
-            time.sleep(self.exec_s)
+            time.sleep(self.exec_s)  # deliberate: the stub's execution time, a window for a kill mid-goal
             res = self.world.execute(goal)
             if self.on_goal is not None:
                 self.on_goal(goal, "executed")

@@ -50,7 +50,7 @@ class _Handler(BaseHTTPRequestHandler):
         body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
         self.server.requests.append({"path": self.path, "body": body})
         delay, status, message = self.server.script.pop(0) if self.server.script else (0.0, 200, self.server.default)
-        time.sleep(delay)
+        time.sleep(delay)  # deliberate: the scripted server's slow answer is what the client's timeout meets
         if status != 200:
             payload = {"error": {"message": "scripted failure", "type": "server_error"}}
         else:

@@ -155,7 +155,8 @@ def test_link_sees_the_scene_that_follows_a_result() -> None:
         scene_pub = edge_bus.publisher(streams.SCENE, k)
         result_pub = edge_bus.publisher(streams.RESULT, k)
         link = ZenohEdgeLink(cloud_bus, ROBOT)
-        time.sleep(0.5)
+        # The link's result subscription reached the edge (the scene's cache serves a late subscriber anyway).
+        assert result_pub.wait_matched(timeout_s=10.0)
 
         def scene(stamp: int) -> SceneGraph:
             return SceneGraph(stamp_ns=stamp, focus=[0, 0, 0], T_base_ee=np.eye(4))
@@ -170,8 +171,8 @@ def test_link_sees_the_scene_that_follows_a_result() -> None:
         got = link.wait_scene_after(res, 3.0)
         assert got is not None and got.stamp_ns == 150
         res2 = ActionResult(goal_id="g2", status="failed", stamp_ns=300)
-        scene_pub.put(scene(300))  # stamped with the result's time, arriving first
-        time.sleep(0.3)
+        sent = scene_pub.put(scene(300))  # stamped with the result's time, arriving first
+        assert link.wait_scene(sent.seq - 1, 3.0) is not None
         result_pub.put(res2)
         assert link.wait_result("g2", 3.0) is not None
         got = link.wait_scene_after(res2, 1.0)

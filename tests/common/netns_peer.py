@@ -32,7 +32,7 @@ def main() -> None:
 
         bus.watch_liveliness(other, K, on_change, at=("c1",) if other.params else ())
         emit({"t": time.monotonic(), "ready": role})
-        time.sleep(seconds)
+        time.sleep(seconds)  # deliberate: the peer's lifetime, while the test cuts and restores its link
 
 
 if __name__ == "__main__":

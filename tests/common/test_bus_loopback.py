@@ -38,12 +38,14 @@ def _samples() -> list[tuple[streams.Topic[Any], str | tuple[str, ...], m.Messag
     ]
 
 
-def edge_process(endpoint: str, stop: mp.synchronize.Event, slow: bool) -> None:
-    """The far side: serves goal/cancel queryables, publishes every stream, holds its token."""
+def edge_process(endpoint: str, stop: mp.synchronize.Event, slow: bool,
+                 released: mp.synchronize.Event | None = None) -> None:
+    """The far side: serves goal/cancel queryables, publishes every stream until ``stop``, then releases its
+    token and keeps its session open until ``released`` (the other side saw the token go)."""
     with Bus(SessionSettings(connect=[endpoint])) as bus:
         def on_goal(goal: m.ActionGoal) -> m.GoalReply:
             if slow:
-                time.sleep(2.0)
+                time.sleep(2.0)  # deliberate: a replier slower than the query's timeout
             ok = goal.calls[0].name != "forbidden"
             return m.GoalReply(goal_id=goal.goal_id, accepted=ok, reason_code="" if ok else "unknown_function")
 
@@ -51,19 +53,18 @@ def edge_process(endpoint: str, stop: mp.synchronize.Event, slow: bool) -> None:
         bus.queryable(streams.CANCEL, K, lambda c: m.CancelReply(goal_id=c.goal_id, canceled=True))
         pubs = {stream.name: bus.publisher(stream, K, at=at) for stream, at, _ in _samples()}
         token = bus.declare_token(streams.EDGE_ALIVE, K)
-        time.sleep(0.5)
-        while not stop.is_set():
+        while not stop.wait(0.05):  # again until stopped: the other side may join after the first round
             for stream, _, msg in _samples():
                 pubs[stream.name].put(msg)
             bus.session.put(K.scene, b"\x93garbage")  # a bad payload among good ones
-            time.sleep(0.05)
         token.undeclare()
-        time.sleep(2.0)
+        if released is not None:
+            released.wait(10.0)  # the token's own undeclaration, not the session's close, must reach the cloud
 
 
 def test_two_processes_exchange_every_stream_and_liveliness(port, spawn) -> None:
     endpoint = f"tcp/127.0.0.1:{port}"
-    stop = mp.get_context("spawn").Event()
+    stop, released = mp.get_context("spawn").Event(), mp.get_context("spawn").Event()
     with Bus(SessionSettings(listen=[endpoint])) as cloud:
         got: dict[str, list[m.Message]] = {}
         lock = threading.Lock()
@@ -75,7 +76,7 @@ def test_two_processes_exchange_every_stream_and_liveliness(port, spawn) -> None
 
         cloud.subscribe_any(K.all, on_msg)
         cloud.watch_liveliness(streams.EDGE_ALIVE, K, lambda k, a: alive_events.append((k, a)))
-        proc = spawn(edge_process, endpoint, stop, False)
+        proc = spawn(edge_process, endpoint, stop, False, released)
         assert cloud.wait_alive(streams.EDGE_ALIVE, K, timeout_s=20.0)
 
         deadline = time.monotonic() + 10
@@ -102,6 +103,7 @@ def test_two_processes_exchange_every_stream_and_liveliness(port, spawn) -> None
         deadline = time.monotonic() + 5
         while time.monotonic() < deadline and (K.edge_alive, False) not in alive_events:
             time.sleep(0.05)
+        released.set()
         assert (K.edge_alive, True) in alive_events and (K.edge_alive, False) in alive_events
         proc.join(10)
 
@@ -142,13 +144,13 @@ def test_views_travel_both_ways(port) -> None:
     with Bus(SessionSettings(listen=[endpoint])) as a, Bus(SessionSettings(connect=[endpoint])) as b:
         views: list[object] = []
         back: list[m.Message] = []
+        # Declared first: once a sample crossed the link, the queryable (sent before it on the same link) has too.
+        ViewReply = compiled.view_type(m.GoalReply)
+        b.queryable(streams.GOAL, K, lambda g: ViewReply(goal_id=g.goal_id, accepted=True), view=True)
         forward = b.publisher(streams.BENCH_SCENE, None, at="view_back")
         b.subscribe(streams.SCENE, K, lambda _k, v: (views.append(v), forward.put(v)), view=True)
         a.subscribe(streams.BENCH_SCENE, None, lambda _k, msg: back.append(msg), at="view_back")
-        ViewReply = compiled.view_type(m.GoalReply)
-        b.queryable(streams.GOAL, K, lambda g: ViewReply(goal_id=g.goal_id, accepted=True), view=True)
         pub = a.publisher(streams.SCENE, K)
-        time.sleep(0.5)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and not back:
             pub.put(scene)
@@ -173,12 +175,12 @@ def test_streams_carry_the_msgpack_encoding_and_wildcard_queryables_reply_on_the
     endpoint = f"tcp/127.0.0.1:{port}"
     with Bus(SessionSettings(listen=[endpoint])) as a, Bus(SessionSettings(connect=[endpoint])) as b:
         seen: dict[str, str] = {}
+        # Declared first: once a sample crossed the link, the queryable (sent before it on the same link) has too.
+        b.queryable(streams.BENCH_GOAL, None, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
         for key in (keys.bench("enc_plain"), K.scene):
             b.subscribe_raw(key, lambda smp: seen.setdefault(str(smp.key_expr), str(smp.encoding)))
         plain = a.publisher(streams.BENCH_SCENE, None, at="enc_plain")
         cached = a.publisher(streams.SCENE, K)  # the one stream with a late-joiner cache
-        b.queryable(streams.BENCH_GOAL, None, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
-        time.sleep(0.5)
         deadline = time.monotonic() + 10
         while time.monotonic() < deadline and len(seen) < 2:
             plain.put(_samples()[0][2])

@@ -32,7 +32,7 @@ def edge_server(config: str, seconds: float) -> None:
     with Bus(SessionSettings(config_file=Path(config))) as bus:
         bus.declare_token(streams.EDGE_ALIVE, K)
         bus.queryable(streams.GOAL, K, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
-        time.sleep(seconds)
+        time.sleep(seconds)  # deliberate: the server process's lifetime; the test ends it sooner
 
 
 def _goal() -> m.ActionGoal:

@@ -16,24 +16,29 @@ def test_recorder_logs_and_log_redecodes(tmp_path, port) -> None:
     ep = f"tcp/127.0.0.1:{port}"
     log = tmp_path / "messages.jsonl"
     with Bus(SessionSettings(listen=[ep])) as rec_bus, Bus(SessionSettings(connect=[ep])) as pub_bus:
+        # Declared before the recorder's subscriber: once that reached the publisher, so had this (one link, in order).
+        rec_bus.queryable(streams.GOAL, K, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
         with MessageRecorder(rec_bus, K.all, log) as rec:
+            heard: list[int] = []  # states this session received; the recorder, declared first, gets each too
+            rec_bus.subscribe(streams.STATE, K, lambda _k, msg: heard.append(msg.seq))
             pub_bus.declare_token(streams.EDGE_ALIVE, K)
-            time.sleep(0.5)
             pub = pub_bus.publisher(streams.STATE, K)
-            for _ in range(3):
+            assert pub.wait_matched(timeout_s=10.0), "the recorder's subscription never reached the publisher"
+            deadline = time.monotonic() + 10
+            while len(heard) < 3 and time.monotonic() < deadline:  # a drop stream may lose one: again until heard
                 pub.put(m.RobotStateMsg(q=np.zeros(7), dq=np.zeros(7), T_base_ee=np.eye(4), wrench_ee=np.zeros(6),
                                         gripper_width_m=0.0))
+                time.sleep(0.02)
             pub_bus.session.put(K.scene, b"not msgpack at all \xc1")
-            rec_bus.queryable(streams.GOAL, K, lambda g: m.GoalReply(goal_id=g.goal_id, accepted=True))
-            time.sleep(0.3)
             goal = m.ActionGoal(goal_id="g1", scene_seq=1, calls=[m.ActionCall(name="observe")])
             assert pub_bus.query(streams.GOAL, K, goal, timeout_s=2.0).accepted
             deadline = time.monotonic() + 5
-            while rec.count < 5 and time.monotonic() < deadline:
+            while rec.count < len(heard) + 3 and time.monotonic() < deadline:  # states, garbage, query, token
                 time.sleep(0.05)
     entries = list(read_log(log))
     states = [msg for e, msg in entries if isinstance(msg, m.RobotStateMsg)]
-    assert [s.seq for s in states] == [1, 2, 3]
+    seqs = [s.seq for s in states]
+    assert len(seqs) >= 3 and seqs == sorted(seqs) and set(heard) <= set(seqs)
     assert any(e.get("error") for e, _ in entries)
     assert any(e["kind"] == "query" and isinstance(msg, m.ActionGoal) and msg.goal_id == "g1" for e, msg in entries)
     assert any(e["kind"] == "liveliness" and e["alive"] for e, _ in entries)

@@ -51,14 +51,17 @@ def lockstep_rig(port: int) -> Iterator[tuple[LockstepLoop, Listener, Bus]]:
         node = EdgeNode(edge_bus, "fr3", robot, camera, SpatialPipeline(instruction=instruction), Executor(robot),
                         instruction=instruction, inline_goals=True).start()
         try:
-            yield LockstepLoop(node), Listener(cloud_bus), cloud_bus
+            listener = Listener(cloud_bus)
+            # The edge's token reaching the cloud means the link is up and the cloud's subscriptions, sent
+            # before the liveliness query on the same link, have reached the edge.
+            assert cloud_bus.wait_alive(streams.EDGE_ALIVE, KEYS, timeout_s=20.0), "the cloud never saw the edge"
+            yield LockstepLoop(node), listener, cloud_bus
         finally:
             node.close()
 
 
 def _first_observation(loop: LockstepLoop, cloud: Listener) -> None:
-    """Let the cloud session join, step once, and wait for the start-up scene the cloud plans on."""
-    time.sleep(0.3)
+    """Step once, and wait for the start-up scene the cloud plans on."""
     loop.step()
     cloud.wait(lambda: len(cloud.scenes) == 1)
 
@@ -66,7 +69,6 @@ def _first_observation(loop: LockstepLoop, cloud: Listener) -> None:
 def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observed_once(lockstep_rig) -> None:  # type: ignore[no-untyped-def]
     loop, cloud, bus = lockstep_rig
     node, robot = loop.node, loop.node.robot
-    time.sleep(0.3)  # let the cloud session join
     for _ in range(30):
         loop.step()
     assert node.counters["scenes"] == 1 and robot.sim_time_ns() == 0  # one observation, no time passed
@@ -76,7 +78,7 @@ def test_lockstep_sim_time_stands_still_between_goals_and_each_result_is_observe
                       calls=[ActionCall(name="move_to", args={"x": 0.45, "y": 0.05, "z": 0.3, "speed": 0.5})])
     reply = bus.query(streams.GOAL, KEYS, goal, timeout_s=5.0)
     assert reply.accepted, reply
-    time.sleep(0.2)
+    time.sleep(0.2)  # deliberate: a goal that wrongly ran off the stepping thread would move sim time meanwhile
     assert robot.sim_time_ns() == 0, "an accepted goal must not run before the edge steps"
     loop.step()  # runs the goal on this thread, then observes once
     t_after = robot.sim_time_ns()
@@ -180,7 +182,7 @@ def test_wall_clock_loop_folds_an_observe_calls_still_frames_and_re_observes_aft
                         instruction=instruction).start()
         try:
             loop, cloud = WallClockLoop(node), Listener(cloud_bus)
-            time.sleep(0.3)  # let the cloud session join
+            assert cloud_bus.wait_alive(streams.EDGE_ALIVE, KEYS, timeout_s=20.0), "the cloud never saw the edge"
             loop.step()
             cloud.wait(lambda: len(cloud.scenes) >= 1)
             goal = ActionGoal(goal_id="look", scene_seq=cloud.scenes[-1].seq,

@@ -35,7 +35,7 @@ def _serve(hosts: list[str], ready: mp.Queue, lifetime_s: float) -> None:  # run
         with franky_sim.SimulationServer(sim, hostname_candidates=hosts) as server:
             ready.put(robot.hostname)
             server.run_async()
-            time.sleep(lifetime_s)
+            time.sleep(lifetime_s)  # deliberate: the simulated robot server's lifetime
 
 
 @pytest.fixture(scope="module")

@@ -55,6 +55,13 @@ class Cloud:
         goal = ActionGoal(goal_id=goal_id, scene_seq=scene_seq, mode=mode, calls=[ActionCall(**c) for c in calls])
         return self.bus.query(streams.GOAL, KEYS, goal, timeout_s=5.0)
 
+    def wait_running(self, goal_id: str, timeout_s: float = 10.0) -> None:
+        """Until the first feedback of ``goal_id``: the worker has the goal and the arm moves."""
+        deadline = time.monotonic() + timeout_s
+        while not any(f.goal_id == goal_id for f in self.feedback):
+            assert time.monotonic() < deadline, f"no feedback for {goal_id}"
+            time.sleep(0.01)
+
     def cancel(self, goal_id: str) -> CancelReply:
         return self.bus.query(streams.CANCEL, KEYS, CancelRequest(goal_id=goal_id), timeout_s=5.0)
 
@@ -78,10 +85,10 @@ def rig(port: int) -> Iterator[tuple[object, ActionServer, Cloud, Bus]]:
     with robot, Bus(edge_settings) as edge_bus, Bus(cloud_settings) as cloud_bus:
         with ActionServer(edge_bus, KEYS, Executor(robot)) as server:
             cloud = Cloud(cloud_bus)
-            time.sleep(0.3)
-            # Scene stamped on the robot's (sim) clock, as perception stamps it.
+            # Scene stamped on the robot's (sim) clock, as perception stamps it. Put once (goals plan on seq 1):
+            # the scene stream's late-joiner cache reaches the server even if its subscription is not yet matched.
             cloud.scene_pub.put(perceived_scene_standin(robot.world, stamp_ns=max(robot.state().stamp_ns, 1)))
-            deadline = time.monotonic() + 5
+            deadline = time.monotonic() + 10
             while server.safety.scenes.latest is None and time.monotonic() < deadline:
                 time.sleep(0.02)
             assert server.safety.scenes.latest is not None
@@ -156,7 +163,7 @@ def test_cancel_stops_a_running_goal(rig) -> None:  # type: ignore[no-untyped-de
     assert not server.busy
     assert cloud.goal("long", [_move(0.6, -0.25, 0.12, speed=0.05)]).accepted
     assert server.busy  # from the acceptance on, before the worker picks the goal up
-    time.sleep(0.2)
+    cloud.wait_running("long")
     dup = cloud.goal("long", [_move()])
     assert not dup.accepted and dup.reason_code == "duplicate_goal"
     busy = cloud.goal("other", [_move()])
@@ -178,7 +185,7 @@ def test_cloud_loss_finishes_the_primitive_then_holds(rig, port: int) -> None:  
         while not server._seen_cloud and time.monotonic() < deadline:
             time.sleep(0.02)
         assert cloud.goal("two", [_move(0.6, -0.2, 0.15, speed=0.05), _move(0.4, 0.2, 0.3)]).accepted
-        time.sleep(0.1)
+        cloud.wait_running("two")
     # The cloud's session is closed: its token is gone.
     result = cloud.result("two")
     assert result.status == "aborted" and result.error_code == "holding", result
