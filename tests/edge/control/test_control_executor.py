@@ -137,7 +137,8 @@ def _insert_trial(seed: int, offset_m: float) -> tuple[bool, dict]:  # type: ign
         return ok and seated.seated, {"report": report, "seated": seated}
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+# One seed in the default suite; the others join the slow suite's 20 trials below (each trial is ~15 s of physics).
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
 def test_insert_finds_a_bore_offset_by_1_5_mm(seed: int) -> None:
     ok, info = _insert_trial(seed, 0.0015)
     assert ok, info
