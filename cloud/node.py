@@ -6,36 +6,45 @@
 
 I/O contract (rendered from the stream table, :mod:`progvlm.common.streams`; keys under ``progvlm/<robot>/``):
 
-========================  =============  ==============================  ===========================================
-key                       how            schema                          QoS; rate; notes
-========================  =============  ==============================  ===========================================
-scene                     sub (history)  scene_graph                     block, data; each new camera frame while no
-                                                                         goal runs, then once after each goal; the
-                                                                         edge's action server reads it back: safety
-                                                                         checks goals against it
-state                     sub            robot_state                     drop, data; --state-hz (30 Hz)
-camera/<camera>/jpeg      sub            camera_preview                  drop, data; --preview-hz (1 Hz); in
-                                                                         lockstep one per scene, just before it; the
-                                                                         cloud reads it with --camera and attaches
-                                                                         it with --image
-action/goal               query          action_goal -> goal_reply       block, interactive-high; one per plan step;
-                                                                         answered at once: accepted, or refused with
-                                                                         a reason code; timeout --goal-timeout
-action/cancel             query          cancel_request -> cancel_reply  block, interactive-high; when a result is
-                                                                         overdue
-action/result             sub            action_result                   block, data; once per goal, refusals
-                                                                         included; the edge reads it back: every
-                                                                         result is followed by a fresh scene
-memory                    put            task_memory                     block, data; on every change; the edge
-                                                                         takes the task instruction from it when
-                                                                         given none
-stats/cloud               put            stats                           drop, data; 1 Hz; the cloud once more at
-                                                                         the end; counters and gauges, each
-                                                                         described under Statistics in docs/wire.md
-progvlm/cloud/alive/<id>  token          (token)                         held while running; with none alive (after
-                                                                         one was seen) the edge holds and refuses
-                                                                         goals
-========================  =============  ==============================  ===========================================
+================================  =============  ==============================  ===================================
+key                               how            schema                          QoS; rate; notes
+================================  =============  ==============================  ===================================
+scene                             sub (history)  scene_graph                     block, data; each new camera frame
+                                                                                 while no goal runs, then once after
+                                                                                 each goal; the edge's action server
+                                                                                 reads it back: safety checks goals
+                                                                                 against it
+state                             sub            robot_state                     drop, data; --state-hz (30 Hz)
+camera/<camera>/jpeg              sub            camera_preview                  drop, data; --preview-hz (1 Hz); in
+                                                                                 lockstep one per scene, just before
+                                                                                 it; the cloud reads it with
+                                                                                 --camera and attaches it with
+                                                                                 --image
+action/goal                       query          action_goal -> goal_reply       block, interactive-high; one per
+                                                                                 plan step; answered at once:
+                                                                                 accepted, or refused with a reason
+                                                                                 code; timeout --goal-timeout
+action/cancel                     query          cancel_request -> cancel_reply  block, interactive-high; when a
+                                                                                 result is overdue
+action/result                     sub            action_result                   block, data; once per goal,
+                                                                                 refusals included; the edge reads
+                                                                                 it back: every result is followed
+                                                                                 by a fresh scene
+memory                            put            task_memory                     block, data; on every change; the
+                                                                                 edge takes the task instruction
+                                                                                 from it when given none
+stats/cloud                       put            stats                           drop, data; 1 Hz; the cloud once
+                                                                                 more at the end; counters and
+                                                                                 gauges, each described under
+                                                                                 Statistics in docs/wire.md
+alive/edge/<epoch>                watch          (token)                         held while running; the launcher
+                                                                                 waits on it before starting the
+                                                                                 cloud; the cloud follows the newest
+                                                                                 epoch
+progvlm/cloud/alive/<id>/<epoch>  token          (token)                         held while running; with none alive
+                                                                                 (after one was seen) the edge holds
+                                                                                 and refuses goals
+================================  =============  ==============================  ===================================
 
 State: ``--state-dir`` holds the task memory (SQLite). Restarting with the same
 directory resumes the task; a goal left in flight is reconciled by waiting for

@@ -10,6 +10,11 @@ QoS: ``bus.publisher(streams.SCENE, robot)``, ``bus.subscribe(streams.STATE, rob
 ``bus.query(streams.GOAL, robot, goal, timeout_s)``. Tools that watch any key (tap, recorder) use the
 ``..._raw`` methods.
 
+Every bus has an :class:`~progvlm.common.epochs.Epoch` (``bus.epoch``: its session id and opening time) that
+tags everything it sends (the attachment of every put, query and reply; the last key chunk of a presence
+token). :meth:`Bus.subscribe_tagged` hands each sample's checked epoch to the callback and
+``query(..., source=epoch)`` takes only the reply of that run (:mod:`progvlm.common.epochs`).
+
 ``view=True`` (subscribe, query, queryable) hands over the compiled read-only view
 (:func:`~progvlm.common.codec.decode_view`) instead of the pydantic model: same
 field names, arrays as tuples, several times cheaper to decode. Publishers and
@@ -32,7 +37,8 @@ from typing import Any, Self, TypeVar, overload
 import msgspec
 import zenoh
 import zenoh.ext
-from progvlm.common import codec, compiled, streams
+from progvlm.common import codec, compiled, epochs, streams
+from progvlm.common.epochs import Epoch
 from progvlm.common.errors import DecodeError, KeyExprError, QueryTimeoutError, TransportError
 from progvlm.common.keys import RobotKeys
 from progvlm.common.messages import Message
@@ -133,6 +139,8 @@ class Bus:
         self._timing_lock = threading.Lock()
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
+        self._epoch: Epoch | None = None
+        self._attachment: bytes | None = None
 
     def add_time(self, **seconds: float) -> None:
         with self._timing_lock:
@@ -148,6 +156,9 @@ class Bus:
     # --- lifecycle -----------------------------------------------------------
     def __enter__(self) -> Self:
         self._session = open_session(self.settings)
+        # Wall-clock, not self.clock: a simulator's clock starts again at 0 when its process restarts.
+        self._epoch = Epoch(str(self._session.zid()), time.time_ns())
+        self._attachment = self._epoch.wire
         return self
 
     def __exit__(
@@ -171,6 +182,14 @@ class Bus:
         if self._session is None:
             raise TransportError("bus is not open; use it in a with block")
         return self._session
+
+    @property
+    def epoch(self) -> Epoch:
+        """This process's run: the session's id and the wall-clock ns it opened at (see
+        :mod:`progvlm.common.epochs`); every sample this bus sends carries it."""
+        if self._epoch is None:
+            raise TransportError("bus is not open; use it in a with block")
+        return self._epoch
 
     def _keep(self, ent: Any) -> Any:
         self._entities.append(ent)
@@ -197,7 +216,7 @@ class Bus:
         else:
             handle = self.session.declare_publisher(key, encoding=ENCODING, **qos)
         self._keep(handle)
-        return TypedPublisher(self, key, stream.schema, handle, self.clock)
+        return TypedPublisher(self, key, stream.schema, handle, self.clock, self.epoch.wire)
 
     def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None, view: bool = False) -> Any:
         t0 = time.perf_counter()
@@ -233,20 +252,44 @@ class Bus:
         cached = stream.cache if history is None or history else 0
         return self._subscribe(key, callback, stream.schema, cached, view)
 
+    def subscribe_tagged(
+        self,
+        stream: streams.Topic[M],
+        robot: RobotLike,
+        callback: Callable[[str, Any, Epoch | None], None],
+        *,
+        at: At = (),
+        view: bool = False,
+        history: bool | None = None,
+    ) -> Any:
+        """:meth:`subscribe`, with each sample's epoch: ``callback(key, msg, epoch)``, ``epoch`` None for a sample
+        that carries none. A sample whose tag names another session than the one Zenoh says sent it is
+        dropped, logged and counted in ``counters["forged_epoch"]``."""
+        key = self._key(stream, robot, at, concrete=False)
+        cached = stream.cache if history is None or history else 0
+        return self._subscribe(key, callback, stream.schema, cached, view, tagged=True)
+
     def subscribe_any(self, keyexpr: str, callback: Callable[[str, Message], None]) -> Any:
         """Decode every sample on ``keyexpr`` as the schema its envelope names (for monitors)."""
         return self._subscribe(keyexpr, callback, None, 0, False)
 
-    def _subscribe(self, key: str, callback: Callable[[str, Any], None], cls: type[Message] | None, history: int,
-                   view: bool) -> Any:
+    def _subscribe(self, key: str, callback: Callable[..., None], cls: type[Message] | None, history: int,
+                   view: bool, tagged: bool = False) -> Any:
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
             k = str(sample.key_expr)
+            epoch: Epoch | None = None
+            if tagged:
+                epoch, forged = epochs.of_sample(sample)
+                if forged:
+                    self.counters["forged_epoch"] += 1
+                    log.warning("dropped a sample on %s whose epoch tag names another session", k)
+                    return
             msg = self._decode_sample(k, sample.payload.to_bytes(), cls, view)
             if msg is not None:
                 try:
-                    callback(k, msg)
+                    callback(k, msg, epoch) if tagged else callback(k, msg)
                 except Exception:  # noqa: BLE001 - a bad callback must not kill the subscriber
                     log.exception("subscriber callback for %s failed", k)
 
@@ -269,16 +312,18 @@ class Bus:
     # --- queries ---------------------------------------------------------------
     @overload
     def query(self, stream: streams.Service[Any, R], robot: RobotLike, request: Message | msgspec.Struct,
-              timeout_s: float, *, at: At = ()) -> R: ...
+              timeout_s: float, *, at: At = (), source: Epoch | None = None) -> R: ...
 
     @overload
     def query(self, stream: streams.Service[Any, R], robot: RobotLike, request: Message | msgspec.Struct,
-              timeout_s: float, *, at: At = (), view: bool) -> Any: ...
+              timeout_s: float, *, at: At = (), view: bool, source: Epoch | None = None) -> Any: ...
 
     def query(self, stream: streams.Service[Any, R], robot: RobotLike, request: Message | msgspec.Struct,
-              timeout_s: float, *, at: At = (), view: bool = False) -> Any:
+              timeout_s: float, *, at: At = (), view: bool = False, source: Epoch | None = None) -> Any:
         """Send ``request`` (a model or a view of the stream's request schema) as a query payload, with the
-        stream's QoS, and return the first valid reply (its view if ``view``)."""
+        stream's QoS, and return the first valid reply (its view if ``view``). ``source``: only a reply from
+        that epoch counts (checked against the replier's session id); any other is skipped and counted in
+        ``counters["foreign_reply"]``."""
         if not timeout_s > 0:
             raise ValueError(f"timeout_s must be positive, got {timeout_s}")
         key = self._key(stream, robot, at, concrete=True)
@@ -289,13 +334,20 @@ class Bus:
         raw = codec.encode(request)
         t1 = time.perf_counter()
         self.add_time(encode_s=t1 - t0)
+        # No consolidation: every replier's reply arrives as it comes (the default keeps one per key, which would
+        # let a stray queryable's reply hide the edge's).
         replies = self.session.get(key, payload=raw, timeout=timeout_s, target=zenoh.QueryTarget.ALL,
+                                   consolidation=zenoh.ConsolidationMode.NONE, attachment=self._attachment,
                                    **_zenoh_qos(stream.qos, publisher=False))
         errors: list[str] = []
         for reply in replies:
             self.add_time(zenoh_s=time.perf_counter() - t1)
             if reply.ok is None:
                 errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "error")
+                continue
+            if source is not None and not epochs.same(epochs.of_reply(reply)[0], source):
+                self.counters["foreign_reply"] += 1
+                errors.append(f"a reply not from {source}")
                 continue
             msg = self._decode_sample(key, reply.ok.payload.to_bytes(), stream.reply, view)
             if msg is not None:
@@ -351,7 +403,7 @@ class Bus:
             t2 = time.perf_counter()
             raw = codec.encode(reply, next(seqs), stamp_of(reply) or self.clock())
             t3 = time.perf_counter()
-            query.reply(k, raw, **qos)
+            query.reply(k, raw, attachment=self._attachment, **qos)
             self.add_time(decode_s=t1 - t0, encode_s=t3 - t2, zenoh_s=time.perf_counter() - t3)
             if on_replied is not None:
                 try:
@@ -363,8 +415,12 @@ class Bus:
 
     # --- liveliness --------------------------------------------------------------
     def declare_token(self, stream: streams.Presence, robot: RobotLike, *, at: At = ()) -> Any:
-        """Hold the liveliness token of ``stream`` until the bus closes (or ``undeclare()``)."""
-        return self._keep(self.session.liveliness().declare_token(self._key(stream, robot, at, concrete=True)))
+        """Hold the liveliness token of ``stream`` until the bus closes (or ``undeclare()``). A stream whose key
+        ends with the ``epoch`` parameter gets this bus's epoch there: give the other parameters only."""
+        params = (at,) if isinstance(at, str) else tuple(at)
+        if stream.params[-1:] == ("epoch",) and len(params) == len(stream.params) - 1:
+            params = (*params, str(self.epoch))
+        return self._keep(self.session.liveliness().declare_token(self._key(stream, robot, params, concrete=True)))
 
     def watch_liveliness(self, stream: streams.Presence, robot: RobotLike, callback: Callable[[str, bool], None], *,
                          at: At = (), history: bool = True) -> Any:

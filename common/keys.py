@@ -25,8 +25,9 @@ def chunk(value: str, what: str = "key chunk") -> str:
     return value
 
 
-def cloud_alive(cloud_id: str) -> str:
-    return f"{ROOT}/cloud/alive/{chunk(cloud_id, 'cloud id')}"
+def cloud_alive(cloud_id: str, epoch: str = ANY) -> str:
+    """A cloud's presence token; its last chunk is the run's epoch (:mod:`progvlm.common.epochs`)."""
+    return f"{ROOT}/cloud/alive/{chunk(cloud_id, 'cloud id')}/{chunk(epoch, 'epoch')}"
 
 
 CLOUD_ALIVE_ANY = cloud_alive(ANY)
@@ -87,9 +88,9 @@ class RobotKeys:
     def stats(self, process: str) -> str:
         return f"{self.prefix}/stats/{chunk(process, 'process name')}"
 
-    @property
-    def edge_alive(self) -> str:
-        return f"{self.prefix}/alive/edge"
+    def edge_alive(self, epoch: str = ANY) -> str:
+        """The edge's presence token; its last chunk is the run's epoch (:mod:`progvlm.common.epochs`)."""
+        return f"{self.prefix}/alive/edge/{chunk(epoch, 'epoch')}"
 
 
 def bench(name: str) -> str:

@@ -1,5 +1,5 @@
 """The typed publisher a :class:`~progvlm.common.bus.Bus` declares for one stream: it checks the schema,
-stamps ``seq`` and ``stamp_ns`` and counts what it sends on its bus."""
+stamps ``seq`` and ``stamp_ns``, attaches its bus's epoch and counts what it sends on its bus."""
 
 from __future__ import annotations
 
@@ -36,8 +36,11 @@ class Ledger(Protocol):
 class TypedPublisher(Generic[M]):
     """Publishes one schema on one key; stamps ``seq`` and, if unset, ``stamp_ns``."""
 
-    def __init__(self, bus: Ledger, key: str, cls: type[M], handle: Any, clock: Callable[[], int]) -> None:
+    def __init__(self, bus: Ledger, key: str, cls: type[M], handle: Any, clock: Callable[[], int],
+                 attachment: bytes | None = None) -> None:
         self.key, self.cls, self._handle, self._clock = key, cls, handle, clock
+        self._attachment = attachment
+        """Sent with every sample: the publishing bus's epoch (:mod:`progvlm.common.epochs`)."""
         self._seq = 0
         self._lock = threading.Lock()
         self._bus = bus
@@ -61,7 +64,7 @@ class TypedPublisher(Generic[M]):
             t0 = time.perf_counter()
             raw = codec.encode(msg, seq, stamp_ns)
             t1 = time.perf_counter()
-            self._handle.put(raw)
+            self._handle.put(raw, attachment=self._attachment)
         self._bus.add_time(encode_s=t1 - t0, zenoh_s=time.perf_counter() - t1)
         self._bus.counters[self._counter] += 1
         # The stamped copy is made after the sample left, off the latency path.

@@ -174,11 +174,12 @@ STATS = Topic(
     "stats", "statistics", lambda k, process: k.stats(process), "any", "1 Hz; the cloud once more at the end",
     _LATEST, ("process",), schema=Stats, note="counters and gauges, each described under Statistics in docs/wire.md",
 )
-EDGE_ALIVE = Presence("edge_alive", "edge presence", lambda k: k.edge_alive, "edge->cloud", "held while running",
-                      note="the launcher waits on it before starting the cloud")
+EDGE_ALIVE = Presence("edge_alive", "edge presence", lambda k, epoch: k.edge_alive(epoch), "edge->cloud",
+                      "held while running", params=("epoch",), readers=("cloud",),
+                      note="the launcher waits on it before starting the cloud; the cloud follows the newest epoch")
 CLOUD_ALIVE = Presence(
-    "cloud_alive", "cloud presence", lambda _k, cloud_id: keys.cloud_alive(cloud_id), "cloud->edge",
-    "held while running", params=("id",), readers=("edge",), robot_scoped=False,
+    "cloud_alive", "cloud presence", lambda _k, cloud_id, epoch: keys.cloud_alive(cloud_id, epoch), "cloud->edge",
+    "held while running", params=("id", "epoch"), readers=("edge",), robot_scoped=False,
     note="with none alive (after one was seen) the edge holds and refuses goals",
 )
 

@@ -226,6 +226,8 @@ def wire_md() -> str:
         "them. After each reply leaves, the edge publishes the goal and its answer (accepted, or refused with",
         "`reason_code` and `reason`) as a `goal_log` on `progvlm/<robot>/action/log`; `progvlm tap` shows it.",
         "",
+        *_epoch_lines(),
+        "",
         "## Statistics",
         "",
         "Each process puts a `stats` message on `progvlm/<robot>/stats/<process>` once a second. Counters are",
@@ -242,6 +244,36 @@ def wire_md() -> str:
     lines += [_md_row([f"`{s.template}`", _schema_cell(s, "`"), "" if s.kind == "liveliness" else s.qos.describe()])
               for s in streams.BENCH_STREAMS]
     return "\n".join(lines) + "\n"
+
+
+def _epoch_lines() -> list[str]:
+    return [
+        "## Epochs: which run sent it",
+        "",
+        "Every process's bus has an epoch (`common/epochs.py`): its Zenoh session id and the wall-clock",
+        "nanoseconds it opened at, written `<zid>-<start_ns>`. It travels three ways:",
+        "",
+        "- as the Zenoh **attachment** of every put, query and reply (the envelope is unchanged);",
+        "- as the **last chunk of the presence tokens**, `progvlm/<robot>/alive/edge/<epoch>` and",
+        "  `progvlm/cloud/alive/<id>/<epoch>`, so a watcher sees which run appeared or went;",
+        "- **checked per sample** against where Zenoh says it came from: a put's HLC timestamp id (timestamping",
+        "  is on in every session) or a reply's replier id must be the tag's session id. A sample whose tag names",
+        "  another session is dropped and counted (`forged_epoch`).",
+        "",
+        "The edge acts only on the scenes it made, in process: its safety checks and executor never read the",
+        "scene, result or any other stream back from the bus. The cloud follows one edge epoch at a time: the",
+        "newest edge token alive (it logs each new one). It ignores every scene, state, camera preview, result",
+        "and feedback sample that is not from that epoch, takes a goal's reply only from it, and counts a result",
+        "only for a goal it sent, from the epoch it sent it to. After an edge restart the new epoch's scenes",
+        "are followed although their `seq` and `stamp_ns` start lower. The sim harness takes the cloud's",
+        "statistics only from the cloud whose token epoch it follows.",
+        "",
+        "What epochs do **not** protect against: a client that copies the tags (a Rust client can stamp its puts",
+        "with another session's timestamp id), or declares a token with a newer epoch of its own. Telling clients",
+        "apart is the job of mutual TLS and access control (`deploy/tls/`): there only the edge's certificate may",
+        "put what the edge puts and declare `progvlm/<robot>/alive/edge/**`, and only the cloud's may query goals,",
+        "put `memory` and `stats/cloud` and declare `progvlm/cloud/alive/**`.",
+    ]
 
 
 def _jpeg_max() -> int:

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from progvlm.common import compiled, keys, streams
+from progvlm.common import compiled, epochs, keys, streams
 from progvlm.common import messages as m
 from progvlm.common.bus import Bus
 from progvlm.common.errors import QueryTimeoutError
@@ -100,9 +100,11 @@ def test_two_processes_exchange_every_stream_and_liveliness(port, spawn) -> None
 
         stop.set()
         deadline = time.monotonic() + 5
-        while time.monotonic() < deadline and (K.edge_alive, False) not in alive_events:
+        while time.monotonic() < deadline and not any(not a for _, a in alive_events):
             time.sleep(0.05)
-        assert (K.edge_alive, True) in alive_events and (K.edge_alive, False) in alive_events
+        appeared = [k for k, a in alive_events if a]
+        assert len(appeared) == 1 and (appeared[0], False) in alive_events
+        assert epochs.from_key(appeared[0]) is not None  # the token names the edge's run
         proc.join(10)
 
 

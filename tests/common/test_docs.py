@@ -51,7 +51,7 @@ def test_every_schema_travels_on_a_stream_and_every_robot_key_has_one() -> None:
     on_streams = {s.key(k, *["p"] * len(s.params)) for s in streams.STREAMS}
     built = [getattr(k, n) for n in vars(keys.RobotKeys) if not n.startswith("_") and n not in ("prefix", "all")]
     robot_keys = {b("p") if callable(b) else b for b in built}
-    assert robot_keys | {keys.cloud_alive("p")} <= on_streams, robot_keys - on_streams
+    assert robot_keys | {keys.cloud_alive("p", "p")} <= on_streams, robot_keys - on_streams
 
 
 def test_bodies_leave_seq_and_stamp_to_the_envelope() -> None:
