@@ -11,9 +11,10 @@ key                               how            schema                         
 ================================  =============  ==============================  ===================================
 scene                             sub (history)  scene_graph                     block, data; each new camera frame
                                                                                  while no goal runs, then once after
-                                                                                 each goal; the edge's action server
-                                                                                 reads it back: safety checks goals
-                                                                                 against it
+                                                                                 each goal; the edge checks and runs
+                                                                                 goals against the scenes it made,
+                                                                                 in process, never against this
+                                                                                 stream
 state                             sub            robot_state                     drop, data; --state-hz (30 Hz)
 camera/<camera>/jpeg              sub            camera_preview                  drop, data; --preview-hz (1 Hz); in
                                                                                  lockstep one per scene, just before
@@ -27,9 +28,8 @@ action/goal                       query          action_goal -> goal_reply      
 action/cancel                     query          cancel_request -> cancel_reply  block, interactive-high; when a
                                                                                  result is overdue
 action/result                     sub            action_result                   block, data; once per goal,
-                                                                                 refusals included; the edge reads
-                                                                                 it back: every result is followed
-                                                                                 by a fresh scene
+                                                                                 refusals included; every result is
+                                                                                 followed by a fresh scene
 memory                            put            task_memory                     block, data; on every change; the
                                                                                  edge takes the task instruction
                                                                                  from it when given none
@@ -62,11 +62,13 @@ import sys
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
 from progvlm.cloud.config import PlannerConfig
 from progvlm.cloud.decompose import RuleDecomposer, VLMDecomposer
+from progvlm.cloud.follow import EdgeFollower
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.planner import Planner
 from progvlm.cloud.store import MemoryStore
@@ -74,6 +76,7 @@ from progvlm.cloud.vlm.registry import VLMS, make_vlm
 from progvlm.common import keys, streams
 from progvlm.common.bus import Bus
 from progvlm.common.cliargs import add_session_args, session_settings
+from progvlm.common.epochs import Epoch
 from progvlm.common.errors import ProgvlmError, QueryTimeoutError
 from progvlm.common.messages import (
     ActionGoal,
@@ -91,41 +94,114 @@ log = logging.getLogger("progvlm.cloud")
 
 
 class ZenohEdgeLink:
-    """The planner's :class:`~progvlm.cloud.link.EdgeLink` over a :class:`Bus`."""
+    """The planner's :class:`~progvlm.cloud.link.EdgeLink` over a :class:`Bus`, following one edge run.
+
+    ``edge_epoch`` is the edge run followed (:class:`~progvlm.cloud.follow.EdgeFollower`: the newest edge
+    presence token's epoch), ``edge_alive`` whether its token is present, and ``on_edge(epoch, alive)`` is
+    called (on a Zenoh thread) when the followed run changes (``alive`` True) or its token goes or comes back.
+    Scenes, state, camera previews and results count only from the followed run (the others are counted in
+    ``ignored``); a goal is sent to it and only its reply counts; a result counts only for a goal this link
+    sent (or waits for: a goal a previous process of this cloud sent, from its memory), from the run it was
+    sent to. After a switch the new run's scenes are newer than any of the old run's, whatever their seq.
+    """
 
     def __init__(self, bus: Bus, robot: str, camera: str | None = None, keep_results: int = 256) -> None:
         self.bus, self.k = bus, keys.RobotKeys(robot)
         self._cond = threading.Condition()
+        self._follow = EdgeFollower()
         self._scene: SceneGraph | None = None
+        self._scene_epoch: Epoch | None = None
+        self._handed: Epoch | None = None
+        """The run of the last scene handed to the planner: a scene of another run is newer than any seq."""
+        self._early: OrderedDict[Epoch, SceneGraph] = OrderedDict()
+        """The latest scene of each newer run whose token has not arrived yet (a cached scene can come first)."""
         self.state: RobotStateMsg | None = None
         self._image: bytes | None = None
-        self._results: OrderedDict[str, ActionResult] = OrderedDict()
+        self._results: OrderedDict[str, tuple[ActionResult, Epoch]] = OrderedDict()
         self._seq_at_result: dict[str, int] = {}
         """The newest scene seq when each result arrived: a later seq was published after the result."""
+        self._sent: OrderedDict[str, Epoch] = OrderedDict()
+        """Each goal this link sent, and the edge run it was sent to."""
         self._keep = keep_results
+        self.on_edge: Callable[[Epoch, bool], None] | None = None
         self._memory_pub = bus.publisher(streams.MEMORY, self.k)
-        bus.subscribe(streams.SCENE, self.k, self._on_scene)
-        bus.subscribe(streams.STATE, self.k, self._on_state)
-        bus.subscribe(streams.RESULT, self.k, self._on_result)
+        bus.watch_liveliness(streams.EDGE_ALIVE, self.k, self._on_edge_token)
+        bus.subscribe_tagged(streams.SCENE, self.k, self._on_scene)
+        bus.subscribe_tagged(streams.STATE, self.k, self._on_state)
+        bus.subscribe_tagged(streams.RESULT, self.k, self._on_result)
         if camera:
-            bus.subscribe(streams.CAMERA, self.k, self._on_image, at=camera)
+            bus.subscribe_tagged(streams.CAMERA, self.k, self._on_image, at=camera)
+
+    @property
+    def edge_epoch(self) -> Epoch | None:
+        """The edge run this link follows (None before any edge token was seen)."""
+        return self._follow.epoch
+
+    @property
+    def edge_alive(self) -> bool:
+        """The followed run's presence token is present."""
+        return self._follow.alive
+
+    @property
+    def edge_epochs(self) -> int:
+        """Edge runs followed so far: 1, plus one per restart seen."""
+        return self._follow.switches
+
+    @property
+    def ignored(self) -> dict[str, int]:
+        """Samples per stream that did not come from the followed edge run (a spoofer, an old run)."""
+        with self._cond:
+            return dict(self._follow.ignored)
 
     # --- callbacks (Zenoh threads) ---------------------------------------------------------------
-    def _on_scene(self, _key: str, msg: SceneGraph) -> None:
+    def _on_edge_token(self, key: str, alive: bool) -> None:
         with self._cond:
+            was = self._follow.alive
+            switched = self._follow.on_token(key, alive)
+            epoch = self._follow.epoch
+            if switched:
+                assert epoch is not None
+                # The old run's scene is no plan's base any more: goals on its seq would be refused.
+                self._scene, self._scene_epoch = self._early.pop(epoch, None), epoch
+                for old in [e for e in self._early if not e.newer_than(epoch)]:
+                    del self._early[old]
+            self._cond.notify_all()
+        if self.on_edge is not None and epoch is not None and (switched or was != self._follow.alive):
+            self.on_edge(epoch, self._follow.alive)
+
+    def _on_scene(self, _key: str, msg: SceneGraph, epoch: Epoch | None) -> None:
+        with self._cond:
+            if not self._follow.follows("scene", epoch):
+                if epoch is not None and epoch.newer_than(self._follow.epoch):
+                    self._early[epoch] = msg
+                    self._early.move_to_end(epoch)
+                    while len(self._early) > 8:
+                        self._early.popitem(last=False)
+                return
             if self._scene is None or msg.seq > self._scene.seq or msg.stamp_ns > self._scene.stamp_ns:
-                self._scene = msg
+                self._scene, self._scene_epoch = msg, epoch
                 self._cond.notify_all()
 
-    def _on_state(self, _key: str, msg: RobotStateMsg) -> None:
-        self.state = msg
-
-    def _on_image(self, _key: str, msg: CameraPreview) -> None:
-        self._image = msg.jpeg
-
-    def _on_result(self, _key: str, msg: ActionResult) -> None:
+    def _on_state(self, _key: str, msg: RobotStateMsg, epoch: Epoch | None) -> None:
         with self._cond:
-            self._results[msg.goal_id] = msg
+            if self._follow.follows("state", epoch):
+                self.state = msg
+
+    def _on_image(self, _key: str, msg: CameraPreview, epoch: Epoch | None) -> None:
+        with self._cond:
+            if self._follow.follows("camera", epoch):
+                self._image = msg.jpeg
+
+    def _on_result(self, _key: str, msg: ActionResult, epoch: Epoch | None) -> None:
+        with self._cond:
+            if not self._follow.follows("result", epoch):
+                return
+            assert epoch is not None
+            sent_to = self._sent.get(msg.goal_id)
+            if sent_to is not None and sent_to != epoch:
+                self._follow.ignored["result"] += 1  # for a goal sent to another edge run
+                return
+            self._results[msg.goal_id] = (msg, epoch)
             self._seq_at_result[msg.goal_id] = -1 if self._scene is None else self._scene.seq
             while len(self._results) > self._keep:
                 old, _ = self._results.popitem(last=False)
@@ -133,40 +209,61 @@ class ZenohEdgeLink:
             self._cond.notify_all()
 
     # --- EdgeLink ----------------------------------------------------------------------------------
-    def wait_scene(self, newer_than_seq: int, timeout_s: float) -> SceneGraph | None:
-        def fresh() -> bool:
-            s = self._scene
-            return s is not None and s.seq > newer_than_seq
+    def _fresh(self, newer_than_seq: int) -> bool:
+        s = self._scene
+        return s is not None and (s.seq > newer_than_seq or self._scene_epoch != self._handed)
 
+    def _hand(self) -> SceneGraph | None:
+        self._handed = self._scene_epoch
+        return self._scene
+
+    def wait_scene(self, newer_than_seq: int, timeout_s: float) -> SceneGraph | None:
         with self._cond:
-            self._cond.wait_for(fresh, timeout=timeout_s)
-            return self._scene if fresh() else None
+            self._cond.wait_for(lambda: self._fresh(newer_than_seq), timeout=timeout_s)
+            return self._hand() if self._fresh(newer_than_seq) else None
 
     def wait_scene_after(self, result: ActionResult, timeout_s: float) -> SceneGraph | None:
         with self._cond:
             seq0 = self._seq_at_result.get(result.goal_id, -1)
+            _, result_epoch = self._results.get(result.goal_id, (None, None))
 
             def after() -> bool:
                 s = self._scene
-                return s is not None and s.seq > 0 and (s.stamp_ns >= result.stamp_ns > 0 or s.seq > seq0 >= 0)
+                if s is None or s.seq <= 0:
+                    return False
+                if result_epoch is not None and self._scene_epoch != result_epoch:
+                    return True  # another run of the edge: observed after any result of the old one
+                return s.stamp_ns >= result.stamp_ns > 0 or s.seq > seq0 >= 0
 
             self._cond.wait_for(after, timeout=timeout_s)
-            return self._scene if after() else None
+            return self._hand() if after() else None
 
     def send_goal(self, goal: ActionGoal, timeout_s: float) -> GoalReply:
-        return self.bus.query(streams.GOAL, self.k, goal, timeout_s)
+        with self._cond:
+            edge = self._follow.epoch
+            if edge is None:
+                raise QueryTimeoutError(f"goal {goal.goal_id} not sent: no edge run is followed yet")
+            # Before the query: the edge publishes a refusal's result before it replies.
+            self._sent[goal.goal_id] = edge
+            while len(self._sent) > self._keep:
+                self._sent.popitem(last=False)
+        return self.bus.query(streams.GOAL, self.k, goal, timeout_s, source=edge)
 
     def wait_result(self, goal_id: str, timeout_s: float) -> ActionResult | None:
         with self._cond:
             self._cond.wait_for(lambda: goal_id in self._results, timeout=max(0.0, timeout_s))
-            res = self._results.get(goal_id)
-        if res is None and timeout_s > 0:
+            got = self._results.get(goal_id)
+        if got is None and timeout_s > 0:
             self.cancel(goal_id)
-        return res
+        return None if got is None else got[0]
 
     def cancel(self, goal_id: str) -> bool:
+        with self._cond:
+            edge = self._sent.get(goal_id, self._follow.epoch)
+        if edge is None:
+            return False
         try:
-            reply = self.bus.query(streams.CANCEL, self.k, CancelRequest(goal_id=goal_id), 1.0)
+            reply = self.bus.query(streams.CANCEL, self.k, CancelRequest(goal_id=goal_id), 1.0, source=edge)
         except QueryTimeoutError:
             return False
         return reply.canceled
@@ -181,8 +278,8 @@ class ZenohEdgeLink:
 class StatsReporter:
     """Publishes the planner's counters and wall-time accumulators on ``stats/cloud`` at 1 Hz, and once at the end."""
 
-    def __init__(self, bus: Bus, robot: str, planner: Planner) -> None:
-        self.bus, self.planner = bus, planner
+    def __init__(self, bus: Bus, robot: str, planner: Planner, link: ZenohEdgeLink | None = None) -> None:
+        self.bus, self.planner, self.link = bus, planner, link
         self._pub = bus.publisher(streams.STATS, robot, at="cloud")
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="cloud-stats", daemon=True)
@@ -207,6 +304,10 @@ class StatsReporter:
             counters = {}
         for mode in ("coarse", "fine"):
             counters[f"prompt_tokens.{mode}"] = sum(int(n) for m, n in list(self.planner.tokens) if m == mode)
+        if self.link is not None:
+            counters.update({f"ignored.{k}": v for k, v in self.link.ignored.items()})
+            counters["edge_epochs"] = self.link.edge_epochs
+        counters["forged_epoch"] = self.bus.counters["forged_epoch"]
         gauges = {"t_planning_s": self.planner.planning_s, "t_transport_s": self.bus.transport_s,
                   "final": 1.0 if final else 0.0}
         try:
@@ -274,7 +375,7 @@ def main(argv: list[str] | None = None) -> int:
             bus.declare_token(streams.CLOUD_ALIVE, args.robot, at=args.cloud_id)
             decomposer = VLMDecomposer(vlm) if args.vlm_decompose else RuleDecomposer()
             planner = Planner(vlm, TaskMemory(store), link, config, decomposer)
-            with StatsReporter(bus, args.robot, planner):
+            with StatsReporter(bus, args.robot, planner, link):
                 report = planner.run(args.instruction, args.task_id)
             time.sleep(0.1)  # let the last memory snapshot and statistics leave
     except ProgvlmError as exc:

@@ -34,6 +34,9 @@ COUNTERS: Mapping[str, Mapping[str, str]] = {
         "reconciled": "goals whose result never came, settled from a fresh scene",
         "scene_timeouts": "waits for the scene after a result that ran out (--scene-timeout)",
         "prompt_tokens.<mode>": "prompt tokens sent to the VLM, coarse or fine",
+        "ignored.<stream>": "samples not from the edge run followed (another client, an old run), by stream",
+        "forged_epoch": "samples dropped because their epoch tag names another session than the one that sent them",
+        "edge_epochs": "edge runs followed so far (1, plus one per edge restart seen)",
     },
 }
 

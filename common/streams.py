@@ -140,8 +140,8 @@ _QUERY = QoS(priority="interactive-high")
 SCENE = Topic(
     "scene", "scene graph", lambda k: k.scene, "edge->cloud",
     "each new camera frame while no goal runs, then once after each goal",
-    schema=SceneGraph, cache=1, readers=("cloud", "edge"),
-    note="the edge's action server reads it back: safety checks goals against it",
+    schema=SceneGraph, cache=1, readers=("cloud",),
+    note="the edge checks and runs goals against the scenes it made, in process, never against this stream",
 )
 STATE = Topic("state", "robot state", lambda k: k.state, "edge->cloud", "--state-hz (30 Hz)", _LATEST,
               schema=RobotStateMsg, readers=("cloud",))
@@ -162,8 +162,8 @@ CANCEL = Service(
 FEEDBACK = Topic("feedback", "action feedback", lambda k: k.action_feedback, "edge->cloud",
                  "about 20 Hz while a goal runs", schema=ActionFeedback)
 RESULT = Topic("result", "action result", lambda k: k.action_result, "edge->cloud",
-               "once per goal, refusals included", schema=ActionResult, readers=("cloud", "edge"),
-               note="the edge reads it back: every result is followed by a fresh scene")
+               "once per goal, refusals included", schema=ActionResult, readers=("cloud",),
+               note="every result is followed by a fresh scene")
 GOAL_LOG = Topic(
     "goal_log", "goal log", lambda k: k.action_log, "edge->cloud", "once per goal answered", schema=GoalLog,
     note="each goal the edge answered with its reply, so a tap sees what queries carry",

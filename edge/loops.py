@@ -122,7 +122,7 @@ class LockstepLoop(_Loop):
         super().__init__(node)
         self._observe = True  # an observation is due (at start, and after every result)
         self._t_state_ns = -(2**62)
-        node.server.on_result = self._observe_after
+        node.on_result = self._observe_after
         node.executor.on_observe = self._fold_still_frames
         feedback = node.executor.on_progress
 

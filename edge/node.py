@@ -3,55 +3,51 @@ see :mod:`progvlm.edge.launch`).
 
 I/O contract (rendered from the stream table, :mod:`progvlm.common.streams`; keys under ``progvlm/<robot>/``):
 
-================================  ==================  ==============================  ==============================
-key                               how                 schema                          QoS; rate; notes
-================================  ==================  ==============================  ==============================
-scene                             put, sub (history)  scene_graph                     block, data; each new camera
-                                                                                      frame while no goal runs, then
-                                                                                      once after each goal; the
-                                                                                      edge's action server reads it
-                                                                                      back: safety checks goals
-                                                                                      against it
-state                             put                 robot_state                     drop, data; --state-hz (30 Hz)
-camera/<camera>/jpeg              put                 camera_preview                  drop, data; --preview-hz (1
-                                                                                      Hz); in lockstep one per
-                                                                                      scene, just before it; the
-                                                                                      cloud reads it with --camera
-                                                                                      and attaches it with --image
-action/goal                       queryable           action_goal -> goal_reply       block, interactive-high; one
-                                                                                      per plan step; answered at
-                                                                                      once: accepted, or refused
-                                                                                      with a reason code; timeout
-                                                                                      --goal-timeout
-action/cancel                     queryable           cancel_request -> cancel_reply  block, interactive-high; when
-                                                                                      a result is overdue
-action/feedback                   put                 action_feedback                 block, data; about 20 Hz while
-                                                                                      a goal runs
-action/result                     put, sub            action_result                   block, data; once per goal,
-                                                                                      refusals included; the edge
-                                                                                      reads it back: every result is
-                                                                                      followed by a fresh scene
-action/log                        put                 goal_log                        block, data; once per goal
-                                                                                      answered; each goal the edge
-                                                                                      answered with its reply, so a
-                                                                                      tap sees what queries carry
-memory                            sub (history)       task_memory                     block, data; on every change;
-                                                                                      the edge takes the task
-                                                                                      instruction from it when given
-                                                                                      none
-stats/edge                        put                 stats                           drop, data; 1 Hz; the cloud
-                                                                                      once more at the end; counters
-                                                                                      and gauges, each described
-                                                                                      under Statistics in
-                                                                                      docs/wire.md
-alive/edge/<epoch>                token               (token)                         held while running; the
-                                                                                      launcher waits on it before
-                                                                                      starting the cloud; the cloud
-                                                                                      follows the newest epoch
-progvlm/cloud/alive/<id>/<epoch>  watch               (token)                         held while running; with none
-                                                                                      alive (after one was seen) the
-                                                                                      edge holds and refuses goals
-================================  ==================  ==============================  ==============================
+================================  =============  ==============================  ===================================
+key                               how            schema                          QoS; rate; notes
+================================  =============  ==============================  ===================================
+scene                             put            scene_graph                     block, data; each new camera frame
+                                                                                 while no goal runs, then once after
+                                                                                 each goal; the edge checks and runs
+                                                                                 goals against the scenes it made,
+                                                                                 in process, never against this
+                                                                                 stream
+state                             put            robot_state                     drop, data; --state-hz (30 Hz)
+camera/<camera>/jpeg              put            camera_preview                  drop, data; --preview-hz (1 Hz); in
+                                                                                 lockstep one per scene, just before
+                                                                                 it; the cloud reads it with
+                                                                                 --camera and attaches it with
+                                                                                 --image
+action/goal                       queryable      action_goal -> goal_reply       block, interactive-high; one per
+                                                                                 plan step; answered at once:
+                                                                                 accepted, or refused with a reason
+                                                                                 code; timeout --goal-timeout
+action/cancel                     queryable      cancel_request -> cancel_reply  block, interactive-high; when a
+                                                                                 result is overdue
+action/feedback                   put            action_feedback                 block, data; about 20 Hz while a
+                                                                                 goal runs
+action/result                     put            action_result                   block, data; once per goal,
+                                                                                 refusals included; every result is
+                                                                                 followed by a fresh scene
+action/log                        put            goal_log                        block, data; once per goal
+                                                                                 answered; each goal the edge
+                                                                                 answered with its reply, so a tap
+                                                                                 sees what queries carry
+memory                            sub (history)  task_memory                     block, data; on every change; the
+                                                                                 edge takes the task instruction
+                                                                                 from it when given none
+stats/edge                        put            stats                           drop, data; 1 Hz; the cloud once
+                                                                                 more at the end; counters and
+                                                                                 gauges, each described under
+                                                                                 Statistics in docs/wire.md
+alive/edge/<epoch>                token          (token)                         held while running; the launcher
+                                                                                 waits on it before starting the
+                                                                                 cloud; the cloud follows the newest
+                                                                                 epoch
+progvlm/cloud/alive/<id>/<epoch>  watch          (token)                         held while running; with none alive
+                                                                                 (after one was seen) the edge holds
+                                                                                 and refuses goals
+================================  =============  ==============================  ===================================
 
 The action keys are served by :mod:`progvlm.edge.control.server`, in this process.
 
@@ -138,6 +134,7 @@ class EdgeNode:
         self.max_frame_age_ms, self.state_period, self.preview_period = max_frame_age_ms, 1 / state_hz, 1 / preview_hz
         self.server = ActionServer(bus, self.keys, executor, inline=inline_goals)
         self.server.on_accept = self._focus_on_goal
+        self.server.on_result = self._on_result
         self.latest_frame: RGBDFrame | None = None
         """The frame the latest scene was folded from."""
         self.latest_scene: SceneGraph | None = None
@@ -148,7 +145,8 @@ class EdgeNode:
         self.on_scene: Callable[[SceneGraph], None] | None = None
         """Called with each scene right after it is published, on the thread that folded it."""
         self.on_result: Callable[[ActionResult], None] | None = None
-        """Called with each action result the bus delivers (the wall-clock loop re-observes on it)."""
+        """Called with each result the action server published, refusals included, on the thread that
+        published it (both loops re-observe on it). In process: a result another client puts is not ours."""
         self.refold = False
         """Fold the current frame again, even if it was folded: labels follow a new instruction (the loop
         clears it when it folds)."""
@@ -171,9 +169,6 @@ class EdgeNode:
         self.pub_preview = self.bus.publisher(streams.CAMERA, self.keys, at="wrist")
         self.pub_stats = self.bus.publisher(streams.STATS, self.keys, at="edge")
         self.bus.subscribe(streams.MEMORY, self.keys, self._on_memory)
-        # Every result (even one that took no time, or a refusal) is followed by a fresh scene:
-        # that is the re-observation the cloud plans its next step on.
-        self.bus.subscribe(streams.RESULT, self.keys, self._on_result)
         self.bus.declare_token(streams.EDGE_ALIVE, self.keys)
         return self
 
@@ -193,7 +188,9 @@ class EdgeNode:
             self.pipeline.instruction = snap.instruction
             self.refold = True  # fold the current frame again so labels follow the new instruction
 
-    def _on_result(self, _key: str, res: Any) -> None:
+    def _on_result(self, res: ActionResult) -> None:
+        # Every result (even one that took no time, or a refusal) is followed by a fresh scene:
+        # that is the re-observation the cloud plans its next step on.
         if self.on_result is not None:
             self.on_result(res)
 
@@ -244,7 +241,8 @@ class EdgeNode:
         return self._pending_focus is not None
 
     def publish(self, graph: SceneGraph) -> SceneGraph:
-        """Publish ``graph`` (already as the wire carries it) and hand the stamped copy to safety and ``on_scene``."""
+        """Publish ``graph`` (already as the wire carries it) and hand the stamped copy to safety and ``on_scene``:
+        the only way a scene reaches safety and the executor (they never read it back from the bus)."""
         scene = self.pub_scene.put(graph)
         self.server.safety.scenes.update(scene)
         self.latest_scene = scene

@@ -1,8 +1,11 @@
 """The edge action server: goals and cancels as Zenoh queryables, execution on a worker thread.
 
 It serves ``action/goal`` and ``action/cancel`` (queryables), puts ``action/feedback``, ``action/result`` and
-``action/log``, reads the scene back (what safety checks against) and watches cloud presence: the edge's
-I/O contract in :mod:`progvlm.edge.node` lists each with its schema, rate and QoS.
+``action/log`` and watches cloud presence: the edge's I/O contract in :mod:`progvlm.edge.node` lists each
+with its schema, rate and QoS. It reads no scene from the bus: safety checks goals, and the executor runs
+them, against the scenes this process made, which its owner hands to ``safety.scenes`` in process
+(:meth:`~progvlm.edge.node.EdgeNode.publish`), so a scene another client puts on the scene key is never
+acted on.
 
 A goal is checked by :class:`~progvlm.edge.control.safety.Safety` inside the query
 callback and answered accept/reject at once; an accepted goal runs on the worker. A
@@ -81,7 +84,6 @@ class ActionServer:
         self._feedback = self.bus.publisher(streams.FEEDBACK, self.keys)
         self._result = self.bus.publisher(streams.RESULT, self.keys)
         self._log = self.bus.publisher(streams.GOAL_LOG, self.keys)
-        self.bus.subscribe(streams.SCENE, self.keys, lambda _k, m: self.safety.scenes.update(m))
         self.bus.watch_liveliness(streams.CLOUD_ALIVE, self.keys, self._on_cloud)
         self.bus.queryable(streams.GOAL, self.keys, self._on_goal, on_replied=self._log_goal)
         self.bus.queryable(streams.CANCEL, self.keys, self._on_cancel)

@@ -154,8 +154,11 @@ def test_link_sees_the_scene_that_follows_a_result() -> None:
         k = keys.RobotKeys(ROBOT)
         scene_pub = edge_bus.publisher(streams.SCENE, k)
         result_pub = edge_bus.publisher(streams.RESULT, k)
+        edge_bus.declare_token(streams.EDGE_ALIVE, k)  # the link follows the edge run whose token it sees
         link = ZenohEdgeLink(cloud_bus, ROBOT)
-        time.sleep(0.5)
+        deadline = time.monotonic() + 10
+        while link.edge_epoch != edge_bus.epoch and time.monotonic() < deadline:
+            time.sleep(0.02)
 
         def scene(stamp: int) -> SceneGraph:
             return SceneGraph(stamp_ns=stamp, focus=[0, 0, 0], T_base_ee=np.eye(4))

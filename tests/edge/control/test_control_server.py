@@ -1,7 +1,7 @@
 """The edge action server over real Zenoh sessions on loopback, with the MuJoCo FR3 behind it.
 
-Scene graphs are the test-only perceived scene stand-in, published on the scene key as
-perception would publish them.
+Scene graphs are the test-only perceived scene stand-in, handed to the server's safety in process as the
+edge node hands over what perception makes.
 """
 
 from __future__ import annotations
@@ -44,7 +44,6 @@ class Cloud:
         self.got = threading.Condition()
         bus.subscribe(streams.RESULT, KEYS, self._on_result)
         bus.subscribe(streams.FEEDBACK, KEYS, lambda _k, m: self.feedback.append(m))
-        self.scene_pub = bus.publisher(streams.SCENE, KEYS)
 
     def _on_result(self, _k: str, msg: ActionResult) -> None:
         with self.got:
@@ -79,12 +78,9 @@ def rig(port: int) -> Iterator[tuple[object, ActionServer, Cloud, Bus]]:
         with ActionServer(edge_bus, KEYS, Executor(robot)) as server:
             cloud = Cloud(cloud_bus)
             time.sleep(0.3)
-            # Scene stamped on the robot's (sim) clock, as perception stamps it.
-            cloud.scene_pub.put(perceived_scene_standin(robot.world, stamp_ns=max(robot.state().stamp_ns, 1)))
-            deadline = time.monotonic() + 5
-            while server.safety.scenes.latest is None and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert server.safety.scenes.latest is not None
+            # Scene stamped on the robot's (sim) clock, as perception stamps it, handed over in process as the
+            # edge node hands over the scenes it publishes (the server reads none from the bus).
+            server.safety.scenes.update(perceived_scene_standin(robot.world, stamp_ns=max(robot.state().stamp_ns, 1)))
             yield robot, server, cloud, cloud_bus
 
 
