@@ -14,6 +14,10 @@ time advances only inside the robot commands of goals, and stands still while th
 A seed's physics and outcome then do not depend on machine load or on the cloud's latency.
 ``lockstep=False`` is the wall-clock loop a real robot runs.
 
+The cloud's statistics (planning time, counters) are taken only from the cloud this harness follows: the
+``stats/cloud`` publisher whose epoch is that of the newest cloud presence token (:class:`_CloudStats`), so
+another client's ``stats/cloud`` cannot write the episode's figures.
+
 Ends when the cloud's task memory says done, when the cloud's liveliness goes after
 it was seen, or at the wall-time limit. Writes ``episode.json`` and keyframes
 (scene and wrist camera PNGs when a subtask finishes) into the episode folder.
@@ -31,8 +35,9 @@ from typing import Any
 
 import numpy as np
 from PIL import Image
-from progvlm.common import streams
+from progvlm.common import epochs, streams
 from progvlm.common.bus import Bus
+from progvlm.common.epochs import Epoch
 from progvlm.common.messages import Stats, TaskMemorySnapshot
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
@@ -90,6 +95,37 @@ class _SlpcRecorder:
         pairs = sum(self.by_seq[s][1] for s in seqs)
         return {"slpc": correct / pairs if pairs else 0.0, "pairs": pairs, "correct": correct,
                 "slpc_scenes": [[s, *self.by_seq[s]] for s in seqs]}
+
+
+class _CloudStats:
+    """The statistics of the cloud followed: the newest cloud presence token's epoch; a ``stats/cloud`` sample
+    of any other epoch (another client, an older run) is counted in ``ignored`` and dropped."""
+
+    def __init__(self) -> None:
+        self.followed: Epoch | None = None
+        self.stats: list[Stats] = []
+        self.ignored = 0
+        self._lock = threading.Lock()
+
+    def on_token(self, key: str, alive: bool) -> None:
+        epoch = epochs.from_key(key)
+        with self._lock:
+            if alive and epoch is not None and epoch.newer_than(self.followed):
+                if self.followed is not None:
+                    log.info("a new cloud run appeared: taking statistics from %s (was %s)", epoch, self.followed)
+                self.followed = epoch
+
+    def on_stats(self, _key: str, msg: Stats, epoch: Epoch | None) -> None:
+        with self._lock:
+            if epochs.same(epoch, self.followed):
+                self.stats.append(msg)
+            else:
+                self.ignored += 1
+
+    @property
+    def latest(self) -> Stats | None:
+        with self._lock:
+            return self.stats[-1] if self.stats else None
 
 
 class _Frames:
@@ -202,8 +238,9 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
 
         node.server.on_accept = accepted
         bus.subscribe(streams.MEMORY, node.keys, lambda _k, m: memory.append(m))
-        cloud_stats: list[Stats] = []
-        bus.subscribe(streams.STATS, node.keys, lambda _k, m: cloud_stats.append(m), at="cloud")
+        cloud_stats = _CloudStats()
+        bus.watch_liveliness(streams.CLOUD_ALIVE, node.keys, cloud_stats.on_token)
+        bus.subscribe_tagged(streams.STATS, node.keys, cloud_stats.on_stats, at="cloud")
         bus.watch_liveliness(streams.CLOUD_ALIVE, node.keys, on_cloud)
         frames = _Frames(world, out / "keyframes", spec.gif) if spec.keyframes else None
         done_seen: set[str] = set()
@@ -236,7 +273,7 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
                 frames.keyframe("999_end", camera.capture().rgb)
             wall_s = time.monotonic() - t0
             deadline = time.monotonic() + 3.0  # the cloud's final statistics follow its last memory snapshot
-            while cloud_seen.is_set() and not (cloud_stats and cloud_stats[-1].gauges.get("final")) \
+            while cloud_seen.is_set() and not ((last := cloud_stats.latest) is not None and last.gauges.get("final")) \
                     and time.monotonic() < deadline:
                 time.sleep(0.05)
         finally:
@@ -255,7 +292,7 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
         "sim_time_s": world.sim_time_ns / 1e9,
         "wall_time_s": wall_s,
         **_stage_times(wall_s, camera.render_s + (frames.render_s if frames else 0.0), node, robot,
-                       cloud_stats[-1] if cloud_stats else None, (seen_at[0] - t0) if seen_at else 0.0),
+                       cloud_stats.latest, (seen_at[0] - t0) if seen_at else 0.0),
         "edge_counters": dict(node.counters),
         "perception_s": {k: float(v) for k, v in node.pipeline.timings.items()},
         **slpc.result(),

@@ -35,3 +35,36 @@ def test_slpc_uses_ground_truth_at_view_time_and_only_scenes_goals_were_planned_
     rec.on_scene(_scene(3, world, shift=0.02))  # all 2 cm off
     rec.on_goal(_goal(3))
     assert rec.result()["slpc"] == 0.5 and rec.result()["correct"] == 2
+
+
+def test_the_cloud_s_statistics_come_only_from_the_cloud_followed(port: int) -> None:
+    """A third client's ``stats/cloud`` (here: final, with a huge planning time) does not become the episode's."""
+    import time
+
+    from progvlm.common import keys, streams
+    from progvlm.common.bus import Bus
+    from progvlm.common.messages import Stats
+    from progvlm.common.settings import SessionSettings
+    from progvlm.sim.episode import _CloudStats
+
+    k = keys.RobotKeys("fr3")
+    ep = f"tcp/127.0.0.1:{port}"
+    rec = _CloudStats()
+    with Bus(SessionSettings(listen=[ep])) as edge, Bus(SessionSettings(connect=[ep])) as cloud, \
+            Bus(SessionSettings(connect=[ep])) as third:
+        edge.watch_liveliness(streams.CLOUD_ALIVE, k, rec.on_token)
+        edge.subscribe_tagged(streams.STATS, k, rec.on_stats, at="cloud")
+        cloud.declare_token(streams.CLOUD_ALIVE, None, at="cloud0")
+        deadline = time.monotonic() + 10
+        while rec.followed != cloud.epoch and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert rec.followed == cloud.epoch
+        spoof, real = third.publisher(streams.STATS, k, at="cloud"), cloud.publisher(streams.STATS, k, at="cloud")
+        deadline = time.monotonic() + 10
+        while not (rec.ignored and rec.latest is not None) and time.monotonic() < deadline:
+            spoof.put(Stats(process="cloud", counters={"goals_sent": 10**6}, gauges={"t_planning_s": 1e9, "final": 1.0}))
+            real.put(Stats(process="cloud", counters={"goals_sent": 3}, gauges={"t_planning_s": 1.5, "final": 0.0}))
+            time.sleep(0.05)
+        assert rec.ignored > 0 and rec.latest is not None
+        assert {s.counters["goals_sent"] for s in rec.stats} == {3}
+        assert rec.latest.gauges["t_planning_s"] == 1.5
