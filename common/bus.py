@@ -284,7 +284,9 @@ class Bus:
                 epoch, forged = epochs.of_sample(sample)
                 if forged:
                     self.counters["forged_epoch"] += 1
-                    log.warning("dropped a sample on %s whose epoch tag names another session", k)
+                    n = self.counters["forged_epoch"]
+                    if n & (n - 1) == 0:  # the 1st, 2nd, 4th...: a flood of forgeries must not flood the log
+                        log.warning("dropped a sample on %s whose epoch tag names another session (%d so far)", k, n)
                     return
             msg = self._decode_sample(k, sample.payload.to_bytes(), cls, view)
             if msg is not None:
