@@ -3,10 +3,18 @@ although its seq and stamps start lower. Real Zenoh on loopback; the edge is pla
 
 from __future__ import annotations
 
+import json
+import os
 import socket
+import subprocess
+import sys
 import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
 
 import numpy as np
+from cloud_stub_edge import StubWorld, ZenohStubEdge, load_fixture
 from progvlm.cloud.node import ZenohEdgeLink
 from progvlm.common import codec, keys, streams
 from progvlm.common.bus import Bus
@@ -122,3 +130,50 @@ def test_a_restarted_edge_is_followed_although_its_seq_and_stamps_start_lower() 
             assert link.send_goal(goal, 3.0).accepted and new.goals == ["g9"]
         assert switches[0] == (old_epoch, True) and (old_epoch, False) in switches
         assert any(e == new_bus.epoch and alive for e, alive in switches)
+
+
+class StrictStubEdge(ZenohStubEdge):
+    """The stub edge, refusing as the real edge does a goal planned on a scene this run never published."""
+
+    def __init__(self, *args: Any, **kw: Any) -> None:
+        self.stale: list[str] = []
+        super().__init__(*args, **kw)
+
+    def _on_goal(self, goal: ActionGoal) -> GoalReply:
+        if goal.scene_seq > self.scene_pub._seq:  # noqa: SLF001 - the seq this run's publisher reached
+            self.stale.append(goal.goal_id)
+            return GoalReply(goal_id=goal.goal_id, accepted=False, reason_code="stale_scene",
+                             reason=f"scene {goal.scene_seq} is unknown here")
+        return super()._on_goal(goal)
+
+
+def test_the_cloud_process_carries_on_with_a_restarted_edge_whose_seq_and_stamps_start_lower(tmp_path: Path) -> None:
+    port = free_port()
+    world = StubWorld(load_fixture("docking_scene"))
+    cmd = [sys.executable, "-m", "progvlm.cloud.node", "--robot", ROBOT, "--vlm", "offline", "--state-dir",
+           str(tmp_path / "state"), "--mode", "peer", "--connect", f"tcp/127.0.0.1:{port}", "--cloud-id", "c1",
+           "--result-timeout", "10", "--scene-timeout", "10", "--log-level", "WARNING"]
+    with Bus(settings(port, listen=True)):
+        with Bus(settings(port)) as first_bus:
+            first = StrictStubEdge(first_bus, ROBOT, world, exec_s=0.05)
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    env={**os.environ, "PYTHONUNBUFFERED": "1"})
+            assert until(lambda: len(world.log) >= 1 or proc.poll() is not None, 60.0), "no goal ran"
+            assert proc.poll() is None
+            first.busy.acquire()  # between goals: the first run accepts no more, then goes
+            first.stop()
+        old_seq = first.scene_pub._seq  # noqa: SLF001
+        world.clock -= 10**12  # a restarted simulator's clock starts again lower
+        with Bus(settings(port)) as second_bus:
+            second = StrictStubEdge(second_bus, ROBOT, world, exec_s=0.05)
+            try:
+                out, err = proc.communicate(timeout=90)
+            finally:
+                second.stop()
+                if proc.poll() is None:
+                    proc.kill()
+    assert proc.returncode == 0, err[-3000:]
+    assert json.loads(out.strip().splitlines()[-1])["status"] == "done"
+    assert old_seq > 1 and second.stale == [] and first.stale == []
+    assert "a new edge epoch appeared" in err
+    assert Counter(k for k, _ in world.events) == {"grasped": 1, "seated": 1, "released_seated": 1}

@@ -25,12 +25,12 @@ def main() -> None:
             print(json.dumps(entry), flush=True)
 
     with Bus(SessionSettings(mode="client", connect=[endpoint])) as bus:
-        bus.declare_token(mine, K, at=("c1",) if mine.params else ())
+        bus.declare_token(mine, K, at=("c1",) if mine is streams.CLOUD_ALIVE else ())
 
         def on_change(key: str, alive: bool) -> None:
             emit({"t": time.monotonic(), "key": key, "alive": alive})
 
-        bus.watch_liveliness(other, K, on_change, at=("c1",) if other.params else ())
+        bus.watch_liveliness(other, K, on_change, at=("c1",) if other is streams.CLOUD_ALIVE else ())
         emit({"t": time.monotonic(), "ready": role})
         time.sleep(seconds)
 
