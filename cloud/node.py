@@ -275,6 +275,12 @@ class ZenohEdgeLink:
         return self._image
 
 
+def trust_counters(bus: Bus, link: ZenohEdgeLink) -> dict[str, int]:
+    """What the link ignored and the bus dropped as forged, and the edge runs followed (docs/wire.md, Statistics)."""
+    return {**{f"ignored.{k}": v for k, v in link.ignored.items()}, "edge_epochs": link.edge_epochs,
+            "forged_epoch": bus.counters["forged_epoch"]}
+
+
 class StatsReporter:
     """Publishes the planner's counters and wall-time accumulators on ``stats/cloud`` at 1 Hz, and once at the end."""
 
@@ -305,9 +311,7 @@ class StatsReporter:
         for mode in ("coarse", "fine"):
             counters[f"prompt_tokens.{mode}"] = sum(int(n) for m, n in list(self.planner.tokens) if m == mode)
         if self.link is not None:
-            counters.update({f"ignored.{k}": v for k, v in self.link.ignored.items()})
-            counters["edge_epochs"] = self.link.edge_epochs
-        counters["forged_epoch"] = self.bus.counters["forged_epoch"]
+            counters.update(trust_counters(self.bus, self.link))
         gauges = {"t_planning_s": self.planner.planning_s, "t_transport_s": self.bus.transport_s,
                   "final": 1.0 if final else 0.0}
         try:
@@ -382,7 +386,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"progvlm cloud: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     summary = {"status": report.status, "tpsr": round(report.tpsr, 4), "msr": round(report.msr, 4),
-               "duration_s": round(report.duration_s, 3), "counters": report.counters,
+               "duration_s": round(report.duration_s, 3),
+               "counters": {**report.counters, **trust_counters(bus, link)},
                "subtasks": [asdict(s) for s in report.subtasks],
                "tokens": report.tokens, "planning_s": round(planner.planning_s, 4),
                "transport_s": round(bus.transport_s, 4)}
