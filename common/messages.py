@@ -16,6 +16,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from progvlm.common.arrays import FLOAT32_MAX, Cov3f, Mat4, Mat4f, Vec3, Vec3f, Vec6, Vec7
+from progvlm.common.limits import Limits
 from pydantic import BaseModel, ConfigDict, Field, SerializationInfo, model_serializer
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -145,6 +146,8 @@ class SceneGraph(Message):
     relations: Annotated[list[Relation], Field(max_length=4096)] = empty_list()
     """Every pair closer than ``separate`` (d_ij <= 6) is listed; a pair that is not listed is separate."""
     instruction: Text = ""
+    limits: Limits | None = None
+    """The edge's workspace box and caps the cloud bounds its calls with; absent: the edge's defaults."""
 
 
 # --- robot ----------------------------------------------------------------------
@@ -301,6 +304,9 @@ class Stats(Message):
         dict[Annotated[str, Field(max_length=128)], Annotated[int, Field(ge=0)]], Field(max_length=256)
     ] = empty_dict()
     gauges: Annotated[dict[Annotated[str, Field(max_length=128)], FiniteFloat], Field(max_length=256)] = empty_dict()
+    labels: Annotated[dict[Annotated[str, Field(max_length=64)], Annotated[str, Field(max_length=128)]],
+                      Field(max_length=16)] = empty_dict()
+    """What the numbers are of, e.g. the cloud's ``{"vlm": "litellm:gpt-4o"}``."""
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
