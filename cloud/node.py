@@ -102,7 +102,8 @@ class ZenohEdgeLink:
     Scenes, state, camera previews and results count only from the followed run (the others are counted in
     ``ignored``); a goal is sent to it and only its reply counts; a result counts only for a goal this link
     sent (or waits for: a goal a previous process of this cloud sent, from its memory), from the run it was
-    sent to. After a switch the new run's scenes are newer than any of the old run's, whatever their seq.
+    sent to. After a switch the new run's scenes are newer than any of the old run's, whatever their seq, and
+    a goal planned on a scene of the old run is not sent (it comes back refused, ``stale_scene``).
     """
 
     def __init__(self, bus: Bus, robot: str, camera: str | None = None, keep_results: int = 256) -> None:
@@ -113,6 +114,8 @@ class ZenohEdgeLink:
         self._scene_epoch: Epoch | None = None
         self._handed: Epoch | None = None
         """The run of the last scene handed to the planner: a scene of another run is newer than any seq."""
+        self._handed_seqs: OrderedDict[int, Epoch] = OrderedDict()
+        """The run each recently handed scene seq came from: a goal planned on an old run's scene is not sent."""
         self._early: OrderedDict[Epoch, SceneGraph] = OrderedDict()
         """The latest scene of each newer run whose token has not arrived yet (a cached scene can come first)."""
         self.state: RobotStateMsg | None = None
@@ -215,6 +218,11 @@ class ZenohEdgeLink:
 
     def _hand(self) -> SceneGraph | None:
         self._handed = self._scene_epoch
+        if self._scene is not None and self._scene_epoch is not None:
+            self._handed_seqs[self._scene.seq] = self._scene_epoch
+            self._handed_seqs.move_to_end(self._scene.seq)
+            while len(self._handed_seqs) > self._keep:
+                self._handed_seqs.popitem(last=False)
         return self._scene
 
     def wait_scene(self, newer_than_seq: int, timeout_s: float) -> SceneGraph | None:
@@ -243,6 +251,14 @@ class ZenohEdgeLink:
             edge = self._follow.epoch
             if edge is None:
                 raise QueryTimeoutError(f"goal {goal.goal_id} not sent: no edge run is followed yet")
+            planned_on = self._handed_seqs.get(goal.scene_seq)
+            if planned_on is not None and planned_on != edge:
+                # Planned on a scene of an edge run that is gone: the new run would refuse it, so it is not sent
+                # (a transient refusal: the planner observes the new run's scene and plans again).
+                self._follow.ignored["stale_goal"] += 1
+                return GoalReply(goal_id=goal.goal_id, accepted=False, reason_code="stale_scene",
+                                 reason=f"planned on scene {goal.scene_seq} of edge run {planned_on}; the edge "
+                                        f"followed is now {edge}")
             # Before the query: the edge publishes a refusal's result before it replies.
             self._sent[goal.goal_id] = edge
             while len(self._sent) > self._keep:

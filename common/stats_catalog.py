@@ -34,7 +34,8 @@ COUNTERS: Mapping[str, Mapping[str, str]] = {
         "reconciled": "goals whose result never came, settled from a fresh scene",
         "scene_timeouts": "waits for the scene after a result that ran out (--scene-timeout)",
         "prompt_tokens.<mode>": "prompt tokens sent to the VLM, coarse or fine",
-        "ignored.<stream>": "samples not from the edge run followed (another client, an old run), by stream",
+        "ignored.<stream>": "samples not from the edge run followed (another client, an old run), by stream; "
+        "ignored.stale_goal: goals planned on a scene of an edge run no longer followed, not sent",
         "forged_epoch": "samples dropped because their epoch tag names another session than the one that sent them",
         "edge_epochs": "edge runs followed so far (1, plus one per edge restart seen)",
     },

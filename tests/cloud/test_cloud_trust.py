@@ -126,6 +126,9 @@ def test_a_restarted_edge_is_followed_although_its_seq_and_stamps_start_lower() 
             new.scenes.put(scene(1_000))  # seq 1, an older stamp: a restarted simulator's clock starts again
             fresh = link.wait_scene(last.seq, 5.0)
             assert fresh is not None and fresh.seq == 1 and fresh.stamp_ns == 1_000
+            # A goal planned on the old run's scene is not sent to the new run.
+            stale = link.send_goal(ActionGoal(goal_id="g8", scene_seq=last.seq, calls=[ActionCall(name="observe")]), 3.0)
+            assert not stale.accepted and stale.reason_code == "stale_scene" and new.goals == []
             goal = ActionGoal(goal_id="g9", scene_seq=fresh.seq, calls=[ActionCall(name="observe")])
             assert link.send_goal(goal, 3.0).accepted and new.goals == ["g9"]
         assert switches[0] == (old_epoch, True) and (old_epoch, False) in switches
