@@ -154,9 +154,13 @@ def test_link_sees_the_scene_that_follows_a_result() -> None:
         k = keys.RobotKeys(ROBOT)
         scene_pub = edge_bus.publisher(streams.SCENE, k)
         result_pub = edge_bus.publisher(streams.RESULT, k)
+        edge_bus.declare_token(streams.EDGE_ALIVE, k)  # the link follows the edge run whose token it sees
         link = ZenohEdgeLink(cloud_bus, ROBOT)
         # The link's result subscription reached the edge (the scene's cache serves a late subscriber anyway).
         assert result_pub.wait_matched(timeout_s=10.0)
+        deadline = time.monotonic() + 10
+        while link.edge_epoch != edge_bus.epoch and time.monotonic() < deadline:
+            time.sleep(0.02)
 
         def scene(stamp: int) -> SceneGraph:
             return SceneGraph(stamp_ns=stamp, focus=[0, 0, 0], T_base_ee=np.eye(4))
