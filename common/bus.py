@@ -37,6 +37,7 @@ from progvlm.common.errors import DecodeError, KeyExprError, QueryTimeoutError, 
 from progvlm.common.keys import RobotKeys
 from progvlm.common.messages import Message
 from progvlm.common.publisher import TypedPublisher, stamp_of
+from progvlm.common.sender import Sender
 from progvlm.common.settings import SessionSettings
 
 log = logging.getLogger(__name__)
@@ -133,6 +134,7 @@ class Bus:
         self._timing_lock = threading.Lock()
         self._session: zenoh.Session | None = None
         self._entities: list[Any] = []
+        self._sender: Sender | None = None
 
     def add_time(self, **seconds: float) -> None:
         with self._timing_lock:
@@ -156,6 +158,9 @@ class Bus:
         self.close()
 
     def close(self) -> None:
+        if self._sender is not None:  # what queued publishers put leaves before the session closes
+            self._sender.close(timeout_s=2.0)
+            self._sender = None
         for ent in reversed(self._entities):
             try:
                 ent.undeclare()
@@ -183,9 +188,19 @@ class Bus:
         return _stream_key(stream, name, (at,) if isinstance(at, str) else tuple(at), concrete)
 
     # --- pub/sub ---------------------------------------------------------------
-    def publisher(self, stream: streams.Topic[M], robot: RobotLike, *, at: At = ()) -> TypedPublisher[M]:
+    @property
+    def sender(self) -> Sender:
+        """This bus's one sender thread (started on first use): queued publishers put from it, in order."""
+        if self._sender is None:
+            self._sender = Sender(self.counters)
+        return self._sender
+
+    def publisher(self, stream: streams.Topic[M], robot: RobotLike, *, at: At = (),
+                  queued: bool = False) -> TypedPublisher[M]:
         """Declare the typed publisher of ``stream`` for ``robot`` (``at``: the key's parameters, such as the
-        camera name), with the stream's QoS; a stream with a late-joiner cache gets an advanced publisher."""
+        camera name), with the stream's QoS; a stream with a late-joiner cache gets an advanced publisher.
+        ``queued``: ``put`` stamps and encodes at once and leaves the network call to :attr:`sender`, so the
+        caller never waits on the network (every queued publisher of a bus keeps one order)."""
         key = self._key(stream, robot, at, concrete=True)
         qos = _zenoh_qos(stream.qos)
         handle: Any
@@ -197,7 +212,7 @@ class Bus:
         else:
             handle = self.session.declare_publisher(key, encoding=ENCODING, **qos)
         self._keep(handle)
-        return TypedPublisher(self, key, stream.schema, handle, self.clock)
+        return TypedPublisher(self, key, stream.schema, handle, self.clock, self.sender if queued else None)
 
     def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None, view: bool = False) -> Any:
         t0 = time.perf_counter()
@@ -349,7 +364,11 @@ class Bus:
                 query.reply_err(f"{type(exc).__name__}: {exc}".encode())
                 return
             t2 = time.perf_counter()
-            raw = codec.encode(reply, next(seqs), stamp_of(reply) or self.clock())
+            # A reply that already carries a seq (a scene graph the edge published) keeps it: the querier
+            # orders it among the published samples by that seq.
+            own_seq = getattr(reply, "seq", 0)
+            own_seq = 0 if own_seq is msgspec.UNSET else int(own_seq)
+            raw = codec.encode(reply, own_seq or next(seqs), stamp_of(reply) or self.clock())
             t3 = time.perf_counter()
             query.reply(k, raw, **qos)
             self.add_time(decode_s=t1 - t0, encode_s=t3 - t2, zenoh_s=time.perf_counter() - t3)

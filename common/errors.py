@@ -196,6 +196,10 @@ class CloudError(ProgvlmError):
     """The cloud planner failed in a way its caller can act on."""
 
 
+class EdgeGoneError(CloudError):
+    """The edge's liveliness token stayed away longer than the cloud holds for it (``--edge-timeout``)."""
+
+
 class VLMError(CloudError):
     """A VLM backend failed to answer (transport, provider or configuration error)."""
 

@@ -77,6 +77,14 @@ class RobotKeys:
         return f"{self.prefix}/action/result"
 
     @property
+    def action_results(self) -> str:
+        return f"{self.prefix}/action/results"
+
+    @property
+    def scene_request(self) -> str:
+        return f"{self.prefix}/action/scene"
+
+    @property
     def action_log(self) -> str:
         return f"{self.prefix}/action/log"
 

@@ -228,6 +228,34 @@ class CancelReply(Message):
     reason: Text = ""
 
 
+GoalState = Literal["unknown", "running", "done"]
+
+
+class ResultRequest(Message):
+    """Sent as the payload of a query on ``action/results``: what became of ``goal_id`` on this edge."""
+
+    SCHEMA: ClassVar[str] = "result_request"
+    goal_id: Annotated[str, Field(min_length=1, max_length=64)]
+
+
+class ResultReply(Message):
+    """The edge's record of one goal: ``unknown`` (this edge process never accepted it), ``running``
+    (accepted, no result yet) or ``done`` (``result`` is the result it published)."""
+
+    SCHEMA: ClassVar[str] = "result_reply"
+    goal_id: Annotated[str, Field(min_length=1, max_length=64)]
+    state: GoalState
+    result: ActionResult | None = None
+
+
+class SceneRequest(Message):
+    """Sent as the payload of a query on ``scene/request``; the reply is the edge's newest scene graph."""
+
+    SCHEMA: ClassVar[str] = "scene_request"
+    newer_than_seq: Annotated[int, Field(ge=-1)] = -1
+    """Informational: the newest seq the asker holds (the edge answers with its newest scene regardless)."""
+
+
 class ActionFeedback(Message):
     SCHEMA: ClassVar[str] = "action_feedback"
     VERSION: ClassVar[int] = 2
@@ -241,10 +269,15 @@ class ActionFeedback(Message):
 
 
 class ActionResult(Message):
+    """What became of one goal: ``calls_completed`` of its calls ran, in order; ``remaining`` names the calls
+    that did not (an aborted or failed goal's rest, which the cloud must plan again, never assume done)."""
+
     SCHEMA: ClassVar[str] = "action_result"
+    VERSION: ClassVar[int] = 2
     goal_id: Annotated[str, Field(min_length=1, max_length=64)]
     status: ResultStatus
     calls_completed: Annotated[int, Field(ge=0)] = 0
+    remaining: Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=32)] = empty_list()
     measured: Annotated[dict[Annotated[str, Field(max_length=64)], Measured], Field(max_length=64)] = empty_dict()
     """Sensor data the cloud adapts from: contact force, achieved depth, search offset..."""
     error_code: Annotated[str, Field(max_length=64)] = ""
@@ -313,6 +346,9 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     CancelReply,
     ActionFeedback,
     ActionResult,
+    ResultRequest,
+    ResultReply,
+    SceneRequest,
     TaskMemorySnapshot,
     CameraPreview,
     Stats,

@@ -15,6 +15,8 @@ from progvlm.common.messages import Message
 if TYPE_CHECKING:
     from collections import Counter
 
+    from progvlm.common.sender import Sender
+
 M = TypeVar("M", bound=Message)
 
 
@@ -36,8 +38,9 @@ class Ledger(Protocol):
 class TypedPublisher(Generic[M]):
     """Publishes one schema on one key; stamps ``seq`` and, if unset, ``stamp_ns``."""
 
-    def __init__(self, bus: Ledger, key: str, cls: type[M], handle: Any, clock: Callable[[], int]) -> None:
-        self.key, self.cls, self._handle, self._clock = key, cls, handle, clock
+    def __init__(self, bus: Ledger, key: str, cls: type[M], handle: Any, clock: Callable[[], int],
+                 sender: Sender | None = None) -> None:
+        self.key, self.cls, self._handle, self._clock, self._sender = key, cls, handle, clock, sender
         self._seq = 0
         self._lock = threading.Lock()
         self._bus = bus
@@ -61,14 +64,22 @@ class TypedPublisher(Generic[M]):
             t0 = time.perf_counter()
             raw = codec.encode(msg, seq, stamp_ns)
             t1 = time.perf_counter()
-            self._handle.put(raw)
-        self._bus.add_time(encode_s=t1 - t0, zenoh_s=time.perf_counter() - t1)
+            if self._sender is not None:  # under the lock: the sender keeps this publisher's seq order
+                self._sender.submit(self._send, raw)
+            else:
+                self._handle.put(raw)
+        self._bus.add_time(encode_s=t1 - t0, zenoh_s=0.0 if self._sender else time.perf_counter() - t1)
         self._bus.counters[self._counter] += 1
         # The stamped copy is made after the sample left, off the latency path.
         if isinstance(msg, msgspec.Struct):
             return msgspec.structs.replace(msg, seq=seq, stamp_ns=stamp_ns)
         stamped: M = msg.model_copy(update={"seq": seq, "stamp_ns": stamp_ns})
         return stamped
+
+    def _send(self, raw: bytes) -> None:
+        t0 = time.perf_counter()
+        self._handle.put(raw)
+        self._bus.add_time(zenoh_s=time.perf_counter() - t0)
 
     def wait_matched(self, timeout_s: float) -> bool:
         """Block until a subscriber anywhere matches this key (Zenoh's matching status), or ``timeout_s`` passes:

@@ -32,6 +32,8 @@ COUNTERS: Mapping[str, Mapping[str, str]] = {
         "motions_ok": "results the planner judged a success for their subtask",
         "motions_failed": "results it judged a failure",
         "reconciled": "goals whose result never came, settled from a fresh scene",
+        "results_fetched": "results the cloud missed and fetched from the edge's result store (action/results)",
+        "goals_not_received": "goals left in flight that the edge never accepted (its store did not know them)",
         "scene_timeouts": "waits for the scene after a result that ran out (--scene-timeout)",
         "prompt_tokens.<mode>": "prompt tokens sent to the VLM, coarse or fine",
     },

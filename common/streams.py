@@ -31,8 +31,11 @@ from progvlm.common.messages import (
     GoalLog,
     GoalReply,
     Message,
+    ResultReply,
+    ResultRequest,
     RobotStateMsg,
     SceneGraph,
+    SceneRequest,
     Stats,
     TaskMemorySnapshot,
 )
@@ -160,10 +163,24 @@ CANCEL = Service(
     schema=CancelRequest, reply=CancelReply, readers=("edge",),
 )
 FEEDBACK = Topic("feedback", "action feedback", lambda k: k.action_feedback, "edge->cloud",
-                 "about 20 Hz while a goal runs", schema=ActionFeedback)
+                 "about 20 Hz while a goal runs", _LATEST, schema=ActionFeedback,
+                 note="drop: a put from the control loop never waits on the network")
 RESULT = Topic("result", "action result", lambda k: k.action_result, "edge->cloud",
                "once per goal, refusals included", schema=ActionResult, readers=("cloud", "edge"),
-               note="the edge reads it back: every result is followed by a fresh scene")
+               note="the edge reads it back: every result is followed by a fresh scene; sent from the edge's "
+                    "sender thread, and kept in its result store (action/results)")
+RESULTS = Service(
+    "results", "result store", lambda k: k.action_results, "cloud->edge",
+    "a restarted or reconnected cloud, once per goal left in flight; an overdue result", _QUERY,
+    schema=ResultRequest, reply=ResultReply, readers=("edge",),
+    note="the edge's record of a goal id: unknown, running, or done with its result (the last 256 goals)",
+)
+SCENE_REQUEST = Service(
+    "scene_request", "scene request", lambda k: k.scene_request, "cloud->edge",
+    "at start and whenever the cloud needs a current view", _QUERY,
+    schema=SceneRequest, reply=SceneGraph, readers=("edge",),
+    note="answered with the newest scene the edge published (an idle edge publishes none by itself)",
+)
 GOAL_LOG = Topic(
     "goal_log", "goal log", lambda k: k.action_log, "edge->cloud", "once per goal answered", schema=GoalLog,
     note="each goal the edge answered with its reply, so a tap sees what queries carry",
@@ -175,15 +192,16 @@ STATS = Topic(
     _LATEST, ("process",), schema=Stats, note="counters and gauges, each described under Statistics in docs/wire.md",
 )
 EDGE_ALIVE = Presence("edge_alive", "edge presence", lambda k: k.edge_alive, "edge->cloud", "held while running",
-                      note="the launcher waits on it before starting the cloud")
+                      readers=("cloud",),
+                      note="the launcher waits on it before starting the cloud; the cloud holds while it is gone")
 CLOUD_ALIVE = Presence(
     "cloud_alive", "cloud presence", lambda _k, cloud_id: keys.cloud_alive(cloud_id), "cloud->edge",
     "held while running", params=("id",), readers=("edge",), robot_scoped=False,
     note="with none alive (after one was seen) the edge holds and refuses goals",
 )
 
-STREAMS: tuple[Stream, ...] = (SCENE, STATE, CAMERA, GOAL, CANCEL, FEEDBACK, RESULT, GOAL_LOG, MEMORY, STATS,
-                               EDGE_ALIVE, CLOUD_ALIVE)
+STREAMS: tuple[Stream, ...] = (SCENE, STATE, CAMERA, GOAL, CANCEL, FEEDBACK, RESULT, RESULTS, SCENE_REQUEST,
+                               GOAL_LOG, MEMORY, STATS, EDGE_ALIVE, CLOUD_ALIVE)
 """The wire contract, in the order the docs list it."""
 
 BENCH_SCENE = Topic("bench_scene", "bench scene echo", lambda _k, name: keys.bench(name), "any",

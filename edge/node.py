@@ -22,12 +22,26 @@ action/goal               queryable           action_goal -> goal_reply       bl
                                                                               --goal-timeout
 action/cancel             queryable           cancel_request -> cancel_reply  block, interactive-high; when a result
                                                                               is overdue
-action/feedback           put                 action_feedback                 block, data; about 20 Hz while a goal
-                                                                              runs
+action/feedback           put                 action_feedback                 drop, data; about 20 Hz while a goal
+                                                                              runs; drop: a put from the control
+                                                                              loop never waits on the network
 action/result             put, sub            action_result                   block, data; once per goal, refusals
                                                                               included; the edge reads it back:
                                                                               every result is followed by a fresh
-                                                                              scene
+                                                                              scene; sent from the edge's sender
+                                                                              thread, and kept in its result store
+                                                                              (action/results)
+action/results            queryable           result_request -> result_reply  block, interactive-high; a restarted
+                                                                              or reconnected cloud, once per goal
+                                                                              left in flight; an overdue result; the
+                                                                              edge's record of a goal id: unknown,
+                                                                              running, or done with its result (the
+                                                                              last 256 goals)
+action/scene              queryable           scene_request -> scene_graph    block, interactive-high; at start and
+                                                                              whenever the cloud needs a current
+                                                                              view; answered with the newest scene
+                                                                              the edge published (an idle edge
+                                                                              publishes none by itself)
 action/log                put                 goal_log                        block, data; once per goal answered;
                                                                               each goal the edge answered with its
                                                                               reply, so a tap sees what queries
@@ -40,7 +54,8 @@ stats/edge                put                 stats                           dr
                                                                               described under Statistics in
                                                                               docs/wire.md
 alive/edge                token               (token)                         held while running; the launcher waits
-                                                                              on it before starting the cloud
+                                                                              on it before starting the cloud; the
+                                                                              cloud holds while it is gone
 progvlm/cloud/alive/<id>  watch               (token)                         held while running; with none alive
                                                                               (after one was seen) the edge holds
                                                                               and refuses goals
@@ -73,13 +88,14 @@ import numpy as np
 from progvlm.common import keys as K
 from progvlm.common import streams
 from progvlm.common.bus import Bus
-from progvlm.common.errors import StaleFrameError
+from progvlm.common.errors import PerceptionError, StaleFrameError
 from progvlm.common.messages import (
     ActionGoal,
     ActionResult,
     CameraPreview,
     RobotStateMsg,
     SceneGraph,
+    SceneRequest,
     Stats,
     TaskMemorySnapshot,
 )
@@ -159,7 +175,9 @@ class EdgeNode:
 
     def start(self) -> EdgeNode:
         self.server.start()
-        self.pub_scene = self.bus.publisher(streams.SCENE, self.keys)
+        # Queued: a scene leaves through the bus's sender thread, after the result it follows (same thread,
+        # same order), and the loop that folded it never waits on the network.
+        self.pub_scene = self.bus.publisher(streams.SCENE, self.keys, queued=True)
         self.pub_state = self.bus.publisher(streams.STATE, self.keys)
         self.pub_preview = self.bus.publisher(streams.CAMERA, self.keys, at="wrist")
         self.pub_stats = self.bus.publisher(streams.STATS, self.keys, at="edge")
@@ -167,6 +185,7 @@ class EdgeNode:
         # Every result (even one that took no time, or a refusal) is followed by a fresh scene:
         # that is the re-observation the cloud plans its next step on.
         self.bus.subscribe(streams.RESULT, self.keys, self._on_result)
+        self.bus.queryable(streams.SCENE_REQUEST, self.keys, self._on_scene_request)
         self.bus.declare_token(streams.EDGE_ALIVE, self.keys)
         return self
 
@@ -189,6 +208,14 @@ class EdgeNode:
     def _on_result(self, _key: str, res: Any) -> None:
         if self.on_result is not None:
             self.on_result(res)
+
+    def _on_scene_request(self, _req: SceneRequest) -> SceneGraph:
+        """The newest published scene, with its own seq: in lockstep an idle edge publishes none by itself,
+        and on the wall clock a new one follows with the next frame anyway."""
+        scene = self.latest_scene
+        if scene is None:
+            raise PerceptionError("no scene folded yet")
+        return scene
 
     def _focus_on_goal(self, goal: ActionGoal) -> None:
         """Centre perception's zones on the object the goal works on, so that object gets the near-zone

@@ -9,6 +9,11 @@ callback and answered accept/reject at once; an accepted goal runs on the worker
 refusal is also published as an ``action_result`` with status ``refused`` (except a
 duplicate, whose id belongs to the original goal's result). Every answered goal, accepted or
 refused, is then published with its reply on ``action/log``, after the reply left.
+Every accepted goal and every result (refusals too) is kept in a bounded :class:`ResultStore`
+served on ``action/results`` by goal id, so a cloud that missed a result (dead, or cut off when it left)
+fetches it. Results and the goal log leave through the bus's sender thread and feedback is a ``drop``
+stream: no put made while a goal runs waits on the network. A result that is not ``succeeded`` names the
+calls that did not run (``remaining``).
 One goal runs at a time (another is refused with ``busy``). With ``inline=True`` no worker
 thread starts: the owner runs accepted goals on its own thread with :meth:`run_pending`
 (the sim's lockstep mode, where sim time advances only when the edge steps it).
@@ -47,6 +52,7 @@ from progvlm.common.messages import (
 )
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.control.report import Progress
+from progvlm.edge.control.results import ResultStore
 from progvlm.edge.control.safety import Safety
 
 log = logging.getLogger(__name__)
@@ -67,6 +73,8 @@ class ActionServer:
         self._seen_cloud = False
         self._worker: threading.Thread | None = None
         self.inline = inline
+        self.results = ResultStore()
+        """Every goal this process accepted, and every result it published: served on ``action/results``."""
         self.on_accept: Callable[[ActionGoal], None] | None = None
         """Called with each accepted goal, before it runs (the edge node points perception at its object)."""
         self.on_result: Callable[[ActionResult], None] | None = None
@@ -79,12 +87,13 @@ class ActionServer:
     # --- lifecycle ------------------------------------------------------------------------
     def start(self) -> Self:
         self._feedback = self.bus.publisher(streams.FEEDBACK, self.keys)
-        self._result = self.bus.publisher(streams.RESULT, self.keys)
-        self._log = self.bus.publisher(streams.GOAL_LOG, self.keys)
+        self._result = self.bus.publisher(streams.RESULT, self.keys, queued=True)
+        self._log = self.bus.publisher(streams.GOAL_LOG, self.keys, queued=True)
         self.bus.subscribe(streams.SCENE, self.keys, lambda _k, m: self.safety.scenes.update(m))
         self.bus.watch_liveliness(streams.CLOUD_ALIVE, self.keys, self._on_cloud)
         self.bus.queryable(streams.GOAL, self.keys, self._on_goal, on_replied=self._log_goal)
         self.bus.queryable(streams.CANCEL, self.keys, self._on_cancel)
+        self.bus.queryable(streams.RESULTS, self.keys, self.results.reply)
         if not self.inline:
             self._worker = threading.Thread(target=self._work, name="edge-action-worker", daemon=True)
             self._worker.start()
@@ -147,8 +156,10 @@ class ActionServer:
         except SafetyRefusal as exc:
             if exc.code != "duplicate_goal":  # the original goal's result owns that id
                 self._publish_result(ActionResult(goal_id=goal.goal_id, status="refused", error_code=exc.code,
+                                                  remaining=[c.name[:64] for c in goal.calls],
                                                   error=exc.reason[:4096]))
             return GoalReply(goal_id=goal.goal_id, accepted=False, reason_code=exc.code, reason=exc.reason[:4096])
+        self.results.running(goal.goal_id)
         if self.on_accept is not None:
             self.on_accept(goal)
         self._queue.put((goal, calls))
@@ -191,20 +202,26 @@ class ActionServer:
             report = self.executor.run(calls, self.safety.scenes.latest, between=lambda _i: not self.holding)
             status = "aborted" if report.error_code == "holding" else _STATUS[report.status]
             measured = {k[:64]: v for k, v in list(report.measured.items())[:64]}
+            done = len(calls) if status == "succeeded" else min(report.calls_completed, len(calls))
             result = ActionResult(goal_id=goal.goal_id, status=status, calls_completed=report.calls_completed,
+                                  remaining=[c.name[:64] for c in goal.calls[done:]],
                                   measured=measured, error_code=report.error_code[:64], error=report.error[:4096])
         except Exception as exc:  # noqa: BLE001 - a result must always be published
             log.exception("goal %s crashed", goal.goal_id)
             result = ActionResult(goal_id=goal.goal_id, status="aborted", error_code=type(exc).__name__[:64],
-                                  error=str(exc)[:4096])
+                                  remaining=[c.name[:64] for c in goal.calls], error=str(exc)[:4096])
+        if result.remaining:
+            log.warning("goal %s %s after %d call(s); not run: %s", goal.goal_id, result.status,
+                        result.calls_completed, ", ".join(result.remaining))
         self.execute_s += time.perf_counter() - t0 - (self.bus.transport_s - tx0)
         with self._lock:
             self._current = None
         self._publish_result(result)
 
     def _publish_result(self, result: ActionResult) -> None:
+        self.results.done(result)  # first: the store holds it even if the put is lost
         try:
-            self._result.put(result)
+            self.results.done(self._result.put(result))  # the stamped copy, as the wire carried it
         except Exception:  # noqa: BLE001 - transport trouble must not kill the worker
             log.exception("could not publish result for %s", result.goal_id)
         if self.on_result is not None:
