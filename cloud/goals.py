@@ -3,10 +3,14 @@
     record (in flight) -> send (query, timeout) -> accepted? -> await the result -> resolve
 
 * A goal is written to memory *before* it is sent, so a SIGKILL at any point
-  leaves at most one in-flight row; :meth:`GoalRunner.settle_unknown` settles it
-  after a restart (or after a lost reply or result) by waiting for the result,
-  else by observing the scene. It never re-sends a goal: the edge runs a goal id
-  at most once, and a second copy of a motion is not idempotent.
+  leaves at most one in-flight row. :meth:`GoalRunner.reconcile` settles it after a
+  restart, before anything else, from the edge's result store (``action/results``):
+  the result the edge kept (even one published while this cloud was dead), or
+  "running" (wait for it), or "unknown" (this edge never accepted it: nothing ran).
+  Without an answer from the store, :meth:`GoalRunner.settle_unknown` waits for the
+  result, else decides from a fresh scene (asked of the edge). It never re-sends a
+  goal: the edge runs a goal id at most once, and a second copy of a motion is not
+  idempotent.
 * A plan made on an older scene is sent against the newest scene when nothing
   it relies on moved (:meth:`GoalRunner.revalidate`), since the edge refuses
   goals planned on scenes older than its limit.
@@ -19,6 +23,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from typing import Literal
 
 import numpy as np
 from progvlm.cloud import outcomes
@@ -31,6 +36,7 @@ from progvlm.common.errors import QueryTimeoutError
 from progvlm.common.messages import ActionGoal, ActionResult, SceneGraph
 
 log = logging.getLogger(__name__)
+StoreAnswer = Literal["settled", "running", "silent"]
 TRANSIENT_REFUSALS = frozenset({"stale_scene", "no_scene", "busy", "holding"})
 
 
@@ -88,14 +94,44 @@ class GoalRunner:
         ee_moved = float(np.linalg.norm(np.asarray(scene.T_base_ee)[:3, 3] - np.asarray(newest.T_base_ee)[:3, 3]))
         return newest.seq if ee_moved <= tol else scene.seq
 
+    def from_store(self, inflight: InflightRow) -> tuple[StoreAnswer, ActionResult | None]:
+        """Settle ``inflight`` from the edge's result store. ``settled``: a result the edge kept is resolved
+        (returned), or a goal the edge never accepted is recorded as not run (no failure counted);
+        ``running``: its result is still to come; ``silent``: the store did not answer."""
+        reply = self.link.fetch_result(inflight.goal_id, self.config.goal_timeout_s)
+        if reply is None:
+            return "silent", None
+        if reply.state == "done" and reply.result is not None:
+            self.memory.bump("results_fetched")
+            self.resolve(inflight, reply.result)
+            return "settled", reply.result
+        if reply.state == "unknown" and inflight.state == "accepted":
+            # This edge accepted it once but does not know it now: another edge process (the store lives in
+            # the process). It may have run there: only the scene can tell.
+            log.warning("goal %s was accepted, but the edge has no record of it (a new edge process)",
+                        inflight.goal_id)
+            return "silent", None
+        if reply.state == "unknown":
+            sub = self.memory.get(inflight.subtask_id)
+            self.memory.bump("goals_not_received")
+            self.memory.resolve_goal(inflight, "refused", {}, Outcome(sub.status, None, True),
+                                     "not_received: the edge has no record of this goal; nothing ran")
+            return "settled", None
+        return "running", None
+
     def settle_unknown(self, inflight: InflightRow, wait_s: float, scene: SceneGraph | None) -> ActionResult | None:
-        """No result for a goal that may have run: wait a little, else decide from a fresh scene."""
+        """No result for a goal that may have run: ask the edge's result store, wait a little, else decide from
+        a fresh scene."""
+        answer, res = self.from_store(inflight)
+        if answer == "settled":
+            return res
         res = self.link.wait_result(inflight.goal_id, wait_s) if wait_s > 0 else None
         if res is not None:
             self.resolve(inflight, res)
             return res
         self.memory.bump("reconciled")
-        fresh = self.link.wait_scene(scene.seq if scene is not None else -1, self.config.scene_timeout_s)
+        fresh = self.link.request_scene(self.config.goal_timeout_s) or self.link.wait_scene(
+            scene.seq if scene is not None else -1, self.config.scene_timeout_s)
         if fresh is not None:
             scene = self.take_scene(fresh)
         sub = self.memory.get(inflight.subtask_id)
@@ -110,9 +146,21 @@ class GoalRunner:
         inflight = self.memory.inflight()
         if inflight is None:
             return
-        wait = self.config.reconcile_wait_s * (3 if inflight.state == "accepted" else 1)
         log.warning("reconciling goal %s (%s) left in flight", inflight.goal_id, inflight.state)
-        self.settle_unknown(inflight, min(wait, self.config.result_timeout_s), scene)
+        answer, _ = self.from_store(inflight)
+        if answer == "settled":
+            return
+        # The store says it runs (wait as long as any result), or did not answer (wait a little).
+        if answer == "running":
+            res = self.link.wait_result(inflight.goal_id, self.config.result_timeout_s)
+            if res is not None:
+                self.resolve(inflight, res)
+                return
+            wait = 0.0
+        else:
+            wait = min(self.config.reconcile_wait_s * (3 if inflight.state == "accepted" else 1),
+                       self.config.result_timeout_s)
+        self.settle_unknown(inflight, wait, scene)
 
     def resolve(self, inflight: InflightRow, res: ActionResult) -> None:
         sub = self.memory.get(inflight.subtask_id)

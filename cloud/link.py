@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from progvlm.common.messages import ActionGoal, ActionResult, GoalReply, SceneGraph, TaskMemorySnapshot
+from progvlm.common.messages import ActionGoal, ActionResult, GoalReply, ResultReply, SceneGraph, TaskMemorySnapshot
 
 
 class EdgeLink(Protocol):
@@ -27,6 +27,13 @@ class EdgeLink(Protocol):
 
     def wait_result(self, goal_id: str, timeout_s: float) -> ActionResult | None:
         """The result of ``goal_id``, or None if none arrives within ``timeout_s``."""
+
+    def fetch_result(self, goal_id: str, timeout_s: float) -> ResultReply | None:
+        """Ask the edge what became of ``goal_id`` (its result store); None when the edge does not answer."""
+
+    def request_scene(self, timeout_s: float) -> SceneGraph | None:
+        """Ask the edge for its newest scene (an idle edge publishes none by itself); None without an answer.
+        The answer also becomes what :meth:`wait_scene` sees, if it is the newest."""
 
     def publish_memory(self, snapshot: TaskMemorySnapshot) -> None:
         """Put the task memory snapshot on the wire."""

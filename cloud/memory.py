@@ -193,7 +193,7 @@ class TaskMemory:
 
     def counters(self) -> dict[str, int]:
         names = ("iterations", "plan_attempts", "plan_valid", "goals_sent", "goals_refused", "motions_ok",
-                 "motions_failed", "reconciled", "scene_timeouts")
+                 "motions_failed", "reconciled", "results_fetched", "goals_not_received", "scene_timeouts")
         return {n: int(self.store.get_meta(f"count:{n}", 0)) for n in names}
 
     # --- wire -----------------------------------------------------------------------------

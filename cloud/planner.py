@@ -40,13 +40,13 @@ from progvlm.cloud.prompts import Prompt, build_prompt, crop_jpeg
 from progvlm.cloud.state import SubtaskKind, SubtaskRow
 from progvlm.cloud.topology import TopologyGraph, associate
 from progvlm.cloud.vlm.base import VLM
-from progvlm.common.errors import CloudError, DecompositionError
+from progvlm.common.errors import CloudError, DecompositionError, EdgeGoneError
 from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalMode, SceneGraph, SceneObject, SubtaskStatus
 
 log = logging.getLogger(__name__)
 
 
-RunStatus = Literal["done", "failed", "max_iterations", "no_scene"]
+RunStatus = Literal["done", "failed", "max_iterations", "no_scene", "edge_gone"]
 
 
 @dataclass(frozen=True)
@@ -173,14 +173,24 @@ class Planner:
             self.observe(self.scene.seq)
 
     def run(self, instruction: str = "", task_id: str | None = None) -> RunReport:
+        """Run the task to its end; an edge gone longer than the link holds for it ends the run as ``edge_gone``."""
         t0 = time.monotonic()
         try:
+            return self._run(instruction, task_id, t0)
+        except EdgeGoneError as exc:
+            log.error("ending: %s", exc)
+            return self.report("edge_gone", t0)
+
+    def _run(self, instruction: str, task_id: str | None, t0: float) -> RunReport:
+        try:
             self.observe()
+        except EdgeGoneError:
+            raise
         except CloudError:
             return self.report("no_scene", t0)
         assert self.scene is not None
         self.ensure_task(instruction or self.scene.instruction, task_id)
-        self.reconcile()
+        self.reconcile()  # before anything else: a goal left in flight is settled from the edge's result store
         self._publish()
         status: RunStatus = "max_iterations"
         while True:
@@ -198,6 +208,8 @@ class Planner:
                 if self._acted is not None:  # Algorithm 1, stage 1: observe after acting
                     self.observe_after(self._acted)
                 self.step(sub)
+            except EdgeGoneError:
+                raise
             except CloudError as exc:
                 log.error("iteration failed: %s", exc)
                 status = "no_scene"

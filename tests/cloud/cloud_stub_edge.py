@@ -20,7 +20,17 @@ from typing import Any
 import numpy as np
 from progvlm.common.actions import validate_call
 from progvlm.common.errors import ActionError
-from progvlm.common.messages import ActionGoal, ActionResult, GoalReply, Relation, SceneGraph, TaskMemorySnapshot
+from progvlm.common.messages import (
+    ActionGoal,
+    ActionResult,
+    GoalReply,
+    Relation,
+    ResultReply,
+    ResultRequest,
+    SceneGraph,
+    SceneRequest,
+    TaskMemorySnapshot,
+)
 
 FIXTURES = Path(__file__).parent / "fixtures"
 
@@ -222,6 +232,13 @@ class InProcessLink:
     def wait_result(self, goal_id: str, timeout_s: float) -> ActionResult | None:
         return self.results.get(goal_id)
 
+    def fetch_result(self, goal_id: str, timeout_s: float) -> ResultReply | None:
+        res = self.results.get(goal_id)
+        return ResultReply(goal_id=goal_id, state="done" if res else "unknown", result=res)
+
+    def request_scene(self, timeout_s: float) -> SceneGraph | None:
+        return self._scene
+
     def publish_memory(self, snapshot: TaskMemorySnapshot) -> None:
         self.snapshots.append(snapshot)
 
@@ -242,7 +259,12 @@ class ZenohStubEdge:
         self.seen: set[str] = set()
         self.busy = threading.Lock()
         self.snapshots: list[TaskMemorySnapshot] = []
+        self.store: dict[str, ActionResult | None] = {}
+        """The edge's result store, as the real edge keeps it: goal id -> None (running) or its result."""
+        self.last_scene: SceneGraph | None = None
         bus.queryable(streams.GOAL, self.k, self._on_goal)
+        bus.queryable(streams.RESULTS, self.k, self._on_results)
+        bus.queryable(streams.SCENE_REQUEST, self.k, self._on_scene_request)
         bus.subscribe(streams.MEMORY, self.k, lambda _k, m: self.snapshots.append(m))
         bus.declare_token(streams.EDGE_ALIVE, self.k)
         self._stop = threading.Event()
@@ -251,7 +273,18 @@ class ZenohStubEdge:
 
     def _scene_loop(self) -> None:
         while not self._stop.wait(0.2):
-            self.scene_pub.put(self.world.scene())
+            self.last_scene = self.scene_pub.put(self.world.scene())
+
+    def _on_results(self, req: ResultRequest) -> ResultReply:
+        if req.goal_id not in self.store:
+            return ResultReply(goal_id=req.goal_id, state="unknown")
+        res = self.store[req.goal_id]
+        return ResultReply(goal_id=req.goal_id, state="running" if res is None else "done", result=res)
+
+    def _on_scene_request(self, _req: SceneRequest) -> SceneGraph:
+        if self.last_scene is None:
+            self.last_scene = self.scene_pub.put(self.world.scene())
+        return self.last_scene
 
     def _on_goal(self, goal: ActionGoal) -> GoalReply:
         if self.on_goal is not None:
@@ -261,6 +294,7 @@ class ZenohStubEdge:
         if not self.busy.acquire(blocking=False):
             return GoalReply(goal_id=goal.goal_id, accepted=False, reason_code="busy", reason="executing a goal")
         self.seen.add(goal.goal_id)
+        self.store[goal.goal_id] = None
         threading.Thread(target=self._run, args=(goal,), daemon=True).start()
         return GoalReply(goal_id=goal.goal_id, accepted=True)
 
@@ -270,7 +304,8 @@ class ZenohStubEdge:
             res = self.world.execute(goal)
             if self.on_goal is not None:
                 self.on_goal(goal, "executed")
-            self.scene_pub.put(self.world.scene())
+            self.store[goal.goal_id] = res
+            self.last_scene = self.scene_pub.put(self.world.scene())
             self.result_pub.put(res)
             if self.on_goal is not None:
                 self.on_goal(goal, "published")

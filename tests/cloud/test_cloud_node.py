@@ -128,7 +128,9 @@ def test_memory_survives_sigkill_mid_task(edge: Any, tmp_path: Path) -> None:
         assert mem.done and mem.inflight() is None
         history = mem.history()
         assert len({m.goal_id for m in history}) == len(history)
-        assert mem.counters()["reconciled"] >= 1
+        # the result published while the cloud was dead ("published" kill point) came from the edge's store
+        assert mem.counters()["results_fetched"] >= 1
+        assert mem.counters()["reconciled"] == 0  # no outcome had to be guessed from a scene
     # nothing repeated: each physical completion happened once, and no goal targeted a finished subtask
     assert Counter(k for k, _ in world.events) == {"grasped": 2, "seated": 2, "released_seated": 2}
     assert len({g.goal_id for g in goals}) == len(goals)  # a goal id is never re-sent
