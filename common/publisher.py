@@ -1,5 +1,5 @@
 """The typed publisher a :class:`~progvlm.common.bus.Bus` declares for one stream: it checks the schema,
-stamps ``seq`` and ``stamp_ns`` and counts what it sends on its bus."""
+stamps ``seq`` and ``stamp_ns``, attaches its bus's epoch and counts what it sends on its bus."""
 
 from __future__ import annotations
 
@@ -39,8 +39,10 @@ class TypedPublisher(Generic[M]):
     """Publishes one schema on one key; stamps ``seq`` and, if unset, ``stamp_ns``."""
 
     def __init__(self, bus: Ledger, key: str, cls: type[M], handle: Any, clock: Callable[[], int],
-                 sender: Sender | None = None) -> None:
+                 attachment: bytes | None = None, sender: Sender | None = None) -> None:
         self.key, self.cls, self._handle, self._clock, self._sender = key, cls, handle, clock, sender
+        self._attachment = attachment
+        """Sent with every sample: the publishing bus's epoch (:mod:`progvlm.common.epochs`)."""
         self._seq = 0
         self._lock = threading.Lock()
         self._bus = bus
@@ -67,7 +69,7 @@ class TypedPublisher(Generic[M]):
             if self._sender is not None:  # under the lock: the sender keeps this publisher's seq order
                 self._sender.submit(self._send, raw)
             else:
-                self._handle.put(raw)
+                self._handle.put(raw, attachment=self._attachment)
         self._bus.add_time(encode_s=t1 - t0, zenoh_s=0.0 if self._sender else time.perf_counter() - t1)
         self._bus.counters[self._counter] += 1
         # The stamped copy is made after the sample left, off the latency path.
@@ -78,7 +80,7 @@ class TypedPublisher(Generic[M]):
 
     def _send(self, raw: bytes) -> None:
         t0 = time.perf_counter()
-        self._handle.put(raw)
+        self._handle.put(raw, attachment=self._attachment)
         self._bus.add_time(zenoh_s=time.perf_counter() - t0)
 
     def wait_matched(self, timeout_s: float) -> bool:

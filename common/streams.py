@@ -143,8 +143,8 @@ _QUERY = QoS(priority="interactive-high")
 SCENE = Topic(
     "scene", "scene graph", lambda k: k.scene, "edge->cloud",
     "each new camera frame while no goal runs, then once after each goal",
-    schema=SceneGraph, cache=1, readers=("cloud", "edge"),
-    note="the edge's action server reads it back: safety checks goals against it",
+    schema=SceneGraph, cache=1, readers=("cloud",),
+    note="the edge checks and runs goals against the scenes it made, in process, never against this stream",
 )
 STATE = Topic("state", "robot state", lambda k: k.state, "edge->cloud", "--state-hz (30 Hz)", _LATEST,
               schema=RobotStateMsg, readers=("cloud",))
@@ -166,9 +166,9 @@ FEEDBACK = Topic("feedback", "action feedback", lambda k: k.action_feedback, "ed
                  "about 20 Hz while a goal runs", _LATEST, schema=ActionFeedback,
                  note="drop: a put from the control loop never waits on the network")
 RESULT = Topic("result", "action result", lambda k: k.action_result, "edge->cloud",
-               "once per goal, refusals included", schema=ActionResult, readers=("cloud", "edge"),
-               note="the edge reads it back: every result is followed by a fresh scene; sent from the edge's "
-                    "sender thread, and kept in its result store (action/results)")
+               "once per goal, refusals included", schema=ActionResult, readers=("cloud",),
+               note="every result is followed by a fresh scene; sent from the edge's sender thread, and kept in "
+                    "its result store (action/results)")
 RESULTS = Service(
     "results", "result store", lambda k: k.action_results, "cloud->edge",
     "a restarted or reconnected cloud, once per goal left in flight; an overdue result", _QUERY,
@@ -191,12 +191,13 @@ STATS = Topic(
     "stats", "statistics", lambda k, process: k.stats(process), "any", "1 Hz; the cloud once more at the end",
     _LATEST, ("process",), schema=Stats, note="counters and gauges, each described under Statistics in docs/wire.md",
 )
-EDGE_ALIVE = Presence("edge_alive", "edge presence", lambda k: k.edge_alive, "edge->cloud", "held while running",
-                      readers=("cloud",),
-                      note="the launcher waits on it before starting the cloud; the cloud holds while it is gone")
+EDGE_ALIVE = Presence("edge_alive", "edge presence", lambda k, epoch: k.edge_alive(epoch), "edge->cloud",
+                      "held while running", params=("epoch",), readers=("cloud",),
+                      note="the launcher waits on it before starting the cloud; the cloud follows the newest epoch "
+                           "and holds while its token is gone")
 CLOUD_ALIVE = Presence(
-    "cloud_alive", "cloud presence", lambda _k, cloud_id: keys.cloud_alive(cloud_id), "cloud->edge",
-    "held while running", params=("id",), readers=("edge",), robot_scoped=False,
+    "cloud_alive", "cloud presence", lambda _k, cloud_id, epoch: keys.cloud_alive(cloud_id, epoch), "cloud->edge",
+    "held while running", params=("id", "epoch"), readers=("edge",), robot_scoped=False,
     note="with none alive (after one was seen) the edge holds and refuses goals",
 )
 
