@@ -5,7 +5,8 @@
   as a success for MSR. A pick is done when a ``grasp`` completed without slip
   (``grasped`` not false, ``slip_mm`` under the limit); an insert is done when a
   ``release`` completed after the part was seated (``seated`` measured, or an
-  ``insert`` that succeeded without reporting it).
+  ``insert`` that succeeded without reporting it). A goal the edge aborted because it lost
+  the cloud (``holding``) costs no attempt of the subtask's budget.
 * :func:`observed_done` / :func:`observed_progress`: the same judgement from a
   scene graph's object states, used when a result was lost (a crash, a timeout).
 * :func:`target_point`: the point whose distance to the end effector selects
@@ -46,6 +47,10 @@ def evaluate(sub: SubtaskRow, inflight: InflightRow, res: ActionResult, *, slip_
         released = ok and "release" in done_names and (seated or sub.progress.seated)
         success = ok and (seated if "insert" in names else True)
         status = "done" if released else "active"
+    if not success and res.status == "aborted" and res.error_code == "holding":
+        # The edge stopped between primitives because it lost this cloud (a partition, a restart): not the
+        # plan's failure. What ran is kept (``seated`` above); the rest (``remaining``) is planned again.
+        return Outcome(status, progress, False)
     if not success:
         if inflight.mode == "fine":
             progress = replace(progress, fine_failures=progress.fine_failures + 1)

@@ -104,8 +104,10 @@ def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], q
         hub.subscribe(streams.RESULT, keys, progress.on_result)
         edge = ctx.Process(target=edge_target, args=(asdict(spec), endpoint, str(out)), name="sim+edge")
         edge.start()
+        # A restarted sim+edge is a new world: the cloud must not resume its task there.
         argv = ["--robot", spec.robot_name, "--vlm", vlm, "--state-dir", str(out / "cloud-state"), "--connect",
                 endpoint, "--lease-ms", str(spec.lease_ms), "--report", str(out / "cloud.json"),
+                "--on-new-edge", "exit",
                 *(lockstep_cloud_timeouts(spec.timeout_s) if spec.lockstep else []), *cloud_args]
         hub.wait_alive(streams.EDGE_ALIVE, keys, timeout_s=120.0)
         cloud = subprocess.Popen([*cloud_cmd, *argv])
@@ -164,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "from its stats message")
     p.add_argument("--connect", default=None, metavar="EP", help="with --edge-only: endpoint to connect to")
     p.add_argument("--listen", default=None, metavar="EP", help="with --edge-only: endpoint to listen on")
+    p.add_argument("--lease-ms", type=int, default=None, metavar="MS",
+                   help="Zenoh link lease of the episode's sessions (default 10000 in lockstep, 1000 with "
+                        "--wall-clock); with --edge-only give the cloud the same --lease-ms")
     p.add_argument("--held-out", action="store_true",
                    help="allow held-out family seeds (>= 10000): for progvlm bench tasks only")
     p.add_argument("--no-keyframes", action="store_true")
@@ -178,7 +183,8 @@ def episode_specs(args: argparse.Namespace) -> list[EpisodeSpec]:
     knobs = {k: float(v) for k, _, v in (s.partition("=") for s in args.knob)}
     return [EpisodeSpec(args.task, args.seed + k, faults=faults, knobs=knobs, timeout_s=args.timeout,
                         keyframes=not args.no_keyframes, gif=not args.no_keyframes, lockstep=not args.wall_clock,
-                        lease_ms=1000 if args.wall_clock else 10_000, dual_layer=not args.no_dual_layer)
+                        lease_ms=args.lease_ms or (1000 if args.wall_clock else 10_000),
+                        dual_layer=not args.no_dual_layer)
             for k in range(args.episodes)]
 
 
