@@ -157,6 +157,9 @@ class ZenohEdgeLink:
         self._scene: SceneGraph | None = None
         self._scene_epoch: Epoch | None = None
         self._handed: Epoch | None = None
+        self._returns_handed = 0
+        """``edge_returns`` when the planner was last handed a scene: a plan made before the edge went away is
+        never sent after it is back (the edge may have aborted a goal meanwhile; the view is old)."""
         """The run of the last scene handed to the planner: a scene of another run is newer than any seq."""
         self._early: OrderedDict[Epoch, SceneGraph] = OrderedDict()
         """The latest scene of each newer run whose token has not arrived yet (a cached scene can come first)."""
@@ -321,10 +324,12 @@ class ZenohEdgeLink:
     # --- EdgeLink ----------------------------------------------------------------------------------
     def _fresh(self, newer_than_seq: int) -> bool:
         s = self._scene
-        return s is not None and (s.seq > newer_than_seq or self._scene_epoch != self._handed)
+        return s is not None and (s.seq > newer_than_seq or self._scene_epoch != self._handed
+                                  or self._returns_handed != self.edge_returns)
 
     def _hand(self) -> SceneGraph | None:
         self._handed = self._scene_epoch
+        self._returns_handed = self.edge_returns
         return self._scene
 
     def wait_scene(self, newer_than_seq: int, timeout_s: float) -> SceneGraph | None:
@@ -352,6 +357,15 @@ class ZenohEdgeLink:
     def send_goal(self, goal: ActionGoal, timeout_s: float) -> GoalReply:
         with self._cond:
             self._wait(lambda: not self.edge_gone, 0.0)  # never send into a known outage: hold first
+            stale = self._returns_handed != self.edge_returns
+        if stale:
+            # Planned on a scene from before the edge went away: not sent. A "holding" refusal is transient:
+            # the planner takes the scene asked for here and plans again.
+            self.request_scene(self.query_timeout_s)
+            log.warning("goal %s not sent: planned before the edge went away; planning again", goal.goal_id)
+            return GoalReply(goal_id=goal.goal_id, accepted=False, reason_code="holding",
+                             reason="planned on a scene from before the edge went away; not sent")
+        with self._cond:
             edge = self._follow.epoch
             if edge is None:
                 raise QueryTimeoutError(f"goal {goal.goal_id} not sent: no edge run is followed yet")

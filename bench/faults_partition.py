@@ -1,0 +1,257 @@
+"""``progvlm bench faults --only partition``: network partitions between edge and cloud at a 1 s lease.
+
+    progvlm bench faults --only partition --partition-runs 5 --partition-seconds 5 30 --json
+
+Needs root and iproute2 (it makes two network namespaces joined by a veth pair, TEST-NET-1 addresses, and
+deletes them after each run; without them the campaign reports ``missing``)::
+
+    [ns edge] progvlm router, progvlm sim --edge-only, progvlm tap   veth 192.0.2.1  <-->  192.0.2.2  [ns cloud] progvlm cloud
+
+Every session uses a 1 s link lease. A run starts a lockstep connector-docking episode, waits for the edge's
+first answered goal, cuts the veth (``ip link set ... down``) after a random 0-3 s, restores it after the
+partition's length, and waits for both processes to end (``--partition-deadline``; past it the run is a
+``hang``). The tap, on the edge's side of the cut, records what the edge sent. Figures per partition length:
+
+* outcomes: the episode's success and end reason, the cloud's exit code (0 done; 4: the edge was gone past
+  ``--edge-timeout``); the 5 s runs must succeed, the 30 s runs resume (succeed) or end with exit code 4;
+* ``stale``: goals the edge accepted after the link was back that were planned on a scene older than the
+  newest scene the edge had published before the link came back (goal 0);
+* ``hangs``: runs that did not end by the deadline (goal 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import random
+import shutil
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+from progvlm.sim.launch import lockstep_cloud_timeouts
+
+EDGE_ADDR, CLOUD_ADDR = "192.0.2.1", "192.0.2.2"
+PROGVLM = (sys.executable, "-m", "progvlm.common.cli")
+LEASE_MS = "1000"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("partition")
+    g.add_argument("--partition-runs", type=int, default=5, help="runs per partition length (default 5)")
+    g.add_argument("--partition-seconds", type=float, nargs="+", default=[5.0, 30.0], metavar="S",
+                   help="partition lengths, s (default 5 30)")
+    g.add_argument("--partition-task", default="connector-docking")
+    g.add_argument("--partition-edge-timeout", type=float, default=20.0,
+                   help="the cloud's --edge-timeout: how long it holds for a gone edge, s (default 20)")
+    g.add_argument("--partition-deadline", type=float, default=600.0, help="a run not over by then is a hang, s")
+    g.add_argument("--partition-seed", type=int, default=0)
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
+
+
+def cannot_run() -> str | None:
+    if shutil.which("ip") is None:
+        return "iproute2 ('ip') is not installed"
+    if os.geteuid() != 0:
+        return "network namespaces need root"
+    return None
+
+
+class _Namespaces:
+    def __init__(self) -> None:
+        tag = uuid.uuid4().hex[:6]
+        self.edge, self.cloud, self.veth_e, self.veth_c = f"pv-pe-{tag}", f"pv-pc-{tag}", f"pvpe{tag}", f"pvpc{tag}"
+
+    def __enter__(self) -> _Namespaces:
+        _ip("netns", "add", self.edge)
+        _ip("netns", "add", self.cloud)
+        _ip("link", "add", self.veth_e, "type", "veth", "peer", "name", self.veth_c)
+        _ip("link", "set", self.veth_e, "netns", self.edge)
+        _ip("link", "set", self.veth_c, "netns", self.cloud)
+        for ns, dev, addr in [(self.edge, self.veth_e, EDGE_ADDR), (self.cloud, self.veth_c, CLOUD_ADDR)]:
+            _ip("-n", ns, "addr", "add", f"{addr}/24", "dev", dev)
+            _ip("-n", ns, "link", "set", dev, "up")
+            _ip("-n", ns, "link", "set", "lo", "up")
+        return self
+
+    def cut(self, down: bool) -> None:
+        _ip("-n", self.edge, "link", "set", self.veth_e, "down" if down else "up")
+
+    def __exit__(self, *_exc: object) -> None:
+        for ns in (self.edge, self.cloud):
+            pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True).stdout.split()
+            for pid in pids:
+                subprocess.run(["kill", "-9", pid], capture_output=True)
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+class _Tap:
+    """``progvlm tap`` lines, stamped on arrival."""
+
+    def __init__(self, proc: subprocess.Popen[str]) -> None:
+        self.lines: list[tuple[float, dict[str, Any]]] = []
+        self.q: queue.Queue[dict[str, Any]] = queue.Queue()
+        self.lock = threading.Lock()
+        threading.Thread(target=self._read, args=(proc,), daemon=True).start()
+
+    def _read(self, proc: subprocess.Popen[str]) -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            if not line.startswith("{"):
+                continue
+            try:
+                entry = json.loads(line)
+            except json.JSONDecodeError:
+                continue
+            with self.lock:
+                self.lines.append((time.monotonic(), entry))
+            self.q.put(entry)
+
+    def of(self, schema: str) -> list[tuple[float, dict[str, Any]]]:
+        with self.lock:
+            return [(t, e) for t, e in self.lines if e.get("schema") == schema]
+
+
+def _stale(tap: _Tap, t_restored: float) -> list[str]:
+    """Goals accepted after ``t_restored`` planned on a scene older than the newest one published before it."""
+    before = [e["seq"] for t, e in tap.of("scene_graph") if t <= t_restored]
+    newest = max(before) if before else -1
+    return [e["body"]["goal_id"] for t, e in tap.of("goal_log")
+            if t > t_restored and e["body"].get("accepted") and int(e["body"]["scene_seq"]) < newest]
+
+
+def one_run(seconds: float, seed: int, args: argparse.Namespace, rng: random.Random, out: Path) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    procs: list[subprocess.Popen[str]] = []
+    logs = (out / "processes.log").open("w")
+
+    def run(ns: str, *cmd: str, stdout: Any = None) -> subprocess.Popen[str]:
+        p = subprocess.Popen(["ip", "netns", "exec", ns, *cmd], stdout=stdout or logs, stderr=logs, text=True,
+                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
+        procs.append(p)
+        return p
+
+    result: dict[str, Any] = {"seconds": seconds, "seed": seed}
+    with _Namespaces() as ns:
+        try:
+            router = run(ns.edge, *PROGVLM, "router", "--listen", "tcp/0.0.0.0:7447", "--lease-ms", LEASE_MS,
+                         stdout=subprocess.PIPE)
+            assert router.stdout is not None and "listening" in router.stdout.readline()
+            tap = _Tap(run(ns.edge, *PROGVLM, "tap", "progvlm/**", "--connect", "tcp/127.0.0.1:7447",
+                           "--lease-ms", LEASE_MS, stdout=subprocess.PIPE))
+            edge = run(ns.edge, *PROGVLM, "sim", "--task", args.partition_task, "--seed", str(seed), "--edge-only",
+                       "--connect", "tcp/127.0.0.1:7447", "--lease-ms", LEASE_MS, "--out", str(out / "edge"),
+                       "--no-keyframes", "--quiet", "--timeout", str(args.partition_deadline))
+            cloud = run(ns.cloud, *PROGVLM, "cloud", "--vlm", "offline", "--state-dir", str(out / "cloud-state"),
+                        "--connect", f"tcp/{EDGE_ADDR}:7447", "--lease-ms", LEASE_MS, "--on-new-edge", "exit",
+                        "--edge-timeout", str(args.partition_edge_timeout), "--report", str(out / "cloud.json"),
+                        *lockstep_cloud_timeouts(args.partition_deadline))
+            t0 = time.monotonic()
+            deadline = t0 + args.partition_deadline
+            while not any(e["body"].get("accepted") for _, e in tap.of("goal_log")):
+                if time.monotonic() > min(deadline, t0 + 240) or cloud.poll() is not None or edge.poll() is not None:
+                    raise RuntimeError("no goal was accepted before the partition")
+                time.sleep(0.05)
+            time.sleep(rng.uniform(0.0, 3.0))
+            ns.cut(True)
+            t_cut = time.monotonic()
+            time.sleep(seconds)
+            ns.cut(False)
+            t_restored = time.monotonic()
+            hang = False
+            for p in (cloud, edge):
+                try:
+                    p.wait(max(1.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    hang = True
+            ep_dir = next((out / "edge").glob("ep*"), None)
+            ep = json.loads((ep_dir / "episode.json").read_text()) if ep_dir and (ep_dir / "episode.json").exists() \
+                else {}
+            result.update({
+                "hang": hang, "cloud_exit": cloud.returncode, "edge_exit": edge.returncode,
+                "success": ep.get("success"), "end_reason": ep.get("end_reason"),
+                "stale": _stale(tap, t_restored), "cut_after_s": round(t_cut - t0, 1),
+                "ended_after_restore_s": round(time.monotonic() - t_restored, 1),
+            })
+        finally:
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait(5)
+            logs.close()
+    return result
+
+
+def ok(r: dict[str, Any]) -> bool:
+    """The run's outcome meets the goal: 5 s runs succeed; longer runs succeed or end clearly (exit 4)."""
+    if r.get("hang") or r.get("stale") or "error" in r:
+        return False
+    if r["seconds"] <= 5.0:
+        return bool(r.get("success")) and r.get("cloud_exit") == 0
+    return (bool(r.get("success")) and r.get("cloud_exit") == 0) or r.get("cloud_exit") == 4
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    reason = cannot_run()
+    if reason:
+        return {"status": "missing", "reason": reason}
+    rng = random.Random(args.partition_seed)
+    root = Path(tempfile.mkdtemp(prefix="progvlm-partition-"))
+    runs: list[dict[str, Any]] = []
+    for seconds in args.partition_seconds:
+        for k in range(args.partition_runs):
+            try:
+                r = one_run(seconds, k, args, rng, root / f"p{seconds:g}s-{k}")
+            except Exception as exc:  # noqa: BLE001 - a broken run is this campaign's figure
+                r = {"seconds": seconds, "seed": k, "error": f"{type(exc).__name__}: {exc}"}
+            r["ok"] = ok(r)
+            runs.append(r)
+    by_len = {}
+    for seconds in args.partition_seconds:
+        rs = [r for r in runs if r["seconds"] == seconds]
+        by_len[f"{seconds:g}s"] = {
+            "runs": len(rs), "ok": sum(r["ok"] for r in rs), "success": sum(bool(r.get("success")) for r in rs),
+            "ended_clearly": sum(r.get("cloud_exit") == 4 for r in rs), "hangs": sum(bool(r.get("hang")) for r in rs),
+            "stale": sum(len(r.get("stale", [])) for r in rs), "errors": sum("error" in r for r in rs),
+        }
+    return {"by_length": by_len, "runs": runs, "runs_dir": str(root), "pass": all(r["ok"] for r in runs)}
+
+
+def figures(result: dict[str, Any]) -> list[str]:
+    lines = [f"partition {k} at a 1 s lease: {v['ok']}/{v['runs']} as required (succeeded {v['success']}, ended "
+             f"with exit 4 {v['ended_clearly']}), stale goals executed {v['stale']}, hangs {v['hangs']}, "
+             f"errors {v['errors']}" for k, v in result["by_length"].items()]
+    lines += [f"partition:   {r['seconds']:g} s seed {r['seed']}: " + "  ".join(
+        f"{k}={r[k]}" for k in ("success", "end_reason", "cloud_exit", "hang", "stale", "error") if k in r)
+        for r in result["runs"]]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m progvlm.bench.faults_partition", description=__doc__.split("\n\n")[0])
+    add_arguments(p)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    result = run(args)
+    if result.get("status") == "missing":
+        print(f"partition: missing: {result['reason']}")
+        return 1
+    for line in figures(result):
+        print(line, flush=True)
+    if args.json:
+        print(json.dumps(result, default=float))
+    return 0 if result["pass"] else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
