@@ -131,7 +131,8 @@ class ZenohEdgeLink:
     Scenes, state, camera previews and results count only from the followed run (the others are counted in
     ``ignored``); a goal is sent to it and only its reply counts; a result counts only for a goal this link
     sent (or waits for: a goal a previous process of this cloud sent, from its memory), from the run it was
-    sent to. After a switch the new run's scenes are newer than any of the old run's, whatever their seq.
+    sent to. After a switch the new run's scenes are newer than any of the old run's, whatever their seq, and
+    a goal planned on a scene of the old run is not sent (it comes back refused, ``stale_scene``).
 
     While the followed run's token is gone every wait holds (its own deadline paused), with a log line when the
     edge goes, every ``HOLD_LOG_S`` while it stays away, and when it is back; after ``edge_timeout_s`` away a
@@ -157,10 +158,12 @@ class ZenohEdgeLink:
         self._scene: SceneGraph | None = None
         self._scene_epoch: Epoch | None = None
         self._handed: Epoch | None = None
+        """The run of the last scene handed to the planner: a scene of another run is newer than any seq."""
         self._returns_handed = 0
         """``edge_returns`` when the planner was last handed a scene: a plan made before the edge went away is
         never sent after it is back (the edge may have aborted a goal meanwhile; the view is old)."""
-        """The run of the last scene handed to the planner: a scene of another run is newer than any seq."""
+        self._handed_seqs: OrderedDict[int, Epoch] = OrderedDict()
+        """The run each recently handed scene seq came from: a goal planned on an old run's scene is not sent."""
         self._early: OrderedDict[Epoch, SceneGraph] = OrderedDict()
         """The latest scene of each newer run whose token has not arrived yet (a cached scene can come first)."""
         self.state: RobotStateMsg | None = None
@@ -330,6 +333,11 @@ class ZenohEdgeLink:
     def _hand(self) -> SceneGraph | None:
         self._handed = self._scene_epoch
         self._returns_handed = self.edge_returns
+        if self._scene is not None and self._scene_epoch is not None:
+            self._handed_seqs[self._scene.seq] = self._scene_epoch
+            self._handed_seqs.move_to_end(self._scene.seq)
+            while len(self._handed_seqs) > self._keep:
+                self._handed_seqs.popitem(last=False)
         return self._scene
 
     def wait_scene(self, newer_than_seq: int, timeout_s: float) -> SceneGraph | None:
@@ -369,6 +377,14 @@ class ZenohEdgeLink:
             edge = self._follow.epoch
             if edge is None:
                 raise QueryTimeoutError(f"goal {goal.goal_id} not sent: no edge run is followed yet")
+            planned_on = self._handed_seqs.get(goal.scene_seq)
+            if planned_on is not None and planned_on != edge:
+                # Planned on a scene of an edge run that is gone: the new run would refuse it, so it is not sent
+                # (a transient refusal: the planner observes the new run's scene and plans again).
+                self._follow.ignored["stale_goal"] += 1
+                return GoalReply(goal_id=goal.goal_id, accepted=False, reason_code="stale_scene",
+                                 reason=f"planned on scene {goal.scene_seq} of edge run {planned_on}; the edge "
+                                        f"followed is now {edge}")
             # Before the query: the edge publishes a refusal's result before it replies.
             self._sent[goal.goal_id] = edge
             while len(self._sent) > self._keep:
@@ -438,6 +454,12 @@ class ZenohEdgeLink:
         return self._image
 
 
+def trust_counters(bus: Bus, link: ZenohEdgeLink) -> dict[str, int]:
+    """What the link ignored and the bus dropped as forged, and the edge runs followed (docs/wire.md, Statistics)."""
+    return {**{f"ignored.{k}": v for k, v in link.ignored.items()}, "edge_epochs": link.edge_epochs,
+            "forged_epoch": bus.counters["forged_epoch"]}
+
+
 class StatsReporter:
     """Publishes the planner's counters and wall-time accumulators on ``stats/cloud`` at 1 Hz, and once at the end."""
 
@@ -468,13 +490,12 @@ class StatsReporter:
         for mode in ("coarse", "fine"):
             counters[f"prompt_tokens.{mode}"] = sum(int(n) for m, n in list(self.planner.tokens) if m == mode)
         if self.link is not None:
-            counters.update({f"ignored.{k}": v for k, v in self.link.ignored.items()})
-            counters["edge_epochs"] = self.link.edge_epochs
-        counters["forged_epoch"] = self.bus.counters["forged_epoch"]
+            counters.update(trust_counters(self.bus, self.link))
         gauges = {"t_planning_s": self.planner.planning_s, "t_transport_s": self.bus.transport_s,
                   "final": 1.0 if final else 0.0}
         try:
-            self._pub.put(Stats(process="cloud", counters=counters, gauges=gauges))
+            self._pub.put(Stats(process="cloud", counters=counters, gauges=gauges,
+                                labels={"vlm": str(self.planner.vlm.name)[:128]}))
         except Exception:  # noqa: BLE001 - statistics must never stop the task
             log.debug("stats publish failed", exc_info=True)
 
@@ -551,7 +572,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"progvlm cloud: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     summary = {"status": report.status, "tpsr": round(report.tpsr, 4), "msr": round(report.msr, 4),
-               "duration_s": round(report.duration_s, 3), "counters": report.counters,
+               "duration_s": round(report.duration_s, 3),
+               "counters": {**report.counters, **trust_counters(bus, link)},
                "subtasks": [asdict(s) for s in report.subtasks],
                "tokens": report.tokens, "planning_s": round(planner.planning_s, 4),
                "transport_s": round(bus.transport_s, 4)}

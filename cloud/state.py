@@ -44,6 +44,8 @@ class Progress:
     """Iterations in a row in which an object the subtask needs was out of view."""
     plan_failures: Count = 0
     """Prompts for this subtask that gave no valid plan."""
+    refusals: Count = 0
+    """Goals the edge refused on a safety check (nothing moved): neither motion failures nor retries."""
     fine_failures: Count = 0
     coarse_failures: Count = 0
     """Motions of each mode that did not succeed (each mode has its own limit)."""

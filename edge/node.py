@@ -318,7 +318,7 @@ class EdgeNode:
     def publish(self, graph: SceneGraph) -> SceneGraph:
         """Publish ``graph`` (already as the wire carries it) and hand the stamped copy to safety and ``on_scene``:
         the only way a scene reaches safety and the executor (they never read it back from the bus)."""
-        scene = self.pub_scene.put(graph)
+        scene = self.pub_scene.put(graph.model_copy(update={"limits": self.server.safety.limits}))
         self.server.safety.scenes.update(scene)
         self.latest_scene = scene
         self.counters["scenes"] += 1
