@@ -38,7 +38,7 @@ from progvlm.cloud.memory import Outcome, TaskMemory
 from progvlm.cloud.parsing import Plan
 from progvlm.cloud.state import InflightRow, SubtaskRow
 from progvlm.common.errors import QueryTimeoutError
-from progvlm.common.messages import ActionGoal, ActionResult, SceneGraph
+from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalMode, SceneGraph
 
 log = logging.getLogger(__name__)
 StoreAnswer = Literal["settled", "running", "silent"]
@@ -51,6 +51,8 @@ class GoalRunner:
     def __init__(self, memory: TaskMemory, link: EdgeLink, config: PlannerConfig,
                  take_scene: Callable[[SceneGraph], SceneGraph]) -> None:
         self.memory, self.link, self.config, self.take_scene = memory, link, config, take_scene
+        self.rest: tuple[str, GoalMode, list[ActionCall]] | None = None
+        """(subtask, mode, calls): what an outage left unrun of the last goal (:meth:`take_rest`)."""
 
     def run(self, sub: SubtaskRow, mode: str, plan: Plan, scene: SceneGraph) -> ActionResult | None:
         """Send ``plan`` for ``sub``; the result once recorded, or None (refused, or outcome unknown)."""
@@ -171,7 +173,20 @@ class GoalRunner:
                        self.config.result_timeout_s)
         self.settle_unknown(inflight, wait, scene)
 
+    def take_rest(self, subtask_id: str) -> tuple[GoalMode, list[ActionCall]] | None:
+        """The calls a goal of ``subtask_id`` left unrun when the edge aborted it for losing this cloud
+        (``holding``), once: they are sent again as they were, before anything new is planned."""
+        rest, self.rest = self.rest, None
+        if rest is None or rest[0] != subtask_id:
+            return None
+        return rest[1], rest[2]
+
     def resolve(self, inflight: InflightRow, res: ActionResult) -> None:
+        if res.status == "aborted" and res.error_code == "holding" and res.calls_completed < len(inflight.calls):
+            rest = list(inflight.calls[res.calls_completed:])
+            self.rest = (inflight.subtask_id, inflight.mode, rest)
+            log.warning("goal %s aborted by an outage; its rest (%s) is sent again", inflight.goal_id,
+                        ", ".join(c.name for c in rest))
         sub = self.memory.get(inflight.subtask_id)
         c = self.config
         out = outcomes.evaluate(sub, inflight, res, slip_mm_max=c.slip_mm_max, fine_limit=c.max_fine_attempts,

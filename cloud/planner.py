@@ -40,6 +40,7 @@ from progvlm.cloud.prompts import Prompt, build_prompt, crop_jpeg
 from progvlm.cloud.state import SubtaskKind, SubtaskRow
 from progvlm.cloud.topology import TopologyGraph, associate
 from progvlm.cloud.vlm.base import VLM
+from progvlm.common.actions import validate_call
 from progvlm.common.errors import CloudError, DecompositionError, EdgeGoneError
 from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalMode, SceneGraph, SceneObject, SubtaskStatus
 
@@ -359,7 +360,13 @@ class Planner:
 
     def _attempt(self, sub: SubtaskRow, mode: GoalMode) -> ActionResult | None:
         assert self.scene is not None
-        plan = self.plan(sub, mode)
+        rest = self.goals.take_rest(sub.id)
+        if rest is not None:  # an outage cut the last goal short: its rest first (an observe, the release...)
+            mode = rest[0]
+            plan: Plan | None = Plan(calls=tuple(validate_call(c, mode) for c in rest[1]),
+                                     reason="the rest of a goal an outage aborted")
+        else:
+            plan = self.plan(sub, mode)
         if plan is None:
             n = sub.progress.plan_failures + 1
             status = "failed" if n >= self.config.max_plan_failures else sub.status
