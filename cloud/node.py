@@ -29,7 +29,22 @@ action/cancel                     query          cancel_request -> cancel_reply 
                                                                                  result is overdue
 action/result                     sub            action_result                   block, data; once per goal,
                                                                                  refusals included; every result is
-                                                                                 followed by a fresh scene
+                                                                                 followed by a fresh scene; sent
+                                                                                 from the edge's sender thread, and
+                                                                                 kept in its result store
+                                                                                 (action/results)
+action/results                    query          result_request -> result_reply  block, interactive-high; a
+                                                                                 restarted or reconnected cloud,
+                                                                                 once per goal left in flight; an
+                                                                                 overdue result; the edge's record
+                                                                                 of a goal id: unknown, running, or
+                                                                                 done with its result (the last 256
+                                                                                 goals)
+action/scene                      query          scene_request -> scene_graph    block, interactive-high; at start
+                                                                                 and whenever the cloud needs a
+                                                                                 current view; answered with the
+                                                                                 newest scene the edge published (an
+                                                                                 idle edge publishes none by itself)
 memory                            put            task_memory                     block, data; on every change; the
                                                                                  edge takes the task instruction
                                                                                  from it when given none
@@ -40,17 +55,25 @@ stats/cloud                       put            stats                          
 alive/edge/<epoch>                watch          (token)                         held while running; the launcher
                                                                                  waits on it before starting the
                                                                                  cloud; the cloud follows the newest
-                                                                                 epoch
+                                                                                 epoch and holds while its token is
+                                                                                 gone
 progvlm/cloud/alive/<id>/<epoch>  token          (token)                         held while running; with none alive
                                                                                  (after one was seen) the edge holds
                                                                                  and refuses goals
 ================================  =============  ==============================  ===================================
 
 State: ``--state-dir`` holds the task memory (SQLite). Restarting with the same
-directory resumes the task; a goal left in flight is reconciled by waiting for
-its result and otherwise by observing the scene, never by re-sending it.
+directory resumes the task; a goal left in flight is reconciled first, before any new goal: from the edge's
+result store (``action/results``), else by waiting for its result, else by observing the scene, never by
+re-sending it.
+Edge loss: the cloud watches the followed edge run's liveliness token; while it is gone every wait holds,
+logged, and after ``--edge-timeout`` (30 s) the cloud ends. When the edge is back, the result of a goal in
+flight is fetched from the edge's result store and a fresh scene is asked for. A new edge run (an edge
+restart) is followed and the task resumes (a real robot keeps its world), or, with ``--on-new-edge exit``
+(the simulator, whose world a restart resets), the cloud ends.
 Exit code: 0 task done, 1 failed or out of iterations, 2 bad configuration or
-instruction, 3 no scene from the edge. The last stdout line is the run report (JSON).
+instruction, 3 no scene from the edge, 4 the edge was gone longer than ``--edge-timeout``, or a new edge
+run appeared with ``--on-new-edge exit``. The last stdout line is the run report (JSON).
 """
 
 from __future__ import annotations
@@ -65,6 +88,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
+from typing import Literal
 
 from progvlm.cloud.config import PlannerConfig
 from progvlm.cloud.decompose import RuleDecomposer, VLMDecomposer
@@ -77,20 +101,25 @@ from progvlm.common import keys, streams
 from progvlm.common.bus import Bus
 from progvlm.common.cliargs import add_session_args, session_settings
 from progvlm.common.epochs import Epoch
-from progvlm.common.errors import ProgvlmError, QueryTimeoutError
+from progvlm.common.errors import EdgeGoneError, ProgvlmError, QueryTimeoutError
 from progvlm.common.messages import (
     ActionGoal,
     ActionResult,
     CameraPreview,
     CancelRequest,
     GoalReply,
+    ResultReply,
+    ResultRequest,
     RobotStateMsg,
     SceneGraph,
+    SceneRequest,
     Stats,
     TaskMemorySnapshot,
 )
 
 log = logging.getLogger("progvlm.cloud")
+EXIT_CODES = {"done": 0, "no_scene": 3, "edge_gone": 4}
+"""Run status -> exit code (the rest: 1); 2 is a bad configuration or instruction."""
 
 
 class ZenohEdgeLink:
@@ -104,16 +133,35 @@ class ZenohEdgeLink:
     sent (or waits for: a goal a previous process of this cloud sent, from its memory), from the run it was
     sent to. After a switch the new run's scenes are newer than any of the old run's, whatever their seq, and
     a goal planned on a scene of the old run is not sent (it comes back refused, ``stale_scene``).
+
+    While the followed run's token is gone every wait holds (its own deadline paused), with a log line when the
+    edge goes, every ``HOLD_LOG_S`` while it stays away, and when it is back; after ``edge_timeout_s`` away a
+    wait raises :class:`EdgeGoneError`, as does any wait after a new edge run appeared when ``on_new_edge`` is
+    ``exit``. When the edge is back, a result still awaited is fetched from the edge's result store (it may
+    have been published while the link was cut) and a scene is asked for.
     """
 
-    def __init__(self, bus: Bus, robot: str, camera: str | None = None, keep_results: int = 256) -> None:
+    HOLD_LOG_S = 5.0
+
+    def __init__(self, bus: Bus, robot: str, camera: str | None = None, keep_results: int = 256,
+                 edge_timeout_s: float = 30.0, query_timeout_s: float = 1.0,
+                 on_new_edge: Literal["resume", "exit"] = "resume") -> None:
         self.bus, self.k = bus, keys.RobotKeys(robot)
+        self.edge_timeout_s, self.query_timeout_s, self.on_new_edge = edge_timeout_s, query_timeout_s, on_new_edge
+        self._gone_at: float | None = None
+        self.edge_returns = 0
+        """How many times the edge came back (its run's token, or a new run's) after it was gone."""
+        self._ended: str | None = None
+        """Why every wait must end now (a new edge run with ``on_new_edge`` exit)."""
         self._cond = threading.Condition()
         self._follow = EdgeFollower()
         self._scene: SceneGraph | None = None
         self._scene_epoch: Epoch | None = None
         self._handed: Epoch | None = None
         """The run of the last scene handed to the planner: a scene of another run is newer than any seq."""
+        self._returns_handed = 0
+        """``edge_returns`` when the planner was last handed a scene: a plan made before the edge went away is
+        never sent after it is back (the edge may have aborted a goal meanwhile; the view is old)."""
         self._handed_seqs: OrderedDict[int, Epoch] = OrderedDict()
         """The run each recently handed scene seq came from: a goal planned on an old run's scene is not sent."""
         self._early: OrderedDict[Epoch, SceneGraph] = OrderedDict()
@@ -168,6 +216,10 @@ class ZenohEdgeLink:
                 self._scene, self._scene_epoch = self._early.pop(epoch, None), epoch
                 for old in [e for e in self._early if not e.newer_than(epoch)]:
                     del self._early[old]
+                if self._follow.switches > 1 and self.on_new_edge == "exit":
+                    self._ended = f"a new edge run {epoch} appeared (--on-new-edge exit)"
+                    log.error("%s: ending", self._ended)
+            self._track_presence()
             self._cond.notify_all()
         if self.on_edge is not None and epoch is not None and (switched or was != self._follow.alive):
             self.on_edge(epoch, self._follow.alive)
@@ -200,24 +252,87 @@ class ZenohEdgeLink:
             if not self._follow.follows("result", epoch):
                 return
             assert epoch is not None
-            sent_to = self._sent.get(msg.goal_id)
-            if sent_to is not None and sent_to != epoch:
-                self._follow.ignored["result"] += 1  # for a goal sent to another edge run
-                return
-            self._results[msg.goal_id] = (msg, epoch)
-            self._seq_at_result[msg.goal_id] = -1 if self._scene is None else self._scene.seq
-            while len(self._results) > self._keep:
-                old, _ = self._results.popitem(last=False)
-                self._seq_at_result.pop(old, None)
-            self._cond.notify_all()
+            self._add_result(msg, epoch)
+
+    def _add_result(self, msg: ActionResult, epoch: Epoch) -> None:
+        """Keep ``msg`` from the followed run ``epoch`` (the caller holds the lock); a result is kept once."""
+        sent_to = self._sent.get(msg.goal_id)
+        if sent_to is not None and sent_to != epoch:
+            self._follow.ignored["result"] += 1  # for a goal sent to another edge run
+            return
+        if msg.goal_id in self._results:
+            return
+        self._results[msg.goal_id] = (msg, epoch)
+        self._seq_at_result[msg.goal_id] = -1 if self._scene is None else self._scene.seq
+        while len(self._results) > self._keep:
+            old, _ = self._results.popitem(last=False)
+            self._seq_at_result.pop(old, None)
+        self._cond.notify_all()
+
+    def _track_presence(self) -> None:
+        """Note when the followed run went and came back (the caller holds the lock)."""
+        if not self._follow.alive:
+            if self._gone_at is None and self._follow.epoch is not None:
+                self._gone_at = time.monotonic()
+                log.warning("the edge is gone; holding (at most %.0f s, --edge-timeout)", self.edge_timeout_s)
+        elif self._gone_at is not None:
+            self.edge_returns += 1
+            log.warning("the edge is back after %.1f s", time.monotonic() - self._gone_at)
+            self._gone_at = None
+
+    @property
+    def edge_gone(self) -> bool:
+        """The followed edge run's token went and no run is back yet."""
+        return self._gone_at is not None
+
+    # --- holding ------------------------------------------------------------------------------------
+    def _wait(self, ready: Callable[[], bool], timeout_s: float, on_return: Callable[[], object] | None = None) -> bool:
+        """Wait (holding ``self._cond``) until ``ready()``, at most ``timeout_s``; the deadline pauses while the
+        edge is gone, which raises :class:`EdgeGoneError` after ``edge_timeout_s`` away. ``on_return`` runs
+        (lock released) each time the edge comes back during the wait."""
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        returns = self.edge_returns
+        next_log = time.monotonic() + self.HOLD_LOG_S
+        while True:
+            if self._ended is not None:
+                raise EdgeGoneError(self._ended)
+            if ready():
+                return True
+            now = time.monotonic()
+            gone_at = self._gone_at
+            if gone_at is not None:
+                away = now - gone_at
+                if away >= self.edge_timeout_s:
+                    raise EdgeGoneError(f"the edge has been gone {away:.1f} s (--edge-timeout {self.edge_timeout_s:g})")
+                if now >= next_log:
+                    log.warning("edge gone %.1f s; holding (gives up at %.0f s)", away, self.edge_timeout_s)
+                    next_log = now + self.HOLD_LOG_S
+                step = min(0.5, self.edge_timeout_s - away)
+                deadline += step  # paused while the edge is away
+                self._cond.wait(step)
+                continue
+            if self.edge_returns != returns:
+                returns = self.edge_returns
+                if on_return is not None:
+                    self._cond.release()
+                    try:
+                        on_return()
+                    finally:
+                        self._cond.acquire()
+                    continue
+            if now >= deadline:
+                return False
+            self._cond.wait(min(0.5, deadline - now))
 
     # --- EdgeLink ----------------------------------------------------------------------------------
     def _fresh(self, newer_than_seq: int) -> bool:
         s = self._scene
-        return s is not None and (s.seq > newer_than_seq or self._scene_epoch != self._handed)
+        return s is not None and (s.seq > newer_than_seq or self._scene_epoch != self._handed
+                                  or self._returns_handed != self.edge_returns)
 
     def _hand(self) -> SceneGraph | None:
         self._handed = self._scene_epoch
+        self._returns_handed = self.edge_returns
         if self._scene is not None and self._scene_epoch is not None:
             self._handed_seqs[self._scene.seq] = self._scene_epoch
             self._handed_seqs.move_to_end(self._scene.seq)
@@ -227,7 +342,8 @@ class ZenohEdgeLink:
 
     def wait_scene(self, newer_than_seq: int, timeout_s: float) -> SceneGraph | None:
         with self._cond:
-            self._cond.wait_for(lambda: self._fresh(newer_than_seq), timeout=timeout_s)
+            self._wait(lambda: self._fresh(newer_than_seq), timeout_s,
+                       on_return=lambda: self.request_scene(self.query_timeout_s))
             return self._hand() if self._fresh(newer_than_seq) else None
 
     def wait_scene_after(self, result: ActionResult, timeout_s: float) -> SceneGraph | None:
@@ -243,10 +359,20 @@ class ZenohEdgeLink:
                     return True  # another run of the edge: observed after any result of the old one
                 return s.stamp_ns >= result.stamp_ns > 0 or s.seq > seq0 >= 0
 
-            self._cond.wait_for(after, timeout=timeout_s)
+            self._wait(after, timeout_s, on_return=lambda: self.request_scene(self.query_timeout_s))
             return self._hand() if after() else None
 
     def send_goal(self, goal: ActionGoal, timeout_s: float) -> GoalReply:
+        with self._cond:
+            self._wait(lambda: not self.edge_gone, 0.0)  # never send into a known outage: hold first
+            stale = self._returns_handed != self.edge_returns
+        if stale:
+            # Planned on a scene from before the edge went away: not sent. A "holding" refusal is transient:
+            # the planner takes the scene asked for here and plans again.
+            self.request_scene(self.query_timeout_s)
+            log.warning("goal %s not sent: planned before the edge went away; planning again", goal.goal_id)
+            return GoalReply(goal_id=goal.goal_id, accepted=False, reason_code="holding",
+                             reason="planned on a scene from before the edge went away; not sent")
         with self._cond:
             edge = self._follow.epoch
             if edge is None:
@@ -267,11 +393,48 @@ class ZenohEdgeLink:
 
     def wait_result(self, goal_id: str, timeout_s: float) -> ActionResult | None:
         with self._cond:
-            self._cond.wait_for(lambda: goal_id in self._results, timeout=max(0.0, timeout_s))
+            self._wait(lambda: goal_id in self._results, timeout_s,
+                       on_return=lambda: self.fetch_result(goal_id, self.query_timeout_s))
             got = self._results.get(goal_id)
         if got is None and timeout_s > 0:
+            fetched = self.fetch_result(goal_id, self.query_timeout_s)  # lost on the wire, kept by the edge?
+            if fetched is not None and fetched.result is not None:
+                return fetched.result
             self.cancel(goal_id)
         return None if got is None else got[0]
+
+    def fetch_result(self, goal_id: str, timeout_s: float) -> ResultReply | None:
+        with self._cond:
+            edge = self._follow.epoch
+        if edge is None:
+            return None
+        try:
+            reply = self.bus.query(streams.RESULTS, self.k, ResultRequest(goal_id=goal_id), timeout_s, source=edge)
+        except QueryTimeoutError as exc:
+            log.warning("the edge's result store did not answer for %s: %s", goal_id, exc)
+            return None
+        if reply.result is not None:
+            if reply.result.goal_id != goal_id:
+                return None
+            with self._cond:
+                self._add_result(reply.result, edge)
+        log.info("edge result store: goal %s is %s", goal_id, reply.state)
+        return reply
+
+    def request_scene(self, timeout_s: float) -> SceneGraph | None:
+        with self._cond:
+            edge = self._follow.epoch
+            held = self._scene.seq if self._scene is not None else -1
+        if edge is None:
+            return None
+        try:
+            scene = self.bus.query(streams.SCENE_REQUEST, self.k, SceneRequest(newer_than_seq=held), timeout_s,
+                                   source=edge)
+        except QueryTimeoutError as exc:
+            log.warning("no scene on request: %s", exc)
+            return None
+        self._on_scene("", scene, edge)
+        return scene
 
     def cancel(self, goal_id: str) -> bool:
         with self._cond:
@@ -360,6 +523,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goal-timeout", type=float, default=2.0)
     p.add_argument("--result-timeout", type=float, default=60.0)
     p.add_argument("--scene-timeout", type=float, default=10.0)
+    p.add_argument("--edge-timeout", type=float, default=30.0,
+                   help="hold this long for an edge whose liveliness went, then end with exit code 4, s")
+    p.add_argument("--on-new-edge", choices=("resume", "exit"), default="resume",
+                   help="a new edge run appeared: follow it and resume (a real robot keeps its world), or end "
+                        "with exit code 4 (the simulator: a restarted edge is a new world)")
     p.add_argument("--reconcile-wait", type=float, default=2.0,
                    help="after a restart, wait this long for the result of a goal left in flight, s")
     p.add_argument("--no-memory", action="store_true", help="ablation: no SS history or MSH in prompts")
@@ -392,7 +560,8 @@ def main(argv: list[str] | None = None) -> int:
         vlm = make_vlm(args.vlm, fault_rate=args.fault_rate, fault_seed=args.fault_seed, **options)
         settings = session_settings(args)
         with MemoryStore(args.state_dir) as store, Bus(settings) as bus:
-            link = ZenohEdgeLink(bus, args.robot, camera=args.camera)
+            link = ZenohEdgeLink(bus, args.robot, camera=args.camera, edge_timeout_s=args.edge_timeout,
+                                 on_new_edge=args.on_new_edge)
             bus.declare_token(streams.CLOUD_ALIVE, args.robot, at=args.cloud_id)
             decomposer = VLMDecomposer(vlm) if args.vlm_decompose else RuleDecomposer()
             planner = Planner(vlm, TaskMemory(store), link, config, decomposer)
@@ -411,7 +580,7 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps(summary), flush=True)
     if args.report is not None:
         args.report.write_text(json.dumps(summary, indent=1))
-    return {"done": 0, "no_scene": 3}.get(report.status, 1)
+    return EXIT_CODES.get(report.status, 1)
 
 
 if __name__ == "__main__":
