@@ -189,7 +189,9 @@ def _struct(cls: type[BaseModel]) -> type[msgspec.Struct]:
     header = issubclass(cls, Message)
     for name, (schema, defs) in model_fields(cls).items():
         if header and name in HEADER_FIELDS:  # in the envelope; UNSET in a body that does not repeat it
-            fields.append((name, int | UnsetType, UNSET))
+            # Bounded as in the model: a message nested in another's body (a result inside a result reply)
+            # carries its own header there, and must be refused where pydantic refuses it.
+            fields.append((name, header_type(cls, name) | UnsetType, UNSET))
             continue
         inner, default = _default(schema)
         fields.append((name, _type(inner, defs), default))
