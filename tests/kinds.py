@@ -1,8 +1,8 @@
 """Which tests are ``unit`` and which ``integration``: one table, applied by conftest.py.
 
-- integration: the test opens a real Zenoh session, starts a process (subprocess or multiprocessing),
-  or drives the MuJoCo world through an episode (the arm moving under control, perception over the
-  simulator's frames, a benchmark run).
+- integration: the test opens a real Zenoh session or a loopback server (the VLM HTTP boundary), starts a
+  process (subprocess or multiprocessing), or drives the MuJoCo world through an episode (the arm moving
+  under control or a ground-truth oracle, perception over the simulator's frames, a benchmark run).
 - unit: everything else, in this process with no network session: maths, models, configs, parsing,
   documentation checks, and MuJoCo models loaded to check geometry, kinematics or one rendered frame.
 
@@ -28,7 +28,7 @@ MODULES: dict[str, Kind] = {
     "bench/test_bench_tasks.py": "integration",
     "bench/test_bench_transport.py": "integration",
     "cloud/test_cloud_decompose.py": "unit",
-    "cloud/test_cloud_litellm.py": "unit",
+    "cloud/test_cloud_litellm.py": "integration",
     "cloud/test_cloud_memory.py": "unit",
     "cloud/test_cloud_node.py": "integration",
     "cloud/test_cloud_offline_keyed.py": "unit",
@@ -93,7 +93,7 @@ MODULES: dict[str, Kind] = {
     "sim/test_sim_family.py": "unit",
     "sim/test_sim_kinematics_match.py": "unit",
     "sim/test_sim_launch.py": "integration",
-    "sim/test_sim_oracle.py": "unit",
+    "sim/test_sim_oracle.py": "integration",
     "sim/test_sim_robot.py": "unit",
     "sim/test_sim_scoring.py": "unit",
     "sim/test_sim_transforms.py": "unit",
