@@ -3,15 +3,23 @@
     record (in flight) -> send (query, timeout) -> accepted? -> await the result -> resolve
 
 * A goal is written to memory *before* it is sent, so a SIGKILL at any point
-  leaves at most one in-flight row; :meth:`GoalRunner.settle_unknown` settles it
-  after a restart (or after a lost reply or result) by waiting for the result,
-  else by observing the scene. It never re-sends a goal: the edge runs a goal id
-  at most once, and a second copy of a motion is not idempotent.
+  leaves at most one in-flight row. :meth:`GoalRunner.reconcile` settles it after a
+  restart, before anything else, from the edge's result store (``action/results``):
+  the result the edge kept (even one published while this cloud was dead), or
+  "running" (wait for it), or "unknown" (this edge never accepted it: nothing ran).
+  Without an answer from the store, :meth:`GoalRunner.settle_unknown` waits for the
+  result, else decides from a fresh scene (asked of the edge). It never re-sends a
+  goal: the edge runs a goal id at most once, and a second copy of a motion is not
+  idempotent.
 * A plan made on an older scene is sent against the newest scene when nothing
   it relies on moved (:meth:`GoalRunner.revalidate`), since the edge refuses
   goals planned on scenes older than its limit.
 * ``busy``, ``stale_scene``, ``no_scene`` and ``holding`` refusals are transient:
   they cost no failure; the planner re-observes and plans again.
+* Any other refusal (``workspace``, ``force``, ``unreachable``...) means nothing moved: it is
+  counted apart (``goals_refused``, the subtask's ``refusals``), never as a motion failure nor
+  against the subtask's motion retries; the subtask fails after ``max_plan_failures`` of them
+  (a refused plan is a plan the edge could not use).
 """
 
 from __future__ import annotations
@@ -19,6 +27,8 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
+from dataclasses import replace
+from typing import Literal
 
 import numpy as np
 from progvlm.cloud import outcomes
@@ -28,9 +38,10 @@ from progvlm.cloud.memory import Outcome, TaskMemory
 from progvlm.cloud.parsing import Plan
 from progvlm.cloud.state import InflightRow, SubtaskRow
 from progvlm.common.errors import QueryTimeoutError
-from progvlm.common.messages import ActionGoal, ActionResult, SceneGraph
+from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalMode, SceneGraph
 
 log = logging.getLogger(__name__)
+StoreAnswer = Literal["settled", "running", "silent"]
 TRANSIENT_REFUSALS = frozenset({"stale_scene", "no_scene", "busy", "holding"})
 
 
@@ -40,6 +51,8 @@ class GoalRunner:
     def __init__(self, memory: TaskMemory, link: EdgeLink, config: PlannerConfig,
                  take_scene: Callable[[SceneGraph], SceneGraph]) -> None:
         self.memory, self.link, self.config, self.take_scene = memory, link, config, take_scene
+        self.rest: tuple[str, GoalMode, list[ActionCall]] | None = None
+        """(subtask, mode, calls): what an outage left unrun of the last goal (:meth:`take_rest`)."""
 
     def run(self, sub: SubtaskRow, mode: str, plan: Plan, scene: SceneGraph) -> ActionResult | None:
         """Send ``plan`` for ``sub``; the result once recorded, or None (refused, or outcome unknown)."""
@@ -63,8 +76,12 @@ class GoalRunner:
                 else:
                     time.sleep(0.2)
             else:
-                self.resolve(inflight, ActionResult(goal_id=goal.goal_id, status="refused",
-                                                    error_code=reply.reason_code, error=reply.reason))
+                n = sub.progress.refusals + 1
+                status = "failed" if n >= self.config.max_plan_failures else sub.status
+                log.warning("goal %s refused by the edge (%d of %d for %s): %s: %s", goal.goal_id, n,
+                            self.config.max_plan_failures, sub.id, reply.reason_code, reply.reason[:200])
+                self.memory.resolve_goal(inflight, "refused", {}, Outcome(status, replace(sub.progress, refusals=n), True),
+                                         f"{reply.reason_code}: {reply.reason}")
             return None
         self.memory.goal_accepted(goal.goal_id)
         res = self.link.wait_result(goal.goal_id, self.config.result_timeout_s)
@@ -88,14 +105,44 @@ class GoalRunner:
         ee_moved = float(np.linalg.norm(np.asarray(scene.T_base_ee)[:3, 3] - np.asarray(newest.T_base_ee)[:3, 3]))
         return newest.seq if ee_moved <= tol else scene.seq
 
+    def from_store(self, inflight: InflightRow) -> tuple[StoreAnswer, ActionResult | None]:
+        """Settle ``inflight`` from the edge's result store. ``settled``: a result the edge kept is resolved
+        (returned), or a goal the edge never accepted is recorded as not run (no failure counted);
+        ``running``: its result is still to come; ``silent``: the store did not answer."""
+        reply = self.link.fetch_result(inflight.goal_id, self.config.goal_timeout_s)
+        if reply is None:
+            return "silent", None
+        if reply.state == "done" and reply.result is not None:
+            self.memory.bump("results_fetched")
+            self.resolve(inflight, reply.result)
+            return "settled", reply.result
+        if reply.state == "unknown" and inflight.state == "accepted":
+            # This edge accepted it once but does not know it now: another edge process (the store lives in
+            # the process). It may have run there: only the scene can tell.
+            log.warning("goal %s was accepted, but the edge has no record of it (a new edge process)",
+                        inflight.goal_id)
+            return "silent", None
+        if reply.state == "unknown":
+            sub = self.memory.get(inflight.subtask_id)
+            self.memory.bump("goals_not_received")
+            self.memory.resolve_goal(inflight, "refused", {}, Outcome(sub.status, None, True),
+                                     "not_received: the edge has no record of this goal; nothing ran")
+            return "settled", None
+        return "running", None
+
     def settle_unknown(self, inflight: InflightRow, wait_s: float, scene: SceneGraph | None) -> ActionResult | None:
-        """No result for a goal that may have run: wait a little, else decide from a fresh scene."""
+        """No result for a goal that may have run: ask the edge's result store, wait a little, else decide from
+        a fresh scene."""
+        answer, res = self.from_store(inflight)
+        if answer == "settled":
+            return res
         res = self.link.wait_result(inflight.goal_id, wait_s) if wait_s > 0 else None
         if res is not None:
             self.resolve(inflight, res)
             return res
         self.memory.bump("reconciled")
-        fresh = self.link.wait_scene(scene.seq if scene is not None else -1, self.config.scene_timeout_s)
+        fresh = self.link.request_scene(self.config.goal_timeout_s) or self.link.wait_scene(
+            scene.seq if scene is not None else -1, self.config.scene_timeout_s)
         if fresh is not None:
             scene = self.take_scene(fresh)
         sub = self.memory.get(inflight.subtask_id)
@@ -110,11 +157,36 @@ class GoalRunner:
         inflight = self.memory.inflight()
         if inflight is None:
             return
-        wait = self.config.reconcile_wait_s * (3 if inflight.state == "accepted" else 1)
         log.warning("reconciling goal %s (%s) left in flight", inflight.goal_id, inflight.state)
-        self.settle_unknown(inflight, min(wait, self.config.result_timeout_s), scene)
+        answer, _ = self.from_store(inflight)
+        if answer == "settled":
+            return
+        # The store says it runs (wait as long as any result), or did not answer (wait a little).
+        if answer == "running":
+            res = self.link.wait_result(inflight.goal_id, self.config.result_timeout_s)
+            if res is not None:
+                self.resolve(inflight, res)
+                return
+            wait = 0.0
+        else:
+            wait = min(self.config.reconcile_wait_s * (3 if inflight.state == "accepted" else 1),
+                       self.config.result_timeout_s)
+        self.settle_unknown(inflight, wait, scene)
+
+    def take_rest(self, subtask_id: str) -> tuple[GoalMode, list[ActionCall]] | None:
+        """The calls a goal of ``subtask_id`` left unrun when the edge aborted it for losing this cloud
+        (``holding``), once: they are sent again as they were, before anything new is planned."""
+        rest, self.rest = self.rest, None
+        if rest is None or rest[0] != subtask_id:
+            return None
+        return rest[1], rest[2]
 
     def resolve(self, inflight: InflightRow, res: ActionResult) -> None:
+        if res.status == "aborted" and res.error_code == "holding" and res.calls_completed < len(inflight.calls):
+            rest = list(inflight.calls[res.calls_completed:])
+            self.rest = (inflight.subtask_id, inflight.mode, rest)
+            log.warning("goal %s aborted by an outage; its rest (%s) is sent again", inflight.goal_id,
+                        ", ".join(c.name for c in rest))
         sub = self.memory.get(inflight.subtask_id)
         c = self.config
         out = outcomes.evaluate(sub, inflight, res, slip_mm_max=c.slip_mm_max, fine_limit=c.max_fine_attempts,

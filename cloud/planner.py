@@ -40,13 +40,14 @@ from progvlm.cloud.prompts import Prompt, build_prompt, crop_jpeg
 from progvlm.cloud.state import SubtaskKind, SubtaskRow
 from progvlm.cloud.topology import TopologyGraph, associate
 from progvlm.cloud.vlm.base import VLM
-from progvlm.common.errors import CloudError, DecompositionError
+from progvlm.common.actions import validate_call
+from progvlm.common.errors import CloudError, DecompositionError, EdgeGoneError
 from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, GoalMode, SceneGraph, SceneObject, SubtaskStatus
 
 log = logging.getLogger(__name__)
 
 
-RunStatus = Literal["done", "failed", "max_iterations", "no_scene"]
+RunStatus = Literal["done", "failed", "max_iterations", "no_scene", "edge_gone"]
 
 
 @dataclass(frozen=True)
@@ -173,14 +174,24 @@ class Planner:
             self.observe(self.scene.seq)
 
     def run(self, instruction: str = "", task_id: str | None = None) -> RunReport:
+        """Run the task to its end; an edge gone longer than the link holds for it ends the run as ``edge_gone``."""
         t0 = time.monotonic()
         try:
+            return self._run(instruction, task_id, t0)
+        except EdgeGoneError as exc:
+            log.error("ending: %s", exc)
+            return self.report("edge_gone", t0)
+
+    def _run(self, instruction: str, task_id: str | None, t0: float) -> RunReport:
+        try:
             self.observe()
+        except EdgeGoneError:
+            raise
         except CloudError:
             return self.report("no_scene", t0)
         assert self.scene is not None
         self.ensure_task(instruction or self.scene.instruction, task_id)
-        self.reconcile()
+        self.reconcile()  # before anything else: a goal left in flight is settled from the edge's result store
         self._publish()
         status: RunStatus = "max_iterations"
         while True:
@@ -198,6 +209,8 @@ class Planner:
                 if self._acted is not None:  # Algorithm 1, stage 1: observe after acting
                     self.observe_after(self._acted)
                 self.step(sub)
+            except EdgeGoneError:
+                raise
             except CloudError as exc:
                 log.error("iteration failed: %s", exc)
                 status = "no_scene"
@@ -314,12 +327,12 @@ class Planner:
         assert self.scene is not None
         raw = self.link.latest_image() if self.config.attach_image and self.vlm.accepts_images else None
         image = crop_jpeg(raw, mode) if raw else None
-        prompt = build_prompt(mode, self.sections(sub, mode), image_jpeg=image, with_tools=self.config.with_tools)
+        limits = self.scene.limits  # the edge's own bounds; None (an older edge): its defaults
+        prompt = build_prompt(mode, self.sections(sub, mode), image_jpeg=image, with_tools=self.config.with_tools,
+                              limits=limits)
         self.tokens.append((mode, prompt.tokens.total))
         self.prompts = [*self.prompts[-7:], prompt]
-        held, target = sec.subtask_ids(sub)
-        fixed = {"object_id": held} if sub.kind == "pick" else {"target_id": target} if target is not None else {}
-        check = SceneCheck(frozenset(o.id for o in self.scene.objects), fixed)
+        check = SceneCheck(frozenset(o.id for o in self.scene.objects), self.allowed_ids(sub), limits)
         plan, stats = request_plan(self.vlm, prompt.messages, prompt.tools, mode, check, self.config.max_reasks)
         self.memory.bump("plan_attempts", stats.attempts)
         self.memory.bump("plan_valid", stats.valid)
@@ -330,9 +343,30 @@ class Planner:
                 self.topology.set_features(oid, feats)
         return plan
 
+    def allowed_ids(self, sub: SubtaskRow) -> dict[str, frozenset[int]]:
+        """The ids each object argument may name in ``sub`` (``fn.arg`` before ``arg``): ``grasp`` only the
+        subtask's part; ``approach`` the part, or in an insert its target; ``align``/``insert`` only the
+        target; ``look_at`` the part, or its target(s) (a pick looks at where the part will go)."""
+        held, target = sec.subtask_ids(sub)
+        if sub.kind == "pick":
+            targets = {sec.subtask_ids(r)[1] for r in self.memory.subtasks()
+                       if r.kind == "insert" and r.status in ("pending", "active") and sec.subtask_ids(r)[0] == held}
+        else:
+            targets = {target}
+        goals = frozenset(t for t in targets if t is not None)
+        return {"object_id": frozenset({held}), "approach.object_id": frozenset({held}) | (goals if sub.kind != "pick"
+                                                                                            else frozenset()),
+                "target_id": goals, "look_at.target_id": frozenset({held}) | goals}
+
     def _attempt(self, sub: SubtaskRow, mode: GoalMode) -> ActionResult | None:
         assert self.scene is not None
-        plan = self.plan(sub, mode)
+        rest = self.goals.take_rest(sub.id)
+        if rest is not None:  # an outage cut the last goal short: its rest first (an observe, the release...)
+            mode = rest[0]
+            plan: Plan | None = Plan(calls=tuple(validate_call(c, mode) for c in rest[1]),
+                                     reason="the rest of a goal an outage aborted")
+        else:
+            plan = self.plan(sub, mode)
         if plan is None:
             n = sub.progress.plan_failures + 1
             status = "failed" if n >= self.config.max_plan_failures else sub.status

@@ -115,6 +115,10 @@ class ArgumentError(ActionError):
     """An argument is missing, unknown, of the wrong type, non-finite or out of bounds."""
 
 
+class BoundsError(ArgumentError):
+    """A numeric argument lies outside its catalogue bounds, or outside the edge's limits."""
+
+
 # --- perception ---------------------------------------------------------------
 
 
@@ -196,6 +200,10 @@ class CloudError(ProgvlmError):
     """The cloud planner failed in a way its caller can act on."""
 
 
+class EdgeGoneError(CloudError):
+    """The edge's liveliness token stayed away longer than the cloud holds for it (``--edge-timeout``)."""
+
+
 class VLMError(CloudError):
     """A VLM backend failed to answer (transport, provider or configuration error)."""
 
@@ -205,7 +213,17 @@ class VLMTimeoutError(VLMError):
 
 
 class ParseError(CloudError):
-    """A VLM answer is not a valid action plan (syntax, catalogue, bounds or object ids)."""
+    """A VLM answer is not a valid action plan (syntax, catalogue, bounds or object ids).
+
+    ``code`` is stable and machine-readable, so rejections can be counted by class: ``too_large``,
+    ``syntax``, ``non_ascii``, ``not_a_call``, ``no_calls``, ``too_many_calls``, ``unknown_function``,
+    ``bad_argument``, ``out_of_limits``, ``unknown_object``, ``wrong_object``, ``bad_features``,
+    ``bad_relations``, ``unreadable`` (anything else the parser could not read).
+    """
+
+    def __init__(self, message: str, code: str = "syntax") -> None:
+        super().__init__(message)
+        self.code = code
 
 
 class MemoryStoreError(CloudError):

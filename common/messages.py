@@ -16,6 +16,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from progvlm.common.arrays import FLOAT32_MAX, Cov3f, Mat4, Mat4f, Vec3, Vec3f, Vec6, Vec7
+from progvlm.common.limits import Limits
 from pydantic import BaseModel, ConfigDict, Field, SerializationInfo, model_serializer
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -145,6 +146,8 @@ class SceneGraph(Message):
     relations: Annotated[list[Relation], Field(max_length=4096)] = empty_list()
     """Every pair closer than ``separate`` (d_ij <= 6) is listed; a pair that is not listed is separate."""
     instruction: Text = ""
+    limits: Limits | None = None
+    """The edge's workspace box and caps the cloud bounds its calls with; absent: the edge's defaults."""
 
 
 # --- robot ----------------------------------------------------------------------
@@ -228,6 +231,34 @@ class CancelReply(Message):
     reason: Text = ""
 
 
+GoalState = Literal["unknown", "running", "done"]
+
+
+class ResultRequest(Message):
+    """Sent as the payload of a query on ``action/results``: what became of ``goal_id`` on this edge."""
+
+    SCHEMA: ClassVar[str] = "result_request"
+    goal_id: Annotated[str, Field(min_length=1, max_length=64)]
+
+
+class ResultReply(Message):
+    """The edge's record of one goal: ``unknown`` (this edge process never accepted it), ``running``
+    (accepted, no result yet) or ``done`` (``result`` is the result it published)."""
+
+    SCHEMA: ClassVar[str] = "result_reply"
+    goal_id: Annotated[str, Field(min_length=1, max_length=64)]
+    state: GoalState
+    result: ActionResult | None = None
+
+
+class SceneRequest(Message):
+    """Sent as the payload of a query on ``scene/request``; the reply is the edge's newest scene graph."""
+
+    SCHEMA: ClassVar[str] = "scene_request"
+    newer_than_seq: Annotated[int, Field(ge=-1)] = -1
+    """Informational: the newest seq the asker holds (the edge answers with its newest scene regardless)."""
+
+
 class ActionFeedback(Message):
     SCHEMA: ClassVar[str] = "action_feedback"
     VERSION: ClassVar[int] = 2
@@ -241,10 +272,15 @@ class ActionFeedback(Message):
 
 
 class ActionResult(Message):
+    """What became of one goal: ``calls_completed`` of its calls ran, in order; ``remaining`` names the calls
+    that did not (an aborted or failed goal's rest, which the cloud must plan again, never assume done)."""
+
     SCHEMA: ClassVar[str] = "action_result"
+    VERSION: ClassVar[int] = 2
     goal_id: Annotated[str, Field(min_length=1, max_length=64)]
     status: ResultStatus
     calls_completed: Annotated[int, Field(ge=0)] = 0
+    remaining: Annotated[list[Annotated[str, Field(max_length=64)]], Field(max_length=32)] = empty_list()
     measured: Annotated[dict[Annotated[str, Field(max_length=64)], Measured], Field(max_length=64)] = empty_dict()
     """Sensor data the cloud adapts from: contact force, achieved depth, search offset..."""
     error_code: Annotated[str, Field(max_length=64)] = ""
@@ -301,6 +337,9 @@ class Stats(Message):
         dict[Annotated[str, Field(max_length=128)], Annotated[int, Field(ge=0)]], Field(max_length=256)
     ] = empty_dict()
     gauges: Annotated[dict[Annotated[str, Field(max_length=128)], FiniteFloat], Field(max_length=256)] = empty_dict()
+    labels: Annotated[dict[Annotated[str, Field(max_length=64)], Annotated[str, Field(max_length=128)]],
+                      Field(max_length=16)] = empty_dict()
+    """What the numbers are of, e.g. the cloud's ``{"vlm": "litellm:gpt-4o"}``."""
 
 
 MESSAGE_TYPES: tuple[type[Message], ...] = (
@@ -313,6 +352,9 @@ MESSAGE_TYPES: tuple[type[Message], ...] = (
     CancelReply,
     ActionFeedback,
     ActionResult,
+    ResultRequest,
+    ResultReply,
+    SceneRequest,
     TaskMemorySnapshot,
     CameraPreview,
     Stats,

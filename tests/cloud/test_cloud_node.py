@@ -128,7 +128,9 @@ def test_memory_survives_sigkill_mid_task(edge: Any, tmp_path: Path) -> None:
         assert mem.done and mem.inflight() is None
         history = mem.history()
         assert len({m.goal_id for m in history}) == len(history)
-        assert mem.counters()["reconciled"] >= 1
+        # the result published while the cloud was dead ("published" kill point) came from the edge's store
+        assert mem.counters()["results_fetched"] >= 1
+        assert mem.counters()["reconciled"] == 0  # no outcome had to be guessed from a scene
     # nothing repeated: each physical completion happened once, and no goal targeted a finished subtask
     assert Counter(k for k, _ in world.events) == {"grasped": 2, "seated": 2, "released_seated": 2}
     assert len({g.goal_id for g in goals}) == len(goals)  # a goal id is never re-sent
@@ -154,9 +156,13 @@ def test_link_sees_the_scene_that_follows_a_result() -> None:
         k = keys.RobotKeys(ROBOT)
         scene_pub = edge_bus.publisher(streams.SCENE, k)
         result_pub = edge_bus.publisher(streams.RESULT, k)
+        edge_bus.declare_token(streams.EDGE_ALIVE, k)  # the link follows the edge run whose token it sees
         link = ZenohEdgeLink(cloud_bus, ROBOT)
         # The link's result subscription reached the edge (the scene's cache serves a late subscriber anyway).
         assert result_pub.wait_matched(timeout_s=10.0)
+        deadline = time.monotonic() + 10
+        while link.edge_epoch != edge_bus.epoch and time.monotonic() < deadline:
+            time.sleep(0.02)
 
         def scene(stamp: int) -> SceneGraph:
             return SceneGraph(stamp_ns=stamp, focus=[0, 0, 0], T_base_ee=np.eye(4))

@@ -51,7 +51,7 @@ def test_every_schema_travels_on_a_stream_and_every_robot_key_has_one() -> None:
     on_streams = {s.key(k, *["p"] * len(s.params)) for s in streams.STREAMS}
     built = [getattr(k, n) for n in vars(keys.RobotKeys) if not n.startswith("_") and n not in ("prefix", "all")]
     robot_keys = {b("p") if callable(b) else b for b in built}
-    assert robot_keys | {keys.cloud_alive("p")} <= on_streams, robot_keys - on_streams
+    assert robot_keys | {keys.cloud_alive("p", "p")} <= on_streams, robot_keys - on_streams
 
 
 def test_bodies_leave_seq_and_stamp_to_the_envelope() -> None:
@@ -100,3 +100,12 @@ def test_readme_code_blocks_only_use_registered_commands() -> None:
             else:
                 assert cmd in COMMANDS, f"README shows unknown command {cmd!r}"
     assert seen >= 3
+
+
+def test_architecture_names_every_module() -> None:
+    """docs/architecture.md's module map names every module of every package, by its path."""
+    doc = (REPO / "docs" / "architecture.md").read_text()
+    missing = [str(p.relative_to(REPO)) for folder in ("common", "edge", "cloud", "sim", "bench")
+               for p in sorted((REPO / folder).rglob("*.py"))
+               if p.name != "__init__.py" and f"`{p.relative_to(REPO)}`" not in doc]
+    assert not missing, f"docs/architecture.md does not name: {missing}"

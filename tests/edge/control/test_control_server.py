@@ -1,7 +1,7 @@
 """The edge action server over real Zenoh sessions on loopback, with the MuJoCo FR3 behind it.
 
-Scene graphs are the test-only perceived scene stand-in, published on the scene key as
-perception would publish them.
+Scene graphs are the test-only perceived scene stand-in, handed to the server's safety in process as the
+edge node hands over what perception makes.
 """
 
 from __future__ import annotations
@@ -44,7 +44,6 @@ class Cloud:
         self.got = threading.Condition()
         bus.subscribe(streams.RESULT, KEYS, self._on_result)
         bus.subscribe(streams.FEEDBACK, KEYS, lambda _k, m: self.feedback.append(m))
-        self.scene_pub = bus.publisher(streams.SCENE, KEYS)
 
     def _on_result(self, _k: str, msg: ActionResult) -> None:
         with self.got:
@@ -85,13 +84,11 @@ def rig(port: int) -> Iterator[tuple[object, ActionServer, Cloud, Bus]]:
     with robot, Bus(edge_settings) as edge_bus, Bus(cloud_settings) as cloud_bus:
         with ActionServer(edge_bus, KEYS, Executor(robot)) as server:
             cloud = Cloud(cloud_bus)
-            # Scene stamped on the robot's (sim) clock, as perception stamps it. Put once (goals plan on seq 1):
-            # the scene stream's late-joiner cache reaches the server even if its subscription is not yet matched.
-            cloud.scene_pub.put(perceived_scene_standin(robot.world, stamp_ns=max(robot.state().stamp_ns, 1)))
-            deadline = time.monotonic() + 10
-            while server.safety.scenes.latest is None and time.monotonic() < deadline:
-                time.sleep(0.02)
-            assert server.safety.scenes.latest is not None
+            # The cloud's session reached the edge: its result subscription is matched from the edge side.
+            assert edge_bus.publisher(streams.RESULT, KEYS).wait_matched(timeout_s=10.0)
+            # Scene stamped on the robot's (sim) clock, as perception stamps it, handed over in process as the
+            # edge node hands over the scenes it publishes (the server reads none from the bus).
+            server.safety.scenes.update(perceived_scene_standin(robot.world, stamp_ns=max(robot.state().stamp_ns, 1)))
             yield robot, server, cloud, cloud_bus
 
 
