@@ -22,7 +22,8 @@ def _is_sleep(call: ast.Call) -> bool:
 
 
 def bare_sleeps(source: str) -> list[int]:
-    """Lines of ``time.sleep`` calls that are neither a poll's pause nor marked ``# deliberate:``.
+    """Lines of ``time.sleep`` calls that are neither a poll's pause nor marked ``# deliberate:`` (on the
+    call's line or the line above).
 
     A poll is a ``while`` loop on a condition (``while not done() and time.monotonic() < deadline``): its
     sleep only paces the re-check. A sleep anywhere else is a guess at how long something takes."""
@@ -37,7 +38,7 @@ def bare_sleeps(source: str) -> list[int]:
             poll = in_poll or (isinstance(child, ast.While)
                                and not (isinstance(child.test, ast.Constant) and child.test.value))
             if isinstance(child, ast.Call) and _is_sleep(child) and not poll:
-                if MARK not in lines[child.lineno - 1]:
+                if not any(MARK in line for line in lines[max(0, child.lineno - 2):child.lineno]):  # its line or above
                     bad.append(child.lineno)
             visit(child, poll)
 
@@ -64,6 +65,8 @@ def test_the_sleep_rule_tells_a_poll_from_a_guess() -> None:
         "while waiting:\n"
         "    def later():\n"
         "        time.sleep(1)\n"                                            # 10: not the loop's own pause
+        "# deliberate: the replier is slow\n"
+        "handler = lambda q: (time.sleep(0.3), q)\n"
     )
     assert bare_sleeps(src) == [2, 6, 10]
 

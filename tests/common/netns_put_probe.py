@@ -31,7 +31,7 @@ def cloud(endpoint: str) -> None:
         bus.subscribe(streams.FEEDBACK, K, lambda _k, _m: None)
         bus.subscribe(streams.RESULT, K, lambda _k, _m: None)
         print(json.dumps({"ready": True}), flush=True)
-        time.sleep(600)
+        time.sleep(600)  # deliberate: the listening cloud's lifetime; the test ends it
 
 
 def edge(endpoint: str, n: int) -> None:

@@ -77,6 +77,7 @@ def test_a_query_from_a_source_takes_only_that_run_s_reply(port: int) -> None:
     ep = f"tcp/127.0.0.1:{port}"
     with Bus(SessionSettings(listen=[ep])) as edge, Bus(SessionSettings(connect=[ep])) as cloud, \
             Bus(SessionSettings(connect=[ep])) as third:
+        # deliberate: the real edge answers after the impostor
         edge.queryable(streams.GOAL, K, lambda g: (time.sleep(0.3), m.GoalReply(goal_id=g.goal_id, accepted=False,
                                                                                 reason_code="busy"))[1])
         # The impostor answers at once that every goal is accepted.

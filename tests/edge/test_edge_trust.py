@@ -45,7 +45,8 @@ def test_a_spoofed_scene_with_huge_seq_and_stamp_is_neither_checked_against_nor_
             # A probe on the edge's own session: it shows the spoofed scene did reach the edge process.
             edge_bus.subscribe(streams.SCENE, KEYS, on, history=False)
             cloud_bus.subscribe(streams.RESULT, KEYS, on)
-            time.sleep(0.3)
+            for peer in (cloud_bus, third):  # the edge's token seen: each peer's link is up, its subscriptions across
+                assert peer.wait_alive(streams.EDGE_ALIVE, KEYS, timeout_s=20.0)
             own = loop.step()
             assert own is not None and own.seq < 10
             plug = next(o for o in own.objects if o.category == "plug")
