@@ -126,6 +126,23 @@ class RobotState:
     extras: dict[str, float] = field(default_factory=dict)
 
 
+def joint_limit_violation(q: npt.ArrayLike, lower: FloatArray, upper: FloatArray) -> str | None:
+    """Why ``q`` (..., 7) is not a valid joint target -- the first joint past its limit, with the excess
+    spelled out (a rounded value would hide a target just past the limit) -- or None if it is one."""
+    qa = np.asarray(q, dtype=float)
+    nan = np.argwhere(~np.isfinite(qa))
+    if len(nan):
+        return f"joint {int(nan[0][-1]) + 1} target {float(qa[tuple(nan[0])])} is not finite"
+    bad = np.argwhere((qa < lower) | (qa > upper))
+    if not len(bad):
+        return None
+    j = int(bad[0][-1])
+    v = float(qa[tuple(bad[0])])
+    side, limit = ("above the upper", float(upper[j])) if v > upper[j] else ("below the lower", float(lower[j]))
+    return (f"joint {j + 1} target {v!r} rad is {abs(v - limit):.3g} rad {side} limit {limit!r} "
+            f"(range [{float(lower[j])!r}, {float(upper[j])!r}])")
+
+
 class Robot(_Device):
     """A 7-DoF arm with a parallel gripper, at the level a Franka driver takes.
 

@@ -29,7 +29,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 from progvlm.common.errors import ConfigError, JointLimitError, NotConnectedError
-from progvlm.edge.interfaces import GripperState, Robot, RobotState
+from progvlm.edge.interfaces import GripperState, Robot, RobotState, joint_limit_violation
 from progvlm.sim.faults import FaultConfig, FixtureNudge
 from progvlm.sim.grasp import GraspAssist, tool_wrench
 from progvlm.sim.shared import set_shared_world
@@ -180,14 +180,9 @@ class SimRobot(Robot):
         qa = np.asarray(q, dtype=float)
         if qa.shape[-1:] != (7,):
             raise JointLimitError(f"joint targets must have last dimension 7, got shape {qa.shape}")
-        ok = (qa >= self._lower) & (qa <= self._upper)
-        if not ok.all():
-            idx = np.argwhere(~ok)[0]
-            j = int(idx[-1])
-            raise JointLimitError(
-                f"joint {j + 1} target {float(qa[tuple(idx)]):.4f} rad is outside "
-                f"[{self._lower[j]:.4f}, {self._upper[j]:.4f}]"
-            )
+        why = joint_limit_violation(qa, self._lower, self._upper)
+        if why is not None:
+            raise JointLimitError(why)
         return qa
 
     def _tick(self, q_d: FloatArray, dq_d: FloatArray | None = None) -> None:

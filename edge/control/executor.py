@@ -230,7 +230,7 @@ class Executor:
     def _brake(self, q: FloatArray, dq: FloatArray) -> None:
         brake = Brake(q, dq, np.zeros(7), self.config.caps.max_dynamics_factor, self._dt)
         while not brake.done:
-            self.robot.servo_joints(self.kin.clamp(brake.step(), margin=0.0))
+            self.robot.servo_joints(self.kin.clamp(brake.step()))
         self.robot.stop()
 
     def hold(self, seconds: float) -> RobotState:

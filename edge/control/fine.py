@@ -35,7 +35,7 @@ import numpy as np
 import pinocchio as pin
 from progvlm.common.errors import CanceledError, ContactError
 from progvlm.edge.control.config import ControlConfig
-from progvlm.edge.control.kinematics import FloatArray, Fr3Kinematics
+from progvlm.edge.control.kinematics import LIMIT_MARGIN_RAD, FloatArray, Fr3Kinematics
 from progvlm.edge.interfaces import Robot, RobotState
 
 
@@ -70,7 +70,7 @@ class CartesianServo:
         self.stats = CycleStats()
         self._data = kin.model.createData()
         self._e = np.empty(6)
-        self._lo, self._hi = kin.q_lower + 1e-4, kin.q_upper - 1e-4
+        self._lo, self._hi = kin.q_lower + LIMIT_MARGIN_RAD, kin.q_upper - LIMIT_MARGIN_RAD
         self._diag = np.diag_indices(6)
 
     def step(self, p_cmd: FloatArray) -> RobotState:

@@ -35,6 +35,10 @@ Q_HOME: FloatArray = np.array([0.0, -0.7854, 0.0, -2.3562, 0.0, 1.5708, 0.7854])
 _REACH_M = 0.316 + 0.0825 + 0.0825 + 0.384 + 0.088 + 0.107 + TCP_OFFSET_M + 0.01
 """Sum of the FR3 link lengths from the shoulder: past this no iteration is needed."""
 _SHOULDER = np.array([0.0, 0.0, 0.333])
+LIMIT_MARGIN_RAD = 1e-4
+"""Every joint target the edge computes (IK solutions, trajectory samples, fine-control commands) stays
+this far inside the joint limits: a driver refuses a target at or past a limit, and a target exactly at
+one is one rounding away from past it."""
 
 
 @dataclass(frozen=True)
@@ -105,7 +109,7 @@ class Fr3Kinematics:
         q = np.asarray(q, dtype=float)
         return bool(np.all(q >= self.q_lower + margin) and np.all(q <= self.q_upper - margin))
 
-    def clamp(self, q: FloatArray, margin: float = 1e-4) -> FloatArray:
+    def clamp(self, q: FloatArray, margin: float = LIMIT_MARGIN_RAD) -> FloatArray:
         return np.clip(q, self.q_lower + margin, self.q_upper - margin)
 
     # --- inverse -----------------------------------------------------------------
@@ -136,7 +140,8 @@ class Fr3Kinematics:
             if k_null > 0.0 and q_posture is not None and sq > 1e-6:
                 J_pinv = np.linalg.solve(JJt, J).T
                 dq += (np.eye(7) - J_pinv @ J) @ (k_null * (q_posture - q))
-            blocked = ((q <= self.q_lower + 2e-4) & (dq < 0.0)) | ((q >= self.q_upper - 2e-4) & (dq > 0.0))
+            edge = 2 * LIMIT_MARGIN_RAD
+            blocked = ((q <= self.q_lower + edge) & (dq < 0.0)) | ((q >= self.q_upper - edge) & (dq > 0.0))
             if not blocked.any():
                 break
             J[:, blocked] = 0.0

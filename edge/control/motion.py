@@ -160,7 +160,9 @@ def plan_cartesian_line(
             q_knots[k] = q
         spline = CubicSpline(t_knots, q_knots, bc_type="clamped")
         times = np.minimum(np.arange(int(np.ceil(prof.duration / dt)) + 1) * dt, prof.duration)
-        qs, dqs = spline(times), spline(times, 1)
+        # A cubic through knots near a limit can overshoot it between them (by ~1e-4 rad at joint 7's limit,
+        # seen on connector seed 205): the samples are held inside the limits, as the knots are.
+        qs, dqs = kin.clamp(spline(times)), spline(times, 1)
         t_calc += time.perf_counter() - t0
         ratio = float(np.max(np.abs(dqs) / v_lim))
         if ratio <= 1.0:

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from progvlm.common.errors import ConfigError, DeviceError, JointLimitError, NotConnectedError
 from progvlm.edge.control.kinematics import Fr3Kinematics
-from progvlm.edge.interfaces import FloatArray, GripperState, Robot, RobotState
+from progvlm.edge.interfaces import FloatArray, GripperState, Robot, RobotState, joint_limit_violation
 
 _KIN_LIMITS = Fr3Kinematics()
 Q_LOWER, Q_UPPER = _KIN_LIMITS.q_lower.copy(), _KIN_LIMITS.q_upper.copy()
@@ -126,11 +126,9 @@ class FrankyRobot(Robot):
         qa = np.asarray(q, dtype=float)
         if qa.shape[-1:] != (7,) or not np.all(np.isfinite(qa)):
             raise JointLimitError(f"joint targets must be finite with last dimension 7, got shape {qa.shape}")
-        bad = np.argwhere((qa < Q_LOWER) | (qa > Q_UPPER))
-        if len(bad):
-            j = int(bad[0][-1])
-            raise JointLimitError(f"joint {j + 1} target {float(qa[tuple(bad[0])]):.4f} rad is outside "
-                                  f"[{Q_LOWER[j]:.4f}, {Q_UPPER[j]:.4f}]")
+        why = joint_limit_violation(qa, Q_LOWER, Q_UPPER)
+        if why is not None:
+            raise JointLimitError(why)
         return qa
 
     def follow_joint_trajectory(self, times_s: FloatArray, q: FloatArray) -> None:
