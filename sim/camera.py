@@ -12,8 +12,9 @@ carries:
 * ``K`` (pixel-index convention) and ``T_ee_cam`` (:data:`progvlm.sim.world.T_EE_CAM`);
 * ``T_base_ee`` sampled with the frame.
 
-The ``drop_frame_prob`` fault loses whole ticks (seeded per tick), so a caller asking
-for a fresh frame can get ``StaleFrameError``, as with a real USB camera. Sim time
+The ``drop_frame_prob`` fault loses whole ticks (seeded per tick) and the freeze fault every tick
+of its window, so a caller asking for a fresh frame can get ``StaleFrameError``, as with a real USB
+camera; the depth hole/NaN and pose-noise faults (:mod:`progvlm.sim.faults`) corrupt each frame made. Sim time
 advances inside robot commands; when a caller wants a fresher frame than exists and
 no command is running, ``read_latest`` lets the world run (robot holding still) to the
 next camera tick first, so an idle edge never waits on a frozen clock.
@@ -28,6 +29,7 @@ import numpy.typing as npt
 from progvlm.common.errors import NotConnectedError, StaleFrameError
 from progvlm.edge.interfaces import Camera, RGBDFrame
 from progvlm.sim.depth_noise import DepthNoiseConfig, apply_depth_noise
+from progvlm.sim.faults import corrupt_depth, perturb_pose
 from progvlm.sim.render import CameraRenderer
 from progvlm.sim.shared import shared_world
 from progvlm.sim.world import T_EE_CAM, CameraConfig, World
@@ -109,8 +111,9 @@ class SimCamera(Camera):
         tick = self.now_ns() // self._period_ns
         if tick > self._tick:
             self._tick = tick
-            drop = np.random.default_rng([self.world.seed, 0xD5, int(tick)]).random() < self.world.faults.drop_frame_prob
-            if not drop:
+            faults = self.world.faults
+            drop = np.random.default_rng([self.world.seed, 0xD5, int(tick)]).random() < faults.drop_frame_prob
+            if not drop and not faults.frozen(self.now_ns() / 1e9):
                 self._frame = self.capture()
 
     def _is_stale(self, max_age_ms: float) -> bool:
@@ -129,9 +132,11 @@ class SimCamera(Camera):
             stamp, T_base_ee = w.sim_time_ns, w.T_base_ee()
         self._seq += 1
         rng = np.random.default_rng([w.seed, 0xDE, self._seq])
+        fault_rng = np.random.default_rng([w.seed, 0xFA, self._seq])
+        depth_m = corrupt_depth(apply_depth_noise(depth, self.noise, rng), w.faults, fault_rng)
         frame = RGBDFrame(
-            rgb=rgb, depth_m=apply_depth_noise(depth, self.noise, rng), K=self.K.copy(), T_ee_cam=self.T_ee_cam.copy(),
-            stamp_ns=stamp, seq=self._seq, mask=self._lut[geoms], T_base_ee=T_base_ee,
+            rgb=rgb, depth_m=depth_m, K=self.K.copy(), T_ee_cam=self.T_ee_cam.copy(),
+            stamp_ns=stamp, seq=self._seq, mask=self._lut[geoms], T_base_ee=perturb_pose(T_base_ee, w.faults, fault_rng),
         )
         self.render_s += time.perf_counter() - t0
         return frame

@@ -14,11 +14,22 @@
 * ``drop_frame_prob``: each wrist-camera frame tick is lost with this probability, so
   ``read_latest`` keeps serving the previous frame (and may raise ``StaleFrameError``).
 * ``depth_noise_scale``: multiplies the depth-noise sigma (1.0 = the nominal D405 model).
+* ``depth_hole_frac`` / ``depth_nan_frac``: that fraction of each depth image, in seeded blobs of
+  about ``depth_blob_px`` pixels a side, reads 0 (no return, as a RealSense reports a hole) or NaN
+  (as some drivers do).
+* ``freeze_at_s`` / ``freeze_s``: the camera delivers no new frame from ``freeze_at_s`` of sim time
+  for ``freeze_s`` seconds (a stalled USB stream: ``read_latest`` keeps the last frame, then raises
+  ``StaleFrameError`` once it is too old).
+* ``pose_noise_mm`` / ``pose_noise_deg``: the ``T_base_ee`` sampled with each frame is off by a seeded
+  random translation and rotation of these standard deviations (encoder and hand-eye error).
+
+``progvlm sim --fault NAME=VALUE`` sets any of these (repeatable); a bad value names the field and its range.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 from progvlm.common.config import Config
 from progvlm.sim.transforms import FloatArray, make_T, rot_y, rot_z
 from pydantic import Field
@@ -33,6 +44,13 @@ class FaultConfig(Config):
     nudge_duration_s: float = Field(0.05, gt=0.0, le=10.0)
     drop_frame_prob: float = Field(0.0, ge=0.0, lt=1.0)
     depth_noise_scale: float = Field(1.0, ge=0.0, le=100.0)
+    depth_hole_frac: float = Field(0.0, ge=0.0, le=1.0)
+    depth_nan_frac: float = Field(0.0, ge=0.0, le=1.0)
+    depth_blob_px: int = Field(16, ge=1, le=512)
+    freeze_at_s: float = Field(0.0, ge=0.0)
+    freeze_s: float = Field(0.0, ge=0.0, le=3600.0)
+    pose_noise_mm: float = Field(0.0, ge=0.0, le=100.0)
+    pose_noise_deg: float = Field(0.0, ge=0.0, le=45.0)
 
     @property
     def any_active(self) -> bool:
@@ -42,6 +60,41 @@ class FaultConfig(Config):
         """The slip as a transform in the EE frame: held pose ``T_ee_obj`` becomes ``T_slip @ T_ee_obj``."""
         R = rot_y(np.deg2rad(self.slip_tilt_deg)) @ rot_z(np.deg2rad(self.slip_yaw_deg))
         return make_T(R, [0.0, 0.0, self.slip_mm * 1e-3])
+
+
+    def frozen(self, time_s: float) -> bool:
+        """The camera delivers no new frame at ``time_s`` of sim time."""
+        return self.freeze_s > 0.0 and self.freeze_at_s <= time_s < self.freeze_at_s + self.freeze_s
+
+
+def corrupt_depth(depth_m: npt.NDArray[np.float32], config: FaultConfig,
+                  rng: np.random.Generator) -> npt.NDArray[np.float32]:
+    """``depth_m`` with the hole and NaN blobs of ``config`` (a copy; the input when both are off)."""
+    if config.depth_hole_frac == 0.0 and config.depth_nan_frac == 0.0:
+        return depth_m
+    h, w = depth_m.shape
+    b = config.depth_blob_px
+    # One uniform draw per blob cell, upsampled: a cell below the hole fraction is a hole, the next
+    # band of the draw is NaN, so the two never overlap and each covers its fraction on average.
+    u = rng.random((-(-h // b), -(-w // b))).repeat(b, axis=0).repeat(b, axis=1)[:h, :w]
+    out = depth_m.copy()
+    out[u < config.depth_hole_frac] = 0.0
+    out[(u >= config.depth_hole_frac) & (u < config.depth_hole_frac + config.depth_nan_frac)] = np.nan
+    return out
+
+
+def perturb_pose(T_base_ee: FloatArray, config: FaultConfig, rng: np.random.Generator) -> FloatArray:
+    """``T_base_ee`` off by a random translation (``pose_noise_mm`` sigma per axis) and a rotation about a
+    random axis (``pose_noise_deg`` sigma), applied in the EE frame; the input when both are zero."""
+    if config.pose_noise_mm == 0.0 and config.pose_noise_deg == 0.0:
+        return T_base_ee
+    axis = rng.standard_normal(3)
+    axis /= max(float(np.linalg.norm(axis)), 1e-12)
+    angle = np.deg2rad(config.pose_noise_deg) * rng.standard_normal()
+    K = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    R = np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)  # Rodrigues
+    result: FloatArray = T_base_ee @ make_T(R, rng.standard_normal(3) * config.pose_noise_mm * 1e-3)
+    return result
 
 
 def nudge_direction(seed: int) -> FloatArray:

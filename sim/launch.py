@@ -35,6 +35,7 @@ from progvlm.common.messages import ActionResult, TaskMemorySnapshot
 from progvlm.common.recorder import MessageRecorder
 from progvlm.common.settings import SessionSettings
 from progvlm.sim.episode import EpisodeSpec, run_sim_edge
+from progvlm.sim.faults import FaultConfig
 from progvlm.sim.metrics import summarize
 from progvlm.sim.tasks import check_seeds, task_names
 
@@ -152,6 +153,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--drop-frame-prob", type=float, default=0.0)
     p.add_argument("--nudge-mm", type=float, default=0.0, help="receptacle nudge during the fine phase")
     p.add_argument("--knob", action="append", default=[], metavar="K=V", help="task variation knob (repeatable)")
+    p.add_argument("--fault", action="append", default=[], metavar="NAME=V",
+                   help="sensor or world fault (repeatable), any field of sim/faults.py FaultConfig: "
+                        + ", ".join(FaultConfig.model_fields))
     p.add_argument("--fault-rate", type=float, default=0.0, help="fraction of VLM answers corrupted")
     for a in ABLATIONS:
         p.add_argument(f"--{a}", action="store_true", help=f"ablation: {a.replace('-', ' ')}")
@@ -173,13 +177,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def episode_specs(args: argparse.Namespace) -> list[EpisodeSpec]:
-    faults = {"slip_mm": args.slip_mm, "depth_noise_scale": args.depth_noise_scale,
-              "drop_frame_prob": args.drop_frame_prob, "nudge_mm": args.nudge_mm}
+    faults = fault_settings(args).model_dump()
     knobs = {k: float(v) for k, _, v in (s.partition("=") for s in args.knob)}
     return [EpisodeSpec(args.task, args.seed + k, faults=faults, knobs=knobs, timeout_s=args.timeout,
                         keyframes=not args.no_keyframes, gif=not args.no_keyframes, lockstep=not args.wall_clock,
                         lease_ms=1000 if args.wall_clock else 10_000, dual_layer=not args.no_dual_layer)
             for k in range(args.episodes)]
+
+
+def fault_settings(args: argparse.Namespace) -> FaultConfig:
+    """The episode's faults: the dedicated flags, then each ``--fault NAME=V``; raises ConfigError naming a
+    bad field, its range and the value."""
+    faults: dict[str, object] = {"slip_mm": args.slip_mm, "depth_noise_scale": args.depth_noise_scale,
+                                 "drop_frame_prob": args.drop_frame_prob, "nudge_mm": args.nudge_mm}
+    for item in args.fault:
+        name, eq, value = item.partition("=")
+        if not eq or name not in FaultConfig.model_fields:
+            raise ConfigError(f"--fault {item!r}: expected NAME=VALUE with NAME one of "
+                              f"{', '.join(FaultConfig.model_fields)}")
+        try:
+            faults[name] = float(value)
+        except ValueError:
+            raise ConfigError(f"--fault {name}: expected a number, got {value!r}") from None
+    return FaultConfig(**faults)
 
 
 def cloud_argv(args: argparse.Namespace) -> list[str]:
@@ -221,6 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         check_seeds(args.task, range(args.seed, args.seed + args.episodes), held_out=args.held_out)
+        fault_settings(args)
     except ConfigError as e:
         parser.error(str(e))
     out = args.out or Path("runs") / f"{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
