@@ -6,7 +6,8 @@
 **Wall clock** (:class:`WallClockLoop`, real hardware): goals run on the action server's
 worker thread while :meth:`WallClockLoop.step` polls the camera; a frame is folded whenever a
 new one exists and no goal moves the arm (an ``observe`` call holds it still, so its frames are
-folded), and once more after each goal. Robot state is published at ``state_hz`` of the wall clock.
+folded), and once more after each goal (the next frame: one already folded is never sent again as a new
+scene). Robot state is published at ``state_hz`` of the wall clock.
 
 **Lockstep** (:class:`LockstepLoop`, chosen by the sim launcher for a simulator whose clock
 advances only inside robot commands; the node is built with ``inline_goals=True``): goals run
@@ -28,7 +29,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from progvlm.common.errors import ConfigError, DeviceError
+from progvlm.common.errors import CanceledError, ConfigError, DeviceError
 from progvlm.common.messages import ActionResult, SceneGraph
 from progvlm.edge.interfaces import RGBDFrame, RobotState
 from progvlm.edge.node import EdgeNode
@@ -85,10 +86,14 @@ class WallClockLoop(_Loop):
         self.node.refold = True  # the goal's re-observation, even if no new frame came yet
 
     def _wait_for_still_frames(self, n: int = OBSERVE_FRAMES, timeout_s: float = 5.0) -> None:
-        """Block an ``observe`` call until ``n`` new frames of the still scene were folded (by
+        """Hold an ``observe`` call's arm still until ``n`` new frames of the still scene were folded (by
         :meth:`step`, on its thread), so what it observes does not depend on how fast this machine
-        happens to be (wall timeout: a dead camera)."""
-        self.node.wait_for_folds(n, timeout_s)
+        happens to be (wall timeout: a dead camera). Holding is a command: a simulator's clock, which
+        advances only inside commands, makes its camera's next frames meanwhile."""
+        node = self.node
+        target, deadline, dt = node.folds + n, time.monotonic() + timeout_s, node.robot.control_period_s()
+        while node.folds < target and time.monotonic() < deadline:
+            node.executor.hold(dt)
 
     def step(self) -> SceneGraph | None:
         """One cycle: publish state; if no goal runs, fold a new frame into the scene graph and publish it."""
@@ -102,9 +107,14 @@ class WallClockLoop(_Loop):
         scene = None
         # Perception does not run while a goal moves the arm (control owns the CPU and frames taken
         # in motion blur); it does while an ``observe`` call holds the arm still.
-        if not busy or node.executor.observing.is_set():
+        observing = node.executor.observing.is_set()
+        if not busy or observing:
             frame = node.read_frame()
-            if frame is not None and (frame.seq != node.last_frame_seq or self._was_busy or node.refold):
+            if frame is not None and frame.seq == node.last_frame_seq:
+                # This frame was folded (or refused) already; folding it again would publish nothing new.
+                # A re-observation, a refold or an observe call wants the camera's next frame.
+                frame = node.read_newer_frame() if (self._was_busy or node.refold or observing) else None
+            if frame is not None:
                 node.refold = False
                 scene = node.fold(frame)
         self._was_busy = busy
@@ -158,17 +168,42 @@ class LockstepLoop(_Loop):
         frame = node.read_frame()
         if frame is None:  # a dropped tick: the next read lets the sim run to the next one
             return None
-        self._observe = False
-        if (frame.seq == node.last_frame_seq and node.last_graph is not None and not node.focus_pending
-                and not node.refold):
+        seen = frame.seq == node.last_frame_seq
+        if seen and (node.last_graph is None or node.last_graph.frame_seq != frame.seq):
+            # Perception could not use this frame (fold said why): its scene would be the previous one,
+            # whose stamp ages while the cloud plans on it. Hold still until the camera's next frame.
+            frame = self._next_frame()
+            if frame is None:
+                return None
+        elif seen and node.last_graph is not None and not node.focus_pending and not node.refold:
             # No time passed since this frame was folded (an observe call ended the goal, or the goal was
-            # refused): publish the same view again, after the result. Folding it twice would move the
-            # envelopes, and the cloud could plan on either copy, whichever reached it first.
+            # refused): publish the same, current view again, after the result. Folding it twice would move
+            # the envelopes, and the cloud could plan on either copy, whichever reached it first.
+            self._observe = False
             return node.publish(node.last_graph)
         node.refold = False
         # One preview per fold, sent before its scene, so the image a cloud attaches to a prompt is
         # the view that scene came from.
-        return node.fold(frame, preview=True)
+        scene = node.fold(frame, preview=True)
+        if scene is not None:
+            self._observe = False
+        return scene
+
+    def _next_frame(self, max_wait_s: float = 1.0) -> RGBDFrame | None:
+        """Hold the arm still until the camera has a frame newer than the last one read (at most
+        ``max_wait_s`` of robot time: a dead camera); None if none came (counted in ``stale_frames``)."""
+        node = self.node
+        dt = node.robot.control_period_s()
+        try:
+            for _ in range(int(max_wait_s / dt)):
+                frame = node.read_frame(count_stale=False)
+                if frame is not None and frame.seq != node.last_frame_seq:
+                    return frame
+                node.executor.hold(dt)
+        except CanceledError:  # the edge is closing
+            return None
+        node.counters["stale_frames"] += 1
+        return None
 
     def _fold_still_frames(self, n: int = OBSERVE_FRAMES, max_wait_s: float = 1.0) -> None:
         """An ``observe`` call, on this loop's thread: fold ``n`` new frames of the still scene, holding

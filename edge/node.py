@@ -149,6 +149,8 @@ class EdgeNode:
         """Wall seconds this node spent in perception (the pipeline's update), and the part of
         goals' time spent reading and folding frames (an ``observe`` call's still frames, lockstep)."""
         self.counters: dict[str, int] = {"scenes": 0, "stale_frames": 0, "device_errors": 0}
+        self._bad_streak = 0
+        self._stale_streak = 0
         self._fixed_instruction = instruction
         if instruction:
             pipeline.instruction = instruction
@@ -202,16 +204,32 @@ class EdgeNode:
         """The camera's newest frame, or None when it is older than ``max_frame_age_ms`` (counted in
         ``stale_frames`` if ``count_stale``)."""
         try:
-            return self.camera.read_latest(self.max_frame_age_ms)
-        except StaleFrameError:
+            frame = self.camera.read_latest(self.max_frame_age_ms)
+        except StaleFrameError as exc:
             if count_stale:
                 self.counters["stale_frames"] += 1
+                if self._stale_streak % 100 == 0:  # the first of a run of stale reads, then every 100th
+                    log.warning("no fresh camera frame (%d in a row): %s", self._stale_streak + 1, exc)
+                self._stale_streak += 1
             return None
+        self._stale_streak = 0
+        return frame
+
+    def read_newer_frame(self) -> RGBDFrame | None:
+        """A frame newer than the one last read, if the camera has one now (a simulator whose clock stands
+        still lets it pass to the next camera tick, the robot holding still); else None."""
+        try:
+            frame = self.camera.read_latest(0.0)
+        except StaleFrameError:
+            return None
+        return frame if frame.seq != self.last_frame_seq else None
 
     # --- outputs --------------------------------------------------------------------------
-    def fold(self, frame: RGBDFrame, preview: bool | None = None) -> SceneGraph:
+    def fold(self, frame: RGBDFrame, preview: bool | None = None) -> SceneGraph | None:
         """Fold ``frame`` into the scene graph and publish it, after a preview of the frame if ``preview``
-        (None: at most at ``preview_hz`` of the wall clock)."""
+        (None: at most at ``preview_hz`` of the wall clock). None, and nothing published, when perception
+        could not use the frame (the reason is logged; the pipeline counts it in ``bad_frames``): the previous scene
+        is not sent again as if it were new."""
         self.last_frame_seq, self.latest_frame = frame.seq, frame
         if self._pending_focus is not None:
             self.pipeline.set_focus_object(self._pending_focus)
@@ -221,6 +239,13 @@ class EdgeNode:
         t0 = time.perf_counter()
         graph = self.pipeline.update(frame, self.robot.state())
         self.timings["perception_s"] += time.perf_counter() - t0
+        if self.pipeline.last_bad_frame:  # counted by the pipeline (bad_frames, bad_frame.<class>)
+            if self._bad_streak % 50 == 0:
+                log.warning("frame %d not used: %s (%d in a row); no new scene", frame.seq,
+                            self.pipeline.last_bad_frame, self._bad_streak + 1)
+            self._bad_streak += 1
+            return None
+        self._bad_streak = 0
         self.last_graph = graph
         if preview or (preview is None and time.monotonic() - self._t_preview >= self.preview_period):
             self.pub_preview.put(jpeg_preview(frame.rgb, "wrist", frame.stamp_ns))
@@ -256,8 +281,8 @@ class EdgeNode:
         self.pub_stats.put(Stats(process="edge", counters={k[:128]: v for k, v in counters.items()},
                                  gauges={k[:128]: v for k, v in gauges.items()}))
 
-    def wait_for_folds(self, n: int, timeout_s: float) -> bool:
-        """Block until ``n`` more frames were folded (on another thread); False at the timeout."""
+    @property
+    def folds(self) -> int:
+        """Frames folded into a published scene since start."""
         with self._folded:
-            goal = self._n_folded + n
-            return self._folded.wait_for(lambda: self._n_folded >= goal, timeout=timeout_s)
+            return self._n_folded

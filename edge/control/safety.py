@@ -155,8 +155,9 @@ class Safety:
             raise SafetyRefusal("stale_scene", f"scene {goal.scene_seq} is unknown here (latest is {latest.seq})")
         age_s = (now_ns - stamp) * 1e-9
         if age_s > self.config.max_scene_age_s:
-            raise SafetyRefusal("stale_scene", f"the goal was planned on scene {goal.scene_seq}, {age_s:.2f} s old "
-                                               f"(limit {self.config.max_scene_age_s} s)")
+            raise SafetyRefusal("stale_scene", f"the goal was planned on scene {goal.scene_seq}, whose camera frame is "
+                                               f"{age_s:.2f} s old (limit {self.config.max_scene_age_s} s; the latest "
+                                               f"scene is {latest.seq}, {(now_ns - latest.stamp_ns) * 1e-9:.2f} s old)")
         return latest
 
     def check_reach(self, calls: list[ValidatedCall], scene: SceneGraph | None, q: FloatArray,

@@ -145,6 +145,7 @@ class ActionServer:
                     self._current = None
                 raise
         except SafetyRefusal as exc:
+            log.warning("goal %s refused: %s: %s", goal.goal_id, exc.code, exc.reason)
             if exc.code != "duplicate_goal":  # the original goal's result owns that id
                 self._publish_result(ActionResult(goal_id=goal.goal_id, status="refused", error_code=exc.code,
                                                   error=exc.reason[:4096]))

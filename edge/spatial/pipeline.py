@@ -121,6 +121,8 @@ class SpatialPipeline:
         self.views = ViewUnion(self.config.views)
         """Per track, its near-zone views while it stays put (a plug's key rib is hidden from any one)."""
         self._last: SceneGraph | None = None
+        self.last_bad_frame = ""
+        """Why the latest frame was not folded (``ErrorClass: reason``), or "" if it was."""
         self._last_seq = -1
         self._last_stamp = -1
         self._seq = 0
@@ -141,7 +143,9 @@ class SpatialPipeline:
         self.focus_object = object_id
 
     def update(self, frame: RGBDFrame, state: RobotState) -> SceneGraph:
-        """Fold one frame into the spatial network and return the scene graph."""
+        """Fold one frame into the spatial network and return the scene graph. A frame that cannot be used
+        (:class:`~progvlm.common.errors.BadFrameError`) is not folded: the previous graph comes back
+        (its ``frame_seq`` is the older frame's) and :attr:`last_bad_frame` says why."""
         try:
             self._check(frame, state)
             view = self._segments(frame, state)
@@ -149,11 +153,13 @@ class SpatialPipeline:
             dets = self._register(view)
         except BadFrameError as exc:
             self.counters[f"bad_frame.{type(exc).__name__}"] += 1
+            self.last_bad_frame = f"{type(exc).__name__}: {exc}"
             self.counters["bad_frames"] += 1
             if self.config.frames.on_bad_frame == "raise":
                 raise
             return self._last if self._last is not None else empty_scene_graph(
                 state.T_base_ee, state.gripper.width_m, state.stamp_ns, self.instruction)
+        self.last_bad_frame = ""
         dt_s = 0.0 if self._last_stamp < 0 else (frame.stamp_ns - self._last_stamp) * 1e-9
         self._last_seq, self._last_stamp = frame.seq, frame.stamp_ns
         self.counters["frames"] += 1

@@ -203,3 +203,32 @@ def test_wall_clock_loop_folds_an_observe_calls_still_frames_and_re_observes_aft
             assert any(sc.stamp_ns >= result_stamp for sc in cloud.scenes), "no re-observation after the result"
         finally:
             node.close()
+
+
+def test_lockstep_sends_no_old_view_as_a_new_scene_while_frames_are_unusable(
+        lockstep_rig, caplog: pytest.LogCaptureFixture) -> None:  # type: ignore[no-untyped-def]
+    """Frames perception cannot use (here: no depth at all) publish nothing, say why, and the edge keeps
+    taking the camera's next frame; the first usable one is the next scene. Before, each observation
+    re-sent the last good graph under a new seq with its ageing stamp, and every goal planned on it was
+    refused as stale."""
+    from progvlm.sim.faults import FaultConfig
+
+    loop, cloud, bus = lockstep_rig
+    node, world = loop.node, loop.node.robot.world
+    _first_observation(loop, cloud)
+    world.faults = FaultConfig(depth_hole_frac=1.0)  # the sensor goes blind
+    goal = ActionGoal(goal_id="look", scene_seq=cloud.scenes[0].seq,
+                      calls=[ActionCall(name="observe", args={"hold_s": 0.1})])
+    with caplog.at_level("WARNING", logger="progvlm.edge"):
+        assert bus.query(streams.GOAL, KEYS, goal, timeout_s=5.0).accepted
+        for _ in range(20):
+            loop.step()
+    cloud.wait(lambda: len(cloud.results) == 1)
+    assert node.counters["scenes"] == 1 and len(cloud.scenes) == 1  # nothing re-sent
+    assert node.pipeline.counters["bad_frame.InvalidDepthError"] > 20  # the observe call's, then one a step
+    assert node.last_frame_seq > cloud.scenes[0].frame_seq + 20  # a newer frame at each step, not the same one
+    assert any("not used: InvalidDepthError" in r.getMessage() for r in caplog.records)
+    world.faults = FaultConfig()  # it sees again
+    loop.step()
+    cloud.wait(lambda: len(cloud.scenes) == 2)
+    assert cloud.scenes[1].frame_seq == node.last_frame_seq and cloud.scenes[1].stamp_ns > cloud.results[0].stamp_ns
