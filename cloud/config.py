@@ -21,6 +21,10 @@ class PlannerConfig(Config):
     result_timeout_s: float = Field(60.0, gt=0.0)
     scene_timeout_s: float = Field(10.0, gt=0.0)
     reconcile_wait_s: float = Field(2.0, gt=0.0)
+    refusal_backoff_s: float = Field(0.2, ge=0.0, le=60.0)
+    """After a transient refusal (stale or missing scene, busy, holding) the next goal waits this long,
+    doubling with each refusal in a row up to ``refusal_backoff_max_s``; an accepted goal resets it."""
+    refusal_backoff_max_s: float = Field(5.0, ge=0.0, le=600.0)
     slip_mm_max: float = Field(1.0, ge=0.0)
     rebind_radius_m: float = Field(0.04, ge=0.0, le=1.0)
     """An object the edge re-identifies under a new id is matched to the old one within this distance."""

@@ -11,7 +11,9 @@
   it relies on moved (:meth:`GoalRunner.revalidate`), since the edge refuses
   goals planned on scenes older than its limit.
 * ``busy``, ``stale_scene``, ``no_scene`` and ``holding`` refusals are transient:
-  they cost no failure; the planner re-observes and plans again.
+  they cost no failure; the planner re-observes and plans again, after a back-off that doubles with
+  each transient refusal in a row (``refusal_backoff_s`` up to ``refusal_backoff_max_s``), each logged
+  with the edge's reason, so an edge that cannot see does not use up the iterations in seconds.
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ class GoalRunner:
     def __init__(self, memory: TaskMemory, link: EdgeLink, config: PlannerConfig,
                  take_scene: Callable[[SceneGraph], SceneGraph]) -> None:
         self.memory, self.link, self.config, self.take_scene = memory, link, config, take_scene
+        self.refusals_in_a_row = 0
+        """Transient refusals since the last accepted goal (the back-off doubles with each)."""
 
     def run(self, sub: SubtaskRow, mode: str, plan: Plan, scene: SceneGraph) -> ActionResult | None:
         """Send ``plan`` for ``sub``; the result once recorded, or None (refused, or outcome unknown)."""
@@ -57,21 +61,33 @@ class GoalRunner:
             if reply.reason_code in TRANSIENT_REFUSALS:  # not the plan's fault: re-observe, count no failure
                 self.memory.resolve_goal(inflight, "refused", {}, Outcome(sub.status, None, True),
                                          f"{reply.reason_code}: {reply.reason}")
-                fresh = self.link.wait_scene(scene.seq, min(1.0, self.config.scene_timeout_s))
-                if fresh is not None:  # an idle edge may publish no new scene; then plan again on this one
-                    self.take_scene(fresh)
-                else:
-                    time.sleep(0.2)
+                self.back_off(reply.reason_code, reply.reason, scene)
             else:
                 self.resolve(inflight, ActionResult(goal_id=goal.goal_id, status="refused",
                                                     error_code=reply.reason_code, error=reply.reason))
             return None
+        self.refusals_in_a_row = 0
         self.memory.goal_accepted(goal.goal_id)
         res = self.link.wait_result(goal.goal_id, self.config.result_timeout_s)
         if res is None:
             return self.settle_unknown(inflight, 0.0, scene)
         self.resolve(inflight, res)
         return res
+
+    def back_off(self, code: str, reason: str, scene: SceneGraph) -> None:
+        """After a transient refusal: wait the back-off (bounded, logged), then take the newest scene if a
+        newer one came (an idle edge may publish none; the planner then plans again on this one)."""
+        c = self.config
+        self.refusals_in_a_row += 1
+        delay_s = min(c.refusal_backoff_max_s, c.refusal_backoff_s * 2.0 ** (self.refusals_in_a_row - 1))
+        log.warning("goal refused by the edge (%s: %s); %d in a row, planning again in %.2f s", code, reason,
+                    self.refusals_in_a_row, delay_s)
+        t_end = time.monotonic() + delay_s
+        self.link.wait_scene(scene.seq, max(delay_s, min(1.0, c.scene_timeout_s)))
+        time.sleep(max(0.0, t_end - time.monotonic()))
+        fresh = self.link.wait_scene(scene.seq, 0.0)  # the newest, if any came meanwhile
+        if fresh is not None:
+            self.take_scene(fresh)
 
     def revalidate(self, sub: SubtaskRow, scene: SceneGraph) -> int:
         """The scene seq to send a plan with: the newest scene, if nothing the plan relies on moved since."""

@@ -172,6 +172,39 @@ def test_plans_are_revalidated_on_the_newest_scene_and_transient_refusals_cost_n
     assert pick.progress.coarse_failures == 0
 
 
+class BlindLink(InProcessLink):
+    """An edge that cannot see for a while: it refuses the first ``n`` goals as planned on a stale scene,
+    as an edge whose camera drops most frames does, with its reason."""
+
+    def __init__(self, world: StubWorld, n: int) -> None:
+        super().__init__(world)
+        self.n = n
+
+    def send_goal(self, goal, timeout_s):  # type: ignore[no-untyped-def]
+        from progvlm.common.messages import GoalReply
+
+        if self.n > 0:
+            self.n -= 1
+            return GoalReply(goal_id=goal.goal_id, accepted=False, reason_code="stale_scene",
+                             reason="the camera frame is 2.07 s old (limit 2.0 s)")
+        return super().send_goal(goal, timeout_s)
+
+
+def test_transient_refusals_back_off_doubling_to_a_bound_and_say_why(tmp_path: Path,
+                                                                      caplog: pytest.LogCaptureFixture) -> None:
+    world = StubWorld(load_fixture("docking_scene"))
+    link = BlindLink(world, 5)
+    config = PlannerConfig(refusal_backoff_s=0.01, refusal_backoff_max_s=0.04)
+    with caplog.at_level("WARNING", logger="progvlm.cloud.goals"), MemoryStore(tmp_path) as store:
+        report = Planner(OfflineVLM(), TaskMemory(store), link, config).run()
+    assert report.status == "done"
+    lines = [r.getMessage() for r in caplog.records if "refused by the edge" in r.getMessage()]
+    assert len(lines) == 5
+    assert all("stale_scene: the camera frame is 2.07 s old" in line for line in lines)
+    delays = [float(line.rsplit(" in ", 1)[1].split()[0]) for line in lines]
+    assert delays == [0.01, 0.02, 0.04, 0.04, 0.04]  # doubling, bounded
+
+
 def test_a_target_out_of_view_is_looked_for_where_it_was_last_seen(tmp_path: Path) -> None:
     world = StubWorld(load_fixture("truss_scene"))
     link = InProcessLink(world)
