@@ -14,8 +14,11 @@ time advances only inside the robot commands of goals, and stands still while th
 A seed's physics and outcome then do not depend on machine load or on the cloud's latency.
 ``lockstep=False`` is the wall-clock loop a real robot runs.
 
-Ends when the cloud's task memory says done, when the cloud's liveliness goes after
-it was seen, or at the wall-time limit. Writes ``episode.json`` and keyframes
+Ends (``end_reason``) when the cloud's task memory says ``done``; ``failed`` when it marks a subtask
+failed (the planner's run ends there), with ``failure`` saying which, after how many attempts and the
+edge's last unsuccessful result; ``cloud_stopped`` when the cloud sent its final statistics without
+either (out of iterations, no scene); ``cloud_gone`` when its liveliness goes without a word; or
+``timeout`` at the wall-time limit. Writes ``episode.json`` and keyframes
 (scene and wrist camera PNGs when a subtask finishes) into the episode folder.
 """
 
@@ -33,7 +36,7 @@ import numpy as np
 from PIL import Image
 from progvlm.common import streams
 from progvlm.common.bus import Bus
-from progvlm.common.messages import Stats, TaskMemorySnapshot
+from progvlm.common.messages import ActionResult, Stats, SubtaskEntry, TaskMemorySnapshot
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.loops import LockstepLoop, WallClockLoop
@@ -125,6 +128,16 @@ class _Frames:
         self.renderer.close()
 
 
+def describe_failure(sub: SubtaskEntry, last: ActionResult | None) -> str:
+    """Why an episode failed, in one line: the failed subtask and the edge's last unsuccessful result."""
+    text = f"subtask {sub.id} ({sub.kind}) failed after {sub.attempts} attempt(s)"
+    if last is not None:
+        text += f"; last unsuccessful result: {last.status}"
+        if last.error_code or last.error:
+            text += f" ({last.error_code}: {last.error[:300]})"
+    return text
+
+
 def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, cloud: Stats | None,
                  startup_s: float) -> dict[str, Any]:
     """Wall seconds per stage, each from the process that owns it, and their shares of the episode's wall time.
@@ -205,6 +218,10 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
         cloud_stats: list[Stats] = []
         bus.subscribe(streams.STATS, node.keys, lambda _k, m: cloud_stats.append(m), at="cloud")
         bus.watch_liveliness(streams.CLOUD_ALIVE, node.keys, on_cloud)
+        unsuccessful: list[ActionResult] = []
+        bus.subscribe(streams.RESULT, node.keys,
+                      lambda _k, r: unsuccessful.append(r) if r.status != "succeeded" else None)
+        failure = ""
         frames = _Frames(world, out / "keyframes", spec.gif) if spec.keyframes else None
         done_seen: set[str] = set()
         reason = "timeout"
@@ -224,6 +241,15 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
                             frames.keyframe(f"{len(done_seen):03d}_{st.id}_{st.status}", wrist)
                 if snap is not None and snap.done and not node.busy:
                     reason = "done"
+                    break
+                failed = [st for st in snap.subtasks if st.status == "failed"] if snap is not None else []
+                if failed and not node.busy:
+                    reason, failure = "failed", describe_failure(failed[0], unsuccessful[-1] if unsuccessful else None)
+                    break
+                if cloud_stats and cloud_stats[-1].gauges.get("final") and not node.busy:
+                    reason = "cloud_stopped"
+                    failure = (f"the cloud ended its run after {cloud_stats[-1].counters.get('iterations', 0)} "
+                               f"iterations without finishing the task")
                     break
                 if (cloud_seen.is_set() and cloud_gone.is_set() and not node.busy and gone_since
                         and time.monotonic() - gone_since[0] > CLOUD_GRACE_S):
@@ -245,6 +271,7 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
                 frames.close()
     result.update({
         "end_reason": reason,
+        "failure": failure,
         "success": bool(report.success),
         "released": bool(report.released),
         "at_rest": bool(report.at_rest),
