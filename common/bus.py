@@ -102,6 +102,11 @@ def make_config(settings: SessionSettings) -> zenoh.Config:
     conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
     conf.insert_json5("timestamping/enabled", "true")
     conf.insert_json5("transport/link/tx/lease", str(settings.lease_ms))
+    # Shared memory off: Zenoh 1.10 hands any payload over 3 kB between peers on one host through the
+    # sender's shm pool, and the receiver keeps that pool mapped after the sender's session ends: an
+    # edge grew about 20 MB and two /dev/shm mappings per cloud session that sent one. Edge and cloud
+    # are separate machines in deployment, where shm never applies; nothing here puts shm buffers.
+    conf.insert_json5("transport/shared_memory/enabled", "false")
     return conf
 
 
