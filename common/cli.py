@@ -30,6 +30,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "spatial": ("progvlm.bench.spatial:main", "spatial pipeline per-stage cost, rate vs 30 Hz, vs Open3D"),
     "near-zone": ("progvlm.bench.near_zone:main", "near-zone envelope centre error over seeds, vs sim geometry"),
     "mid-zone": ("progvlm.bench.mid_zone:main", "SLPC, mid-zone centre error, relation classes over seeds, vs sim geometry"),
+    "faults": ("progvlm.bench.faults:main", "fault campaigns: sensors, soak, hostile answers, spoofing, restarts, partitions"),
 }
 
 
