@@ -239,7 +239,7 @@ class Executor:
             if self._cancel.wait(seconds):
                 raise CanceledError("canceled while holding")
             return self.robot.state()
-        q = st.q.copy()
+        q = self.kin.clamp(st.q)  # a joint resting at its limit measures a hair past it: hold inside
         for _ in range(int(seconds / self._dt)):
             if self._cancel.is_set():
                 raise CanceledError("canceled while holding")
