@@ -85,3 +85,14 @@ def test_a_target_just_past_a_limit_is_refused_with_its_excess() -> None:
             robot.servo_joints(q)
         q[6] = hi[6] - 1e-4  # inside: accepted
         robot.servo_joints(q)
+
+
+def test_a_failed_episode_says_which_subtask_and_the_edges_last_error() -> None:
+    from progvlm.common.messages import ActionResult, SubtaskEntry
+    from progvlm.sim.episode import describe_failure
+
+    sub = SubtaskEntry(id="g1.insert", kind="insert", status="failed", attempts=6)
+    last = ActionResult(goal_id="g9", status="failed", error_code="jammed", error="no depth progress for 2.0 s")
+    assert describe_failure(sub, last) == ("subtask g1.insert (insert) failed after 6 attempt(s); last unsuccessful "
+                                           "result: failed (jammed: no depth progress for 2.0 s)")
+    assert describe_failure(sub, None) == "subtask g1.insert (insert) failed after 6 attempt(s)"
