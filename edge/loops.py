@@ -92,8 +92,9 @@ class WallClockLoop(_Loop):
         advances only inside commands, makes its camera's next frames meanwhile."""
         node = self.node
         target, deadline, dt = node.folds + n, time.monotonic() + timeout_s, node.robot.control_period_s()
+        q_hold = node.robot.state().q
         while node.folds < target and time.monotonic() < deadline:
-            node.executor.hold(dt)
+            node.executor.hold(dt, q_hold)
 
     def step(self) -> SceneGraph | None:
         """One cycle: publish state; if no goal runs, fold a new frame into the scene graph and publish it."""
@@ -193,13 +194,13 @@ class LockstepLoop(_Loop):
         """Hold the arm still until the camera has a frame newer than the last one read (at most
         ``max_wait_s`` of robot time: a dead camera); None if none came (counted in ``stale_frames``)."""
         node = self.node
-        dt = node.robot.control_period_s()
+        dt, q_hold = node.robot.control_period_s(), node.robot.state().q
         try:
             for _ in range(int(max_wait_s / dt)):
                 frame = node.read_frame(count_stale=False)
                 if frame is not None and frame.seq != node.last_frame_seq:
                     return frame
-                node.executor.hold(dt)
+                node.executor.hold(dt, q_hold)
         except CanceledError:  # the edge is closing
             return None
         node.counters["stale_frames"] += 1
@@ -209,7 +210,7 @@ class LockstepLoop(_Loop):
         """An ``observe`` call, on this loop's thread: fold ``n`` new frames of the still scene, holding
         the arm still until each next camera frame exists (at most ``max_wait_s`` of robot time per frame)."""
         node = self.node
-        dt = node.robot.control_period_s()
+        dt, q_hold = node.robot.control_period_s(), node.robot.state().q
         for _ in range(n):
             for _ in range(int(max_wait_s / dt)):
                 t0, tx0 = time.perf_counter(), node.bus.transport_s
@@ -221,7 +222,7 @@ class LockstepLoop(_Loop):
                 node.timings["seeing_in_goals_s"] += time.perf_counter() - t0 - (node.bus.transport_s - tx0)
                 if folded:
                     break
-                node.executor.hold(dt)
+                node.executor.hold(dt, q_hold)
             else:
                 node.counters["stale_frames"] += 1
                 return

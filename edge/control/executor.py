@@ -233,13 +233,17 @@ class Executor:
             self.robot.servo_joints(self.kin.clamp(brake.step()))
         self.robot.stop()
 
-    def hold(self, seconds: float) -> RobotState:
+    def hold(self, seconds: float, q_hold: FloatArray | None = None) -> RobotState:
+        """Hold the arm still for ``seconds`` at ``q_hold`` (default: where it is now). A caller holding in
+        many short pieces passes the same ``q_hold`` to each: re-reading the measured posture every piece
+        lets the arm sag under gravity, a little more each time."""
         st = self.robot.state()
         if not self.streaming:  # the driver holds its last target by itself
             if self._cancel.wait(seconds):
                 raise CanceledError("canceled while holding")
             return self.robot.state()
-        q = self.kin.clamp(st.q)  # a joint resting at its limit measures a hair past it: hold inside
+        # a joint resting at its limit measures a hair past it: hold inside
+        q = self.kin.clamp(st.q if q_hold is None else q_hold)
         for _ in range(int(seconds / self._dt)):
             if self._cancel.is_set():
                 raise CanceledError("canceled while holding")
