@@ -5,8 +5,8 @@
     progvlm bench faults --only sensors --sensors-cases drop90,tilt10
 
 Each campaign is a module ``progvlm.bench.faults_<name>`` exposing ``run(args) -> dict`` (its figures and
-``pass``: whether each figure meets its goal), and optionally ``add_arguments(parser)`` (its own options,
-prefixed with its name) and ``figures(result) -> list[str]`` (the lines printed). They are imported by name
+``pass``: whether each figure meets its goal), and optionally ``add_arguments(parser)`` (or ``add_args``:
+its own options, prefixed with its name) and ``figures(result) -> list[str]`` (the lines printed). They are imported by name
 only when run, so a campaign that is not installed yet is reported as ``missing`` -- never as a pass --
 and the exit code is 1; a campaign that raises is reported as ``error`` with the exception.
 
@@ -52,8 +52,10 @@ def build_parser(modules: dict[str, ModuleType | None]) -> argparse.ArgumentPars
                    help=f"run only this campaign (repeatable): {', '.join(CAMPAIGNS)}")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     for mod in modules.values():
-        if mod is not None and hasattr(mod, "add_arguments"):
-            mod.add_arguments(p)
+        # a campaign's own options, prefixed with its name (add_args: the same, under its other spelling)
+        add = getattr(mod, "add_arguments", None) or getattr(mod, "add_args", None)
+        if add is not None:
+            add(p)
     return p
 
 

@@ -25,9 +25,14 @@ def test_the_sensors_frames_campaign_runs_end_to_end_and_prints_json(capsys: pyt
 
 
 def test_a_campaign_that_is_not_installed_is_missing_not_passed(capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+
+    result = faults.run_campaign("elsewhere", faults.load("elsewhere"), argparse.Namespace())
+    assert result == {"status": "missing"}
+    assert "elsewhere: MISSING" in capsys.readouterr().out
     absent = [name for name in faults.CAMPAIGNS if faults.load(name) is None]
     if not absent:
-        pytest.skip("every campaign is installed")
+        return  # every campaign of the table is installed: the verb's exit code is checked where one is not
     assert main(["bench", "faults", "--only", absent[0], "--json"]) == 1
     lines = capsys.readouterr().out.strip().splitlines()
     summary = json.loads(lines[-1])
