@@ -18,8 +18,11 @@ The cloud's statistics (planning time, counters) are taken only from the cloud t
 ``stats/cloud`` publisher whose epoch is that of the newest cloud presence token (:class:`_CloudStats`), so
 another client's ``stats/cloud`` cannot write the episode's figures.
 
-Ends when the cloud's task memory says done, when the cloud's liveliness goes after
-it was seen, or at the wall-time limit. Writes ``episode.json`` and keyframes
+Ends (``end_reason``) when the cloud's task memory says ``done``; ``failed`` when it marks a subtask
+failed (the planner's run ends there), with ``failure`` saying which, after how many attempts and the
+edge's last unsuccessful result; ``cloud_stopped`` when the cloud sent its final statistics without
+either (out of iterations, no scene); ``cloud_gone`` when its liveliness goes without a word; or
+``timeout`` at the wall-time limit. Writes ``episode.json`` and keyframes
 (scene and wrist camera PNGs when a subtask finishes) into the episode folder.
 """
 
@@ -38,7 +41,7 @@ from PIL import Image
 from progvlm.common import epochs, streams
 from progvlm.common.bus import Bus
 from progvlm.common.epochs import Epoch
-from progvlm.common.messages import Stats, TaskMemorySnapshot
+from progvlm.common.messages import ActionResult, Stats, SubtaskEntry, TaskMemorySnapshot
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.loops import LockstepLoop, WallClockLoop
@@ -161,6 +164,16 @@ class _Frames:
         self.renderer.close()
 
 
+def describe_failure(sub: SubtaskEntry, last: ActionResult | None) -> str:
+    """Why an episode failed, in one line: the failed subtask and the edge's last unsuccessful result."""
+    text = f"subtask {sub.id} ({sub.kind}) failed after {sub.attempts} attempt(s)"
+    if last is not None:
+        text += f"; last unsuccessful result: {last.status}"
+        if last.error_code or last.error:
+            text += f" ({last.error_code}: {last.error[:300]})"
+    return text
+
+
 def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, cloud: Stats | None,
                  startup_s: float) -> dict[str, Any]:
     """Wall seconds per stage, each from the process that owns it, and their shares of the episode's wall time.
@@ -243,6 +256,10 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
         bus.watch_liveliness(streams.CLOUD_ALIVE, node.keys, cloud_stats.on_token)
         bus.subscribe_tagged(streams.STATS, node.keys, cloud_stats.on_stats, at="cloud")
         bus.watch_liveliness(streams.CLOUD_ALIVE, node.keys, on_cloud)
+        unsuccessful: list[ActionResult] = []
+        bus.subscribe(streams.RESULT, node.keys,
+                      lambda _k, r: unsuccessful.append(r) if r.status != "succeeded" else None)
+        failure = ""
         frames = _Frames(world, out / "keyframes", spec.gif) if spec.keyframes else None
         done_seen: set[str] = set()
         reason = "timeout"
@@ -262,6 +279,15 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
                             frames.keyframe(f"{len(done_seen):03d}_{st.id}_{st.status}", wrist)
                 if snap is not None and snap.done and not node.busy:
                     reason = "done"
+                    break
+                failed = [st for st in snap.subtasks if st.status == "failed"] if snap is not None else []
+                if failed and not node.busy:
+                    reason, failure = "failed", describe_failure(failed[0], unsuccessful[-1] if unsuccessful else None)
+                    break
+                if cloud_stats and cloud_stats[-1].gauges.get("final") and not node.busy:
+                    reason = "cloud_stopped"
+                    failure = (f"the cloud ended its run after {cloud_stats[-1].counters.get('iterations', 0)} "
+                               f"iterations without finishing the task")
                     break
                 if (cloud_seen.is_set() and cloud_gone.is_set() and not node.busy and gone_since
                         and time.monotonic() - gone_since[0] > CLOUD_GRACE_S):
@@ -283,6 +309,7 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
                 frames.close()
     result.update({
         "end_reason": reason,
+        "failure": failure,
         "success": bool(report.success),
         "released": bool(report.released),
         "at_rest": bool(report.at_rest),

@@ -230,16 +230,20 @@ class Executor:
     def _brake(self, q: FloatArray, dq: FloatArray) -> None:
         brake = Brake(q, dq, np.zeros(7), self.config.caps.max_dynamics_factor, self._dt)
         while not brake.done:
-            self.robot.servo_joints(self.kin.clamp(brake.step(), margin=0.0))
+            self.robot.servo_joints(self.kin.clamp(brake.step()))
         self.robot.stop()
 
-    def hold(self, seconds: float) -> RobotState:
+    def hold(self, seconds: float, q_hold: FloatArray | None = None) -> RobotState:
+        """Hold the arm still for ``seconds`` at ``q_hold`` (default: where it is now). A caller holding in
+        many short pieces passes the same ``q_hold`` to each: re-reading the measured posture every piece
+        lets the arm sag under gravity, a little more each time."""
         st = self.robot.state()
         if not self.streaming:  # the driver holds its last target by itself
             if self._cancel.wait(seconds):
                 raise CanceledError("canceled while holding")
             return self.robot.state()
-        q = st.q.copy()
+        # a joint resting at its limit measures a hair past it: hold inside
+        q = self.kin.clamp(st.q if q_hold is None else q_hold)
         for _ in range(int(seconds / self._dt)):
             if self._cancel.is_set():
                 raise CanceledError("canceled while holding")
