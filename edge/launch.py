@@ -26,6 +26,7 @@ from progvlm.edge.interfaces import CAMERAS, ROBOTS
 from progvlm.edge.loops import LockstepLoop, WallClockLoop
 from progvlm.edge.node import EdgeNode
 from progvlm.edge.spatial.config import SpatialConfig
+from progvlm.edge.spatial.masks import SEGMENTERS
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 from progvlm.edge.spatial.warmup import warm_up
 
@@ -50,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=0.0, help="stop after this many wall seconds (0: until signalled)")
     p.add_argument("--no-dual-layer", action="store_true",
                    help="ablation: objects as centroid points only (no zones, envelopes or component voxels)")
+    p.add_argument("--mask", default=SpatialConfig().mask, choices=SEGMENTERS.names(),
+                   help="instance masks: rgbd (made here from colour and depth) or oracle (the camera's own; "
+                        "in the simulator the renderer's segmentation, for ablations only); default %(default)s")
     p.add_argument("--log-level", default="INFO")
     add_session_args(p)
     return p
@@ -90,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     # Compile or load the perception kernels now, not on the first frame the control loop waits for.
     log.info("spatial kernels ready in %.1f s", warm_up())
     with robot, camera, Bus(session_settings(args), clock=camera.now_ns) as bus:
-        pipeline = SpatialPipeline(SpatialConfig(dual_layer=not args.no_dual_layer), instruction=instruction)
+        pipeline = SpatialPipeline(SpatialConfig(dual_layer=not args.no_dual_layer, mask=args.mask),
+                                   instruction=instruction)
         node = EdgeNode(bus, args.name, robot, camera, pipeline, Executor(robot),
                         instruction=instruction, inline_goals=lockstep).start()
         loop = LockstepLoop(node) if lockstep else WallClockLoop(node)

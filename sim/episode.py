@@ -62,6 +62,8 @@ class EpisodeSpec:
     lockstep: bool = True
     dual_layer: bool = True
     """False: the edge's perception runs the paper's w/o-dual-layer ablation (SpatialConfig.dual_layer)."""
+    mask: str = SpatialConfig().mask
+    """The edge's segmenter (SpatialConfig.mask): its own ``rgbd``, or ``oracle``, the renderer's (ablation)."""
     lease_ms: int = 10_000
     """Zenoh link lease of every session of the episode. A loaded host can starve a process past the
     1 s default, which drops its link and the messages in flight; one host needs no fast loss detection."""
@@ -187,7 +189,7 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
 
     settings = SessionSettings(**{"listen" if listen else "connect": [endpoint]}, lease_ms=spec.lease_ms)
     with robot, camera, Bus(settings, clock=camera.now_ns) as bus:
-        pipeline = SpatialPipeline(SpatialConfig(dual_layer=spec.dual_layer), instruction=instruction)
+        pipeline = SpatialPipeline(SpatialConfig(dual_layer=spec.dual_layer, mask=spec.mask), instruction=instruction)
         node = EdgeNode(bus, spec.robot_name, robot, camera, pipeline, Executor(robot), instruction=instruction,
                         inline_goals=spec.lockstep).start()
         loop = LockstepLoop(node) if spec.lockstep else WallClockLoop(node)

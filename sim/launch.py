@@ -34,6 +34,8 @@ from progvlm.common.errors import ConfigError
 from progvlm.common.messages import ActionResult, TaskMemorySnapshot
 from progvlm.common.recorder import MessageRecorder
 from progvlm.common.settings import SessionSettings
+from progvlm.edge.spatial.config import SpatialConfig
+from progvlm.edge.spatial.masks import SEGMENTERS
 from progvlm.sim.episode import EpisodeSpec, run_sim_edge
 from progvlm.sim.metrics import summarize
 from progvlm.sim.tasks import check_seeds, task_names
@@ -153,6 +155,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nudge-mm", type=float, default=0.0, help="receptacle nudge during the fine phase")
     p.add_argument("--knob", action="append", default=[], metavar="K=V", help="task variation knob (repeatable)")
     p.add_argument("--fault-rate", type=float, default=0.0, help="fraction of VLM answers corrupted")
+    p.add_argument("--mask", default=SpatialConfig().mask, choices=SEGMENTERS.names(),
+                   help="the edge's instance masks: rgbd (made from colour and depth) or oracle (the renderer's "
+                        "segmentation: an ablation, no robot has it); default %(default)s")
     for a in ABLATIONS:
         p.add_argument(f"--{a}", action="store_true", help=f"ablation: {a.replace('-', ' ')}")
     p.add_argument("--wall-clock", action="store_true",
@@ -178,7 +183,8 @@ def episode_specs(args: argparse.Namespace) -> list[EpisodeSpec]:
     knobs = {k: float(v) for k, _, v in (s.partition("=") for s in args.knob)}
     return [EpisodeSpec(args.task, args.seed + k, faults=faults, knobs=knobs, timeout_s=args.timeout,
                         keyframes=not args.no_keyframes, gif=not args.no_keyframes, lockstep=not args.wall_clock,
-                        lease_ms=1000 if args.wall_clock else 10_000, dual_layer=not args.no_dual_layer)
+                        lease_ms=1000 if args.wall_clock else 10_000, dual_layer=not args.no_dual_layer,
+                        mask=args.mask)
             for k in range(args.episodes)]
 
 

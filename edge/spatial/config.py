@@ -73,6 +73,25 @@ class SegmentConfig(Config):
     """Depth-clustering fallback: a jump of this fraction of the depth between neighbours is an edge."""
 
 
+class MaskConfig(Config):
+    """The class-agnostic RGB-D segmenter (:mod:`~progvlm.edge.spatial.rgbd_masks`)."""
+
+    plane_m: float = Field(0.004, gt=0.0, le=0.05)
+    """A pixel this close to the support plane (plus the depth noise, ``plane_noise_per_m2`` · z²) is support."""
+    plane_noise_per_m2: float = Field(0.01, ge=0.0, le=1.0)
+    """Stereo noise grows as z²: the plane band widens by this times the squared depth (5 mm more at 0.7 m)."""
+    edge_rel: float = Field(0.015, gt=0.0, le=1.0)
+    """A depth jump of this fraction of the depth between neighbours is an edge between surfaces."""
+    colour_delta_e: float = Field(18.0, gt=0.0, le=200.0)
+    """Neighbours further apart than this in CIELAB (ΔE*ab) may be two objects ..."""
+    shading_deg: float = Field(8.0, ge=0.0, le=90.0)
+    """... unless their linear-RGB vectors are within this angle: the same paint under other light."""
+    min_pixels: int = Field(40, ge=1, le=1_000_000)
+    """Components with fewer pixels are dropped (speckle, flying pixels)."""
+    track_gate_m: float = Field(0.04, gt=0.0, le=1.0)
+    """A component keeps the id of the track whose centroid it is this close to (base or tool frame)."""
+
+
 class RegistrationConfig(Config):
     samples_per_element: float = Field(1.5, ge=0.5, le=16.0)
     """Pixels sampled per element edge: the pixel stride is l / (samples · pixel footprint)."""
@@ -159,6 +178,10 @@ class FrameConfig(Config):
 class SpatialConfig(Config):
     zones: ZoneConfig = ZoneConfig()
     segments: SegmentConfig = SegmentConfig()
+    mask: str = "rgbd"
+    """The segmenter (:data:`~progvlm.edge.spatial.masks.SEGMENTERS`): ``rgbd`` segments from colour and
+    depth; ``oracle`` takes the camera's own mask (the simulator's renderer), for ablations only."""
+    masks: MaskConfig = MaskConfig()
     registration: RegistrationConfig = RegistrationConfig()
     envelopes: EnvelopeConfig = EnvelopeConfig()
     network: NetworkConfig = NetworkConfig()

@@ -1,13 +1,14 @@
 """The edge's dual-layer perception, frame by frame.
 
-    pipe = SpatialPipeline(SpatialConfig(), "attributes", "Dock the plug into the receptacle.")
+    pipe = SpatialPipeline(SpatialConfig(), "attributes", "Dock the plug into the receptacle.")   # masks: config.mask
     graph = pipe.update(camera.read_latest(50.0), robot.state())   # -> SceneGraph
 
 I/O contract: reads one :class:`~progvlm.edge.interfaces.RGBDFrame` and the
 :class:`~progvlm.edge.interfaces.RobotState` sampled with it; returns a
 :class:`~progvlm.common.messages.SceneGraph` (base frame, as the wire carries it) that the edge
 process publishes on ``progvlm/<robot>/scene``. Nothing here reads ground truth: only pixels,
-depth, the mask (if the camera has one), K, T_ee_cam and the robot state.
+depth, K, T_ee_cam and the robot state. The camera's own mask is read only with the ``oracle``
+segmenter (an ablation); with any other, ``frame.mask`` is hidden from every stage.
 
 Stages, each a method of :meth:`SpatialPipeline.update` over the module that owns its policy
 (``timings`` holds the last frame's CPU seconds per stage, ``time.process_time``, so other load
@@ -15,7 +16,7 @@ on the machine does not inflate them):
 
 ========== ================================================================================
 check      :mod:`.frames`: the frame is usable, else a typed ``BadFrameError``
-segments   :mod:`.segments`: instance segments of the mask (or of the depth, without one)
+segments   :mod:`.masks` (the segmenter, ``SpatialConfig.mask``), then :mod:`.segments`: its instances
 support    :mod:`.support`: the table plane, refit when due, the robot's hand left out
 register   :mod:`.registration`: task pixels at each zone's stride -> space elements, features
 label      :mod:`.labeling`: instruction phrases for the segments
@@ -31,7 +32,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -43,6 +44,7 @@ from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.envelopes import Envelope, SupportPlane, fit
 from progvlm.edge.spatial.frames import check_frame
 from progvlm.edge.spatial.labeling import LABELERS, Label, Labeler, SegmentFeatures, describe_segments
+from progvlm.edge.spatial.masks import SEGMENTERS, Segmenter
 from progvlm.edge.spatial.network import Candidate, SpatialNetwork, ViewUse, label_vote
 from progvlm.edge.spatial.partition import Zone, edges, zone_of, zone_with_hysteresis
 from progvlm.edge.spatial.projection import DepthArray, RayCache, backproject, compose_T_base_cam
@@ -54,7 +56,7 @@ from progvlm.edge.spatial.registration import (
     select_pixels,
 )
 from progvlm.edge.spatial.scene_graph import build_scene_graph, empty_scene_graph
-from progvlm.edge.spatial.segments import Segment, Segmentation, find_segments, mask_from_depth, unclaimed_pixels
+from progvlm.edge.spatial.segments import Segment, Segmentation, find_segments, unclaimed_pixels
 from progvlm.edge.spatial.support import SupportTracker
 from progvlm.edge.spatial.view_union import Fused, ViewUnion
 from progvlm.edge.spatial.visibility import in_view, occluded, truncated
@@ -105,9 +107,13 @@ class _Fitted:
 class SpatialPipeline:
     """Segments → labels → registered elements → envelopes → tracked network → scene graph."""
 
-    def __init__(self, config: SpatialConfig | None = None, labeler: Labeler | str = "attributes", instruction: str = "") -> None:
+    def __init__(self, config: SpatialConfig | None = None, labeler: Labeler | str = "attributes", instruction: str = "",
+                 segmenter: Segmenter | str | None = None) -> None:
         self.config = config or SpatialConfig()
         self.labeler: Labeler = LABELERS.resolve(labeler)() if isinstance(labeler, str) else labeler
+        segmenter = self.config.mask if segmenter is None else segmenter
+        self.segmenter: Segmenter = (SEGMENTERS.resolve(segmenter)(self.config.masks) if isinstance(segmenter, str)
+                                     else segmenter)
         self.instruction = instruction
         self.network = SpatialNetwork(self.config.network)
         self.rays = RayCache()
@@ -142,6 +148,8 @@ class SpatialPipeline:
 
     def update(self, frame: RGBDFrame, state: RobotState) -> SceneGraph:
         """Fold one frame into the spatial network and return the scene graph."""
+        if frame.mask is not None and not self.segmenter.reads_camera_mask:
+            frame = replace(frame, mask=None)  # no stage may read a renderer's mask unless it is the oracle
         try:
             self._check(frame, state)
             view = self._segments(frame, state)
@@ -179,7 +187,7 @@ class SpatialPipeline:
         focus = track.envelope.mean.copy() if track is not None else np.asarray(T_base_ee[:3, 3], dtype=np.float64)
         t = time.process_time()
         cfg = self.config.segments
-        mask = frame.mask if frame.mask is not None else mask_from_depth(frame.depth_m, frame.K, cfg, self.rays)
+        mask = self.segmenter.segment(frame, T_base_ee)
         depth = np.asarray(frame.depth_m)
         seg = find_segments(mask, depth, cfg)
         if not seg.objects and not seg.background:
