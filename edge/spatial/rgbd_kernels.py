@@ -25,11 +25,13 @@ def _f(t: float) -> float:
 
 @njit
 def pixel_classes(rgb: npt.NDArray[np.uint8], depth: FloatArray, rays: FloatArray, n_cam: FloatArray, d_cam: float,
-                  plane_m: float, noise_per_m2: float, edge_rel: float, delta_e: float, cos_shade: float
-                  ) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+                  plane_m: float, noise_per_m2: float, edge_rel: float, delta_e: float, cos_shade: float,
+                  lab_support: FloatArray) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
     """Per pixel: above the support band, on an edge between two pixels above it (a depth jump or a
     paint boundary; see :mod:`~progvlm.edge.spatial.rgbd_masks`), and support (valid depth inside
-    the band or behind it). Colour is converted only above the band: most of a view is table."""
+    the band or behind it). In the upper half of the band, a pixel whose colour is further than
+    ``delta_e`` from the support's (``lab_support``) is above it too: a thin plate on the table.
+    Colour is converted only there and above the band: most of a view is table."""
     h, w = depth.shape
     lab = np.empty((h, w, 3))
     unit = np.empty((h, w, 3))
@@ -40,19 +42,26 @@ def pixel_classes(rgb: npt.NDArray[np.uint8], depth: FloatArray, rays: FloatArra
         for u in range(w):
             i = v * w + u
             z = depth[v, u]
-            if z > 0:
-                height = (rays[i, 0] * n_cam[0] + rays[i, 1] * n_cam[1] + rays[i, 2] * n_cam[2]) * z + d_cam
-                if height > plane_m + noise_per_m2 * z * z:
-                    above[v, u] = True
-                else:
-                    support[v, u] = True
-            if not above[v, u]:
+            if z <= 0:
+                continue
+            height = (rays[i, 0] * n_cam[0] + rays[i, 1] * n_cam[1] + rays[i, 2] * n_cam[2]) * z + d_cam
+            band = plane_m + noise_per_m2 * z * z
+            if height <= 0.5 * band:
+                support[v, u] = True
                 continue  # colour matters only between pixels that may belong to a component
             r, g, b = _LUT[rgb[v, u, 0]], _LUT[rgb[v, u, 1]], _LUT[rgb[v, u, 2]]
             x = _f(_M_NORM[0, 0] * r + _M_NORM[0, 1] * g + _M_NORM[0, 2] * b)
             y = _f(_M_NORM[1, 0] * r + _M_NORM[1, 1] * g + _M_NORM[1, 2] * b)
             zz = _f(_M_NORM[2, 0] * r + _M_NORM[2, 1] * g + _M_NORM[2, 2] * b)
             lab[v, u, 0], lab[v, u, 1], lab[v, u, 2] = 116.0 * y - 16.0, 500.0 * (x - y), 200.0 * (y - zz)
+            if height <= band:
+                d0 = lab[v, u, 0] - lab_support[0]
+                d1 = lab[v, u, 1] - lab_support[1]
+                d2 = lab[v, u, 2] - lab_support[2]
+                if d0 * d0 + d1 * d1 + d2 * d2 <= delta_e * delta_e:
+                    support[v, u] = True
+                    continue
+            above[v, u] = True
             r, g, b = r + 1e-3, g + 1e-3, b + 1e-3
             norm = np.sqrt(r * r + g * g + b * b)
             unit[v, u, 0], unit[v, u, 1], unit[v, u, 2] = r / norm, g / norm, b / norm

@@ -11,7 +11,8 @@ Per frame, in order:
    fills the image must not take that top for the support. A fresh fit replaces the held plane when
    it is the same plane (a closer, better view) or lies below it (the held one was a raised top); a
    fit above it, or tilted, is ignored. Pixels within the band ``plane_m + plane_noise_per_m2 · z²``
-   of it, or behind it, are support (0).
+   of it, or behind it, are support (0), except, in the band's upper half, those whose colour is
+   further than ``colour_delta_e`` from the support's (a thin plate on the table).
 2. **Edges.** Between 4-neighbours: a depth jump of more than ``edge_rel · z`` (the farther pixel is
    marked, so an occluder keeps its silhouette), or a CIELAB distance above ``colour_delta_e``
    whose linear-RGB vectors are more than ``shading_deg`` apart (two paints, not one paint in
@@ -19,7 +20,8 @@ Per frame, in order:
 3. **Components** of the above-support, non-edge pixels (``scipy.ndimage.label``, 4-connected),
    those under ``min_pixels`` dropped. A component enclosed by one other and deeper than it (a
    bore's floor seen through its mouth) joins it. Edge pixels then take a 4-neighbour's label if
-   their depths agree (two rounds), so the outline is not lost.
+   their depths agree (two rounds), so the outline is not lost. A hole in a component that looks
+   like it (CIELAB, nearer its colour than the support's) is part of it: a slot's floor.
 4. **Self mask.** A component mostly inside the gripper's box (:data:`~progvlm.edge.spatial.frames.HAND_BOX_HALF_M`)
    is the robot's own hand: 0.
 5. **Ids.** Each component's centroid, in the base frame and in the tool frame, is matched
@@ -35,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 from progvlm.edge.interfaces import RGBDFrame
+from progvlm.edge.spatial.colour import srgb_to_lab
 from progvlm.edge.spatial.config import MaskConfig
 from progvlm.edge.spatial.frames import HAND_BOX_CENTER_EE, HAND_BOX_HALF_M
 from progvlm.edge.spatial.masks import Mask, Segmenter
@@ -96,10 +99,13 @@ class RGBDSegmenter(Segmenter):
         self._frame_index += 1
         if plane_cam is None:
             return np.zeros((h, w), dtype=np.int32)
+        lab_support = self._support_colour(frame.rgb, rays, depth, plane_cam)
         above, edge, support = pixel_classes(
             np.ascontiguousarray(frame.rgb), depth, rays, plane_cam[0], plane_cam[1], cfg.plane_m,
-            cfg.plane_noise_per_m2, cfg.edge_rel, cfg.colour_delta_e, float(np.cos(np.radians(cfg.shading_deg))))
+            cfg.plane_noise_per_m2, cfg.edge_rel, cfg.colour_delta_e, float(np.cos(np.radians(cfg.shading_deg))),
+            lab_support)
         labels = self._components(depth, above, edge, support)
+        labels = self._fill_holes(labels, frame.rgb, lab_support)
         counts, sums = component_sums(labels, rays, depth, np.ascontiguousarray(frame.T_ee_cam, dtype=np.float64),
                                       HAND_BOX_CENTER_EE, HAND_BOX_HALF_M, int(labels.max(initial=0)))
         return self._track(labels, counts, sums, T_base_cam)
@@ -126,12 +132,28 @@ class RGBDSegmenter(Segmenter):
             if fresh is not None and (not posed or float((R @ fresh.normal)[2]) >= MIN_UP_DOT):
                 n_c, d_c = fresh.normal, fresh.offset
                 inl = np.abs(pts @ n_c + d_c) <= thr
-                if held is None or float(np.median(pts[inl] @ held[0] + held[1])) < 2 * thr:
-                    # the same plane as the held one, or below it: take it (in the base frame)
+                offset = float(np.median(pts[inl] @ held[0] + held[1])) if held is not None else 0.0
+                if held is None or abs(offset) < 0.5 * thr or offset < -2 * thr:
+                    # the same plane as the held one (a refit), or clearly below it (the held one was a
+                    # raised top): take it, in the base frame. A fit a little above it is a thin plate's top.
                     n_b = R @ n_c
                     self._plane = (n_b, float(d_c - n_b @ t))
                     held = (n_c, d_c)
         return held
+
+    def _support_colour(self, rgb: npt.NDArray[np.uint8], rays: FloatArray, depth: FloatArray,
+                        plane_cam: tuple[FloatArray, float]) -> FloatArray:
+        """The support's CIELAB colour: the median over a stride-8 sample of the pixels within a
+        plane_m of it (NaN-free; a view with none gives a colour no pixel is near)."""
+        w = depth.shape[1]
+        vv, uu = np.nonzero(depth[::8, ::8] > 0)
+        idx = vv * 8 * w + uu * 8
+        height = (rays[idx] @ plane_cam[0]) * depth.ravel()[idx] + plane_cam[1]
+        on = np.abs(height) <= self.config.plane_m
+        if not on.any():
+            return np.full(3, 1e6)
+        lab: FloatArray = np.median(srgb_to_lab(rgb[vv[on] * 8, uu[on] * 8]), axis=0)
+        return lab
 
     # --- 2-3. edges and components --------------------------------------------------------
 
@@ -179,6 +201,27 @@ class RGBDSegmenter(Segmenter):
                 win[own] = best
                 sizes[best] += sizes[k]
                 sizes[k] = 0
+        return labels
+
+    def _fill_holes(self, labels: npt.NDArray[np.int32], rgb: npt.NDArray[np.uint8],
+                    lab_support: FloatArray) -> npt.NDArray[np.int32]:
+        """Give a component the holes in it that look like it rather than like the support (a slot's
+        floor, a few mm over the table, is inside the plane band; the table seen through a ring is not)."""
+        for k, box in enumerate(ndimage.find_objects(labels), start=1):
+            if box is None:
+                continue
+            win = labels[box]
+            own = win == k
+            holes, n = ndimage.label(ndimage.binary_fill_holes(own) & (win == 0))
+            if n == 0:
+                continue
+            rgb_box = rgb[box]
+            lab_own = np.median(srgb_to_lab(rgb_box[own][::4]), axis=0)
+            for j in range(1, n + 1):
+                hole = holes == j
+                lab_hole = np.median(srgb_to_lab(rgb_box[hole]), axis=0)
+                if np.linalg.norm(lab_hole - lab_own) < np.linalg.norm(lab_hole - lab_support):
+                    win[hole] = k
         return labels
 
     # --- 4-5. self mask and ids --------------------------------------------------------------

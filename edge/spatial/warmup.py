@@ -10,7 +10,7 @@ process warms up before it serves scenes, so its first frame does not stall the 
 The frames are synthetic (:mod:`~progvlm.edge.spatial.synthetic`), float32 depth and int32 masks
 as cameras deliver them, from high views (every part in the mid zone) and from 4 cm over a plug
 (the near zone, its views' union and components; last with the plug grasped), with and without
-an instance mask.
+the camera's instance mask (the ``oracle`` segmenter) and with the edge's own (``rgbd``).
 """
 
 from __future__ import annotations
@@ -39,8 +39,9 @@ _VIEWS = [(ee_looking_down(0.48, 0.0, 0.40), T_EE_CAM), (ee_looking_down(0.48, 0
 def warm_up(instruction: str = "Dock the plug into the green receptacle.") -> float:
     """Run every kernel once; return the seconds it took (compiling, or loading the cache)."""
     t0 = time.perf_counter()
-    for with_mask in (True, False):
-        pipe = SpatialPipeline(SpatialConfig(), instruction=instruction)
+    for mask in ("oracle", "rgbd"):
+        with_mask = mask == "oracle"
+        pipe = SpatialPipeline(SpatialConfig(mask=mask), instruction=instruction)
         for k, (T, T_ee_cam) in enumerate(_VIEWS + [_VIEWS[-1]]):
             frame, state = frame_and_state(_SCENE, T, T_ee_cam, 320, 240, seq=k + 1, stamp_ns=(k + 1) * 33_333_333,
                                            noise_m=0.0005, with_mask=with_mask, grasped=k == len(_VIEWS))
