@@ -30,6 +30,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "spatial": ("progvlm.bench.spatial:main", "spatial pipeline per-stage cost, rate vs 30 Hz, vs Open3D"),
     "near-zone": ("progvlm.bench.near_zone:main", "near-zone envelope centre error over seeds, vs sim geometry"),
     "mid-zone": ("progvlm.bench.mid_zone:main", "SLPC, mid-zone centre error, relation classes over seeds, vs sim geometry"),
+    "masks": ("progvlm.bench.masks:main", "the edge's own instance masks: IoU to the renderer's, cost vs the oracle"),
 }
 
 

@@ -89,3 +89,28 @@ def relation_agreement(world: World, graph: SceneGraph, ids: dict[str, int]) -> 
         agree += (classify(float(D[a, b])) in ("containing", "contact")) == touching
         total += 1
     return agree, total
+
+
+def mask_ious(predicted: np.ndarray, truth: np.ndarray, min_pixels: int = 40) -> dict[int, float]:
+    """Instance IoU of a predicted mask against the renderer's: each true instance of at least
+    ``min_pixels`` pixels is matched to one predicted instance (Hungarian, on IoU) and scored by it
+    (0 if none). Ids in either mask are arbitrary; 0 is no instance in both."""
+    from scipy.optimize import linear_sum_assignment
+
+    t_ids, t_inv = np.unique(truth.ravel(), return_inverse=True)
+    p_ids, p_inv = np.unique(predicted.ravel(), return_inverse=True)
+    pairs = t_inv.ravel() * len(p_ids) + p_inv.ravel()
+    inter = np.bincount(pairs, minlength=len(t_ids) * len(p_ids)).reshape(len(t_ids), len(p_ids)).astype(np.float64)
+    t_area, p_area = inter.sum(axis=1), inter.sum(axis=0)
+    keep_t = (t_ids > 0) & (t_area >= min_pixels)
+    keep_p = p_ids > 0
+    if not keep_t.any():
+        return {}
+    inter = inter[keep_t][:, keep_p]
+    iou = inter / (t_area[keep_t, None] + p_area[None, keep_p] - inter)
+    out = dict.fromkeys((int(i) for i in t_ids[keep_t]), 0.0)
+    if iou.shape[1]:
+        rows, cols = linear_sum_assignment(-iou)
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+            out[int(t_ids[keep_t][r])] = float(iou[r, c])
+    return out

@@ -178,9 +178,11 @@ class FrameConfig(Config):
 class SpatialConfig(Config):
     zones: ZoneConfig = ZoneConfig()
     segments: SegmentConfig = SegmentConfig()
-    mask: str = "rgbd"
+    mask: str = "oracle"
     """The segmenter (:data:`~progvlm.edge.spatial.masks.SEGMENTERS`): ``rgbd`` segments from colour and
-    depth; ``oracle`` takes the camera's own mask (the simulator's renderer), for ablations only."""
+    depth; ``oracle`` takes the camera's own mask (the simulator's renderer's), or ``rgbd``'s for a camera
+    without one. ``oracle`` stays the default until the paper's tasks succeed on ``rgbd`` (see
+    docs/architecture.md, "Instance masks")."""
     masks: MaskConfig = MaskConfig()
     registration: RegistrationConfig = RegistrationConfig()
     envelopes: EnvelopeConfig = EnvelopeConfig()

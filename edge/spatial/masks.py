@@ -8,9 +8,11 @@ Backends:
 ========  ==========================================================================================
 rgbd      :class:`~progvlm.edge.spatial.rgbd_masks.RGBDSegmenter`: class-agnostic, from colour and
           depth alone (support-plane removal, depth and CIELAB colour edges, connected components,
-          ids tracked across frames). The default.
-oracle    :class:`OracleSegmenter`: the camera's own mask. In the simulator that is the renderer's
-          segmentation (the ground truth), so it is for ablations only: no robot has it.
+          ids tracked across frames).
+oracle    :class:`OracleSegmenter`: the camera's own mask (``rgbd`` for a camera without one). In the
+          simulator that is the renderer's segmentation, the ground truth: no robot has it. The
+          default for now (``SpatialConfig.mask``), because the paper's tasks do not yet succeed on
+          ``rgbd`` masks (see docs/architecture.md, "Instance masks").
 ========  ==========================================================================================
 
 A learned segmenter (a SAM-class model, or a VLM's panoptic output as in the paper) plugs in as
@@ -24,7 +26,6 @@ import abc
 
 import numpy as np
 import numpy.typing as npt
-from progvlm.common.errors import ConfigError
 from progvlm.common.registry import Registry
 from progvlm.edge.interfaces import RGBDFrame
 from progvlm.edge.spatial.config import MaskConfig
@@ -60,15 +61,26 @@ class Segmenter(abc.ABC):
 
 
 class OracleSegmenter(Segmenter):
-    """The camera's own mask, unchanged. In the simulator, the renderer's segmentation: ablations only."""
+    """The camera's own mask, unchanged; in the simulator, the renderer's segmentation (ablations only).
+    A frame without one (a RealSense) is segmented by ``rgbd``, so a pipeline on this backend still runs
+    on a camera that has no segmenter."""
 
     reads_camera_mask = True
 
+    def __init__(self, config: MaskConfig | None = None) -> None:
+        super().__init__(config)
+        self._own: Segmenter | None = None
+
     def segment(self, frame: RGBDFrame, T_base_ee: FloatArray | None = None) -> Mask:
-        if frame.mask is None:
-            raise ConfigError("mask 'oracle' needs a camera that delivers an instance mask; this frame has "
-                              "none. Use mask 'rgbd' (available: " + ", ".join(SEGMENTERS.names()) + ")")
-        return np.asarray(frame.mask, dtype=np.int32)
+        if frame.mask is not None:
+            return np.asarray(frame.mask, dtype=np.int32)
+        if self._own is None:
+            self._own = SEGMENTERS.resolve("rgbd")(self.config)
+        return self._own.segment(frame, T_base_ee)
+
+    def reset(self) -> None:
+        if self._own is not None:
+            self._own.reset()
 
 
 SEGMENTERS: Registry[Segmenter] = Registry("segmenter", Segmenter, "progvlm.segmenters")

@@ -190,7 +190,9 @@ class SpatialPipeline:
         mask = self.segmenter.segment(frame, T_base_ee)
         depth = np.asarray(frame.depth_m)
         seg = find_segments(mask, depth, cfg)
-        if not seg.objects and not seg.background:
+        if not seg.objects and not seg.background and self.segmenter.reads_camera_mask:
+            # A camera's mask with nothing in it is a broken frame; a view the edge segmented itself and
+            # found empty (only table, or only the part in the hand) is an observation like any other.
             raise EmptyMaskError("no segment of the mask has usable depth")
         rays = self.rays.rays(frame.K, frame.height, frame.width)
         view = _View(frame, T_base_ee, T_base_cam, focus, mask, depth, depth.reshape(-1), rays, seg)
