@@ -103,15 +103,14 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{task} seed {seed}: home {np.median(r['home']) if r['home'] else float('nan'):.3f} "
                   f"near {np.median(r['near']) if r['near'] else float('nan'):.3f} (median IoU), "
                   f"{1e3 * np.mean(c):.1f} ms/frame", flush=True)
-        row = {kind: _stats(v) for kind, v in ious.items()} | {
-            "all": _stats(ious["home"] + ious["near"]), "seeds": args.seeds or DEFAULT_SEEDS.get(task, "0-19"),
-            "cpu_ms_per_frame": 1e3 * float(np.mean(cost)), "oracle_cpu_ms_per_frame": 1e3 * float(np.mean(cost_oracle)),
-            "frames": len(cost)}
-        result["tasks"][task] = row
-        print(f"{task} seeds {row['seeds']}: IoU median / p10  home {row['home']['median']:.3f} / "
-              f"{row['home']['p10']:.3f}  near {row['near']['median']:.3f} / {row['near']['p10']:.3f}  all "
-              f"{row['all']['median']:.3f} / {row['all']['p10']:.3f}; {row['cpu_ms_per_frame']:.1f} ms/frame "
-              f"({args.segmenter}) vs {row['oracle_cpu_ms_per_frame']:.3f} (oracle), {row['frames']} frames", flush=True)
+        st = {kind: _stats(v) for kind, v in ious.items()} | {"all": _stats(ious["home"] + ious["near"])}
+        ms, ms_oracle = 1e3 * float(np.mean(cost)), 1e3 * float(np.mean(cost_oracle))
+        seeds_text = args.seeds or DEFAULT_SEEDS.get(task, "0-19")
+        result["tasks"][task] = st | {"seeds": seeds_text, "cpu_ms_per_frame": ms, "oracle_cpu_ms_per_frame": ms_oracle,
+                                      "frames": len(cost)}
+        print(f"{task} seeds {seeds_text}: IoU median / p10  " + "  ".join(
+            f"{k} {st[k]['median']:.3f} / {st[k]['p10']:.3f}" for k in ("home", "near", "all"))
+              + f"; {ms:.1f} ms/frame ({args.segmenter}) vs {ms_oracle:.3f} (oracle), {len(cost)} frames", flush=True)
     result["wall_s"] = time.time() - t_wall
     if args.json:
         print(json.dumps(result))

@@ -33,7 +33,7 @@ def srgb_to_linear(rgb: npt.NDArray[np.uint8]) -> FloatArray:
 def linear_to_lab(linear: FloatArray) -> FloatArray:
     """(..., 3) linear RGB -> (..., 3) CIELAB (L* in [0, 100])."""
     t = (linear @ (M_XYZ / WHITE_D65[:, None]).T)
-    f = np.where(t > LAB_EPS, np.cbrt(t), t / (3 * (6.0 / 29.0) ** 2) + 4.0 / 29.0)
+    f: FloatArray = np.where(t > LAB_EPS, np.cbrt(t), t / (3 * (6.0 / 29.0) ** 2) + 4.0 / 29.0)
     lab = np.empty_like(f)
     lab[..., 0] = 116.0 * f[..., 1] - 16.0
     lab[..., 1] = 500.0 * (f[..., 0] - f[..., 1])
