@@ -31,6 +31,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "near-zone": ("progvlm.bench.near_zone:main", "near-zone envelope centre error over seeds, vs sim geometry"),
     "mid-zone": ("progvlm.bench.mid_zone:main", "SLPC, mid-zone centre error, relation classes over seeds, vs sim geometry"),
     "faults": ("progvlm.bench.faults:main", "fault campaigns: sensors, soak, hostile answers, spoofing, restarts, partitions"),
+    "masks": ("progvlm.bench.masks:main", "the edge's own instance masks: IoU to the renderer's, cost vs the oracle"),
 }
 
 

@@ -34,6 +34,8 @@ from progvlm.common.errors import ConfigError
 from progvlm.common.messages import ActionResult, TaskMemorySnapshot
 from progvlm.common.recorder import MessageRecorder
 from progvlm.common.settings import SessionSettings
+from progvlm.edge.spatial.config import SpatialConfig
+from progvlm.edge.spatial.masks import SEGMENTERS
 from progvlm.sim.episode import EpisodeSpec, run_sim_edge
 from progvlm.sim.faults import FaultConfig
 from progvlm.sim.metrics import summarize
@@ -160,6 +162,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sensor or world fault (repeatable), any field of sim/faults.py FaultConfig: "
                         + ", ".join(FaultConfig.model_fields))
     p.add_argument("--fault-rate", type=float, default=0.0, help="fraction of VLM answers corrupted")
+    p.add_argument("--mask", default=SpatialConfig().mask, choices=SEGMENTERS.names(),
+                   help="the edge's instance masks: rgbd (made from colour and depth) or oracle (the renderer's "
+                        "segmentation: an ablation, no robot has it); default %(default)s")
     for a in ABLATIONS:
         p.add_argument(f"--{a}", action="store_true", help=f"ablation: {a.replace('-', ' ')}")
     p.add_argument("--wall-clock", action="store_true",
@@ -188,7 +193,8 @@ def episode_specs(args: argparse.Namespace) -> list[EpisodeSpec]:
     return [EpisodeSpec(args.task, args.seed + k, faults=faults, knobs=knobs, timeout_s=args.timeout,
                         keyframes=not args.no_keyframes, gif=not args.no_keyframes, lockstep=not args.wall_clock,
                         lease_ms=args.lease_ms or (1000 if args.wall_clock else 10_000),
-                        dual_layer=not args.no_dual_layer)
+                        dual_layer=not args.no_dual_layer,
+                        mask=args.mask)
             for k in range(args.episodes)]
 
 
