@@ -61,7 +61,7 @@ def proc_usage(pid: int) -> dict[str, int]:
 
 def session(endpoint: str, robot: str = "fr3", timeout_s: float = 30.0) -> dict[str, Any]:
     """One cloud session against the edge at ``endpoint``: what ``progvlm cloud`` declares and does first."""
-    from progvlm.cloud.node import ZenohEdgeLink
+    from progvlm.cloud.zenoh_link import ZenohEdgeLink
     from progvlm.common.messages import ActionCall, ActionGoal, MotionRecord, SubtaskEntry, TaskMemorySnapshot
 
     pid = os.getpid()

@@ -28,7 +28,7 @@ from collections.abc import Callable
 from contextlib import ExitStack
 from typing import Any
 
-from progvlm.cloud.node import ZenohEdgeLink
+from progvlm.cloud.zenoh_link import ZenohEdgeLink
 from progvlm.common import codec, keys, streams
 from progvlm.common.bus import Bus
 from progvlm.common.messages import ActionCall, ActionGoal, ActionResult, SceneGraph

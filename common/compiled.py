@@ -36,7 +36,7 @@ from __future__ import annotations
 import re
 import sys
 from functools import cache
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal, Union, cast
 
 import msgspec
 from msgspec import UNSET, Meta, UnsetType
@@ -191,7 +191,7 @@ def _struct(cls: type[BaseModel]) -> type[msgspec.Struct]:
         if header and name in HEADER_FIELDS:  # in the envelope; UNSET in a body that does not repeat it
             # Bounded as in the model: a message nested in another's body (a result inside a result reply)
             # carries its own header there, and must be refused where pydantic refuses it.
-            fields.append((name, header_type(cls, name) | UnsetType, UNSET))
+            fields.append((name, header_type(cast(type[Message], cls), name) | UnsetType, UNSET))
             continue
         inner, default = _default(schema)
         fields.append((name, _type(inner, defs), default))

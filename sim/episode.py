@@ -286,9 +286,10 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
                 if failed and not node.busy:
                     reason, failure = "failed", describe_failure(failed[0], unsuccessful[-1] if unsuccessful else None)
                     break
-                if cloud_stats and cloud_stats[-1].gauges.get("final") and not node.busy:
+                final = cloud_stats.latest
+                if final is not None and final.gauges.get("final") and not node.busy:
                     reason = "cloud_stopped"
-                    failure = (f"the cloud ended its run after {cloud_stats[-1].counters.get('iterations', 0)} "
+                    failure = (f"the cloud ended its run after {final.counters.get('iterations', 0)} "
                                f"iterations without finishing the task")
                     break
                 if (cloud_seen.is_set() and cloud_gone.is_set() and not node.busy and gone_since

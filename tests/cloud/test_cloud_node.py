@@ -147,7 +147,7 @@ def test_memory_survives_sigkill_mid_task(edge: Any, tmp_path: Path) -> None:
 def test_link_sees_the_scene_that_follows_a_result() -> None:
     """The edge's post-goal scene may carry the last camera frame's stamp, older than the result's."""
     import numpy as np
-    from progvlm.cloud.node import ZenohEdgeLink
+    from progvlm.cloud.zenoh_link import ZenohEdgeLink
     from progvlm.common.messages import ActionResult, SceneGraph
 
     port = free_port()

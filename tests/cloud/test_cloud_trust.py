@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 from cloud_stub_edge import StubWorld, ZenohStubEdge, load_fixture
-from progvlm.cloud.node import ZenohEdgeLink
+from progvlm.cloud.zenoh_link import ZenohEdgeLink
 from progvlm.common import codec, keys, streams
 from progvlm.common.bus import Bus
 from progvlm.common.epochs import Epoch
