@@ -23,9 +23,7 @@ replies take a model or a view.
 
 from __future__ import annotations
 
-import functools
 import itertools
-import json
 import logging
 import threading
 import time
@@ -39,11 +37,12 @@ import zenoh
 import zenoh.ext
 from progvlm.common import codec, compiled, epochs, streams
 from progvlm.common.epochs import Epoch
-from progvlm.common.errors import DecodeError, KeyExprError, QueryTimeoutError, TransportError
+from progvlm.common.errors import DecodeError, QueryTimeoutError, TransportError
 from progvlm.common.keys import RobotKeys
 from progvlm.common.messages import Message
 from progvlm.common.publisher import TypedPublisher, stamp_of
 from progvlm.common.sender import Sender
+from progvlm.common.session import ENCODING, WILDCARDS, make_config, open_session, stream_key, zenoh_qos
 from progvlm.common.settings import SessionSettings
 
 log = logging.getLogger(__name__)
@@ -51,80 +50,10 @@ M = TypeVar("M", bound=Message)
 R = TypeVar("R", bound=Message)
 __all__ = ["Bus", "TypedPublisher", "make_config", "open_session"]
 
-_WILDCARDS = frozenset("*$")
 RobotLike = RobotKeys | str | None
 """A robot's keys or name (``None`` for a stream of no robot, such as cloud presence)."""
 At = str | tuple[str, ...]
 """The key's parameters (:attr:`~progvlm.common.streams.Stream.params`): one, or a tuple."""
-_PRIORITY = {
-    "real-time": zenoh.Priority.REAL_TIME,
-    "interactive-high": zenoh.Priority.INTERACTIVE_HIGH,
-    "interactive-low": zenoh.Priority.INTERACTIVE_LOW,
-    "data-high": zenoh.Priority.DATA_HIGH,
-    "data": zenoh.Priority.DATA,
-    "data-low": zenoh.Priority.DATA_LOW,
-    "background": zenoh.Priority.BACKGROUND,
-}
-
-
-@functools.lru_cache(maxsize=64)
-def _zenoh_qos(qos: streams.QoS, publisher: bool = True) -> dict[str, Any]:
-    """A stream's QoS as zenoh keyword arguments (reliability is a publisher's only); callers only unpack it."""
-    out: dict[str, Any] = {
-        "congestion_control": zenoh.CongestionControl.DROP if qos.congestion == "drop" else zenoh.CongestionControl.BLOCK,
-        "priority": _PRIORITY[qos.priority],
-    }
-    if publisher:
-        out["reliability"] = zenoh.Reliability.RELIABLE if qos.reliable else zenoh.Reliability.BEST_EFFORT
-    return out
-
-
-@functools.lru_cache(maxsize=1024)
-def _stream_key(stream: streams.Stream, robot: str | None, params: tuple[str, ...], concrete: bool) -> str:
-    # Cached: a query builds its key on every call, and building one (chunk checks) cost ~10 us of a ~150 us
-    # loopback query.
-    if concrete and len(params) != len(stream.params):
-        raise KeyExprError(f"{stream.name} needs its key parameters {list(stream.params)}, got {list(params)}")
-    key = stream.key(robot, *params)
-    if concrete and _WILDCARDS.intersection(key):
-        raise KeyExprError(f"{stream.name}: a writer or querier needs a key without wildcards, got {key!r}")
-    return key
-
-
-ENCODING = zenoh.Encoding("application/msgpack")
-"""The encoding of every published stream, set once on the publisher: not a zenoh-predefined id, so it
-travels as this string. Queries and replies go without it: they run between the two nodes that share this
-contract, no monitoring tool taps them, and on a ~150 us loopback query it cost ~10 us at each end."""
-
-
-def make_config(settings: SessionSettings) -> zenoh.Config:
-    """Build a Zenoh config: the JSON5 file if any, then the overrides."""
-    conf = zenoh.Config.from_file(str(settings.config_file)) if settings.config_file else zenoh.Config()
-    if settings.mode is not None:
-        conf.insert_json5("mode", json.dumps(settings.mode))
-    if settings.connect:
-        conf.insert_json5("connect/endpoints", json.dumps(settings.connect))
-    if settings.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(settings.listen))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
-    conf.insert_json5("timestamping/enabled", "true")
-    conf.insert_json5("transport/link/tx/lease", str(settings.lease_ms))
-    # Shared memory off: Zenoh 1.10 hands any payload over 3 kB between peers on one host through the
-    # sender's shm pool, and the receiver keeps that pool mapped after the sender's session ends: an
-    # edge grew about 20 MB and two /dev/shm mappings per cloud session that sent one. Edge and cloud
-    # are separate machines in deployment, where shm never applies; nothing here puts shm buffers.
-    conf.insert_json5("transport/shared_memory/enabled", "false")
-    return conf
-
-
-def open_session(settings: SessionSettings | None = None) -> zenoh.Session:
-    """Open a session; use it in ``with``."""
-    try:
-        return zenoh.open(make_config(settings or SessionSettings()))
-    except zenoh.ZError as exc:
-        raise TransportError(f"cannot open Zenoh session: {exc}") from exc
-
-
 class Bus:
     """A Zenoh session plus the codec. ``with Bus(settings) as bus: ...``"""
 
@@ -209,7 +138,7 @@ class Bus:
     @staticmethod
     def _key(stream: streams.Stream, robot: RobotLike, at: At, *, concrete: bool) -> str:
         name = robot.robot if isinstance(robot, RobotKeys) else robot  # a str hashes once, a dataclass every time
-        return _stream_key(stream, name, (at,) if isinstance(at, str) else tuple(at), concrete)
+        return stream_key(stream, name, (at,) if isinstance(at, str) else tuple(at), concrete)
 
     # --- pub/sub ---------------------------------------------------------------
     @property
@@ -226,7 +155,7 @@ class Bus:
         ``queued``: ``put`` stamps and encodes at once and leaves the network call to :attr:`sender`, so the
         caller never waits on the network (every queued publisher of a bus keeps one order)."""
         key = self._key(stream, robot, at, concrete=True)
-        qos = _zenoh_qos(stream.qos)
+        qos = zenoh_qos(stream.qos)
         handle: Any
         if stream.cache > 0:
             handle = zenoh.ext.declare_advanced_publisher(
@@ -361,7 +290,7 @@ class Bus:
         # let a stray queryable's reply hide the edge's).
         replies = self.session.get(key, payload=raw, timeout=timeout_s, target=zenoh.QueryTarget.ALL,
                                    consolidation=zenoh.ConsolidationMode.NONE, attachment=self._attachment,
-                                   **_zenoh_qos(stream.qos, publisher=False))
+                                   **zenoh_qos(stream.qos, publisher=False))
         errors: list[str] = []
         for reply in replies:
             self.add_time(zenoh_s=time.perf_counter() - t1)
@@ -396,12 +325,12 @@ class Bus:
         does not decode is answered with an error reply naming the error."""
         key = self._key(stream, robot, at, concrete=False)
         request_cls = stream.schema
-        qos = _zenoh_qos(stream.qos, publisher=False)
+        qos = zenoh_qos(stream.qos, publisher=False)
         seqs = itertools.count(1)  # next() on a count is atomic under the GIL: no lock per reply
         decode = codec.decode_view if view else codec.decode_as
         # A key without wildcards is the reply key and the counter name of every query: built once, as a
         # query costs ~150 us and each str(key_expr)/f-string round trip into zenoh-python was ~10 us of it.
-        fixed = None if _WILDCARDS.intersection(key) else key
+        fixed = None if WILDCARDS.intersection(key) else key
         fixed_counter = f"query:{key}"
 
         def on_query(query: zenoh.Query) -> None:

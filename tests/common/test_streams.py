@@ -8,9 +8,9 @@ from typing import get_args
 
 import numpy as np
 import pytest
-from progvlm.common import bus as bus_module
 from progvlm.common import keys, streams
 from progvlm.common import messages as m
+from progvlm.common import session as session_module
 from progvlm.common.bus import Bus
 from progvlm.common.errors import KeyExprError
 from progvlm.common.settings import SessionSettings
@@ -36,7 +36,7 @@ def test_stream_keys_are_the_keys_module_s() -> None:
 def test_stream_names_are_unique_and_every_priority_maps_to_zenoh() -> None:
     names = [s.name for s in (*streams.STREAMS, *streams.BENCH_STREAMS)]
     assert len(names) == len(set(names))
-    assert set(get_args(streams.Priority)) == set(bus_module._PRIORITY)  # noqa: SLF001
+    assert set(get_args(streams.Priority)) == set(session_module._PRIORITY)  # noqa: SLF001
     assert streams.by_name("scene") is streams.SCENE
 
 
