@@ -143,10 +143,22 @@ def test_a_tap_sees_each_answered_goal_with_its_reply(rig, port: int) -> None:  
     with Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as tap:
         tap.subscribe_raw(K.ALL, on_sample)
         assert server._log.wait_matched(timeout_s=10.0)  # noqa: SLF001 - the tap's subscription reached the edge
+        # Matching does not promise the first sample on a new route (seen lost once in a clean CI run): refused
+        # probes until the tap hears one, then the goals under test.
+        deadline, n = time.monotonic() + 10.0, 0
+        while not lines and time.monotonic() < deadline:
+            assert not cloud.goal(f"probe-{n}", [_move(x=0.85)]).accepted
+            n += 1
+            with got:
+                got.wait_for(lambda: bool(lines), timeout=0.5)
+        assert lines, "the tap heard no goal log"
+        with got:
+            lines.clear()
         assert not cloud.goal("seen-far", [_move(x=0.85)]).accepted  # first: while one runs, others are "busy"
         assert cloud.goal("seen-ok", [_move()]).accepted
         with got:
-            assert got.wait_for(lambda: len(lines) >= 2, timeout=10.0), lines
+            assert got.wait_for(lambda: {"seen-ok", "seen-far"} <= {ln["body"]["goal_id"] for ln in lines},
+                                timeout=10.0), lines
     by_id = {line["body"]["goal_id"]: line for line in lines}
     assert by_id["seen-ok"]["key"] == KEYS.action_log and by_id["seen-ok"]["body"]["accepted"] is True
     assert by_id["seen-ok"]["body"]["calls"][0]["name"] == "move_to"
