@@ -21,8 +21,10 @@ another client's ``stats/cloud`` cannot write the episode's figures.
 Ends (``end_reason``) when the cloud's task memory says ``done``; ``failed`` when it marks a subtask
 failed (the planner's run ends there), with ``failure`` saying which, after how many attempts and the
 edge's last unsuccessful result; ``cloud_stopped`` when the cloud sent its final statistics without
-either (out of iterations, no scene); ``cloud_gone`` when its liveliness goes without a word; or
-``timeout`` at the wall-time limit. Writes ``episode.json`` and keyframes
+either (out of iterations, no scene); ``cloud_gone`` when its liveliness goes without a word; ``stopped``
+on SIGTERM (the launcher sends it when the cloud process has exited, seen or not); or ``timeout`` at the
+wall-time limit. Every end writes
+the episode's results. Writes ``episode.json`` and keyframes
 (scene and wrist camera PNGs when a subtask finishes) into the episode folder.
 """
 
@@ -30,6 +32,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -234,6 +237,11 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
 
     gone_since: list[float] = []
     seen_at: list[float] = []
+    # SIGTERM ends the episode at the loop's next turn, scored and written like any other end; the launcher
+    # sends it when the cloud process exits before the episode ends.
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda _sig, _frame: stop.set())
 
     clouds_alive: set[str] = set()
 
@@ -313,6 +321,10 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
                 if (cloud_seen.is_set() and cloud_gone.is_set() and not node.busy and gone_since
                         and time.monotonic() - gone_since[0] > spec.cloud_grace_s):
                     reason = "cloud_gone"
+                    break
+                if stop.is_set():
+                    reason, failure = "stopped", "SIGTERM: the harness stopped the episode"
+                    log.warning("SIGTERM: ending the episode at %.1f s", time.monotonic() - t0)
                     break
                 time.sleep(0.002)
             robot.idle(1.0)  # the plug must stay put once let go

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import multiprocessing as mp
 import signal
 import subprocess
@@ -47,6 +48,12 @@ from progvlm.sim.tasks import check_seeds, task_names
 ABLATIONS = ("no-memory", "no-dual-layer", "no-interaction")
 
 
+log = logging.getLogger("progvlm.sim.launch")
+CLOUD_EXIT_MARGIN_S = 5.0
+"""After the cloud process exits, the edge has the episode's cloud grace plus this to end by itself before the
+launcher stops it."""
+EDGE_STOP_S = 60.0
+"""How long a stopped edge gets to score and write its results (it idles the sim 1 s and renders a keyframe)."""
 CLOUD_CMD = (sys.executable, "-m", "progvlm.common.cli", "cloud")
 """The cloud process is ``progvlm cloud`` itself: a plain subprocess, so it imports nothing of the simulator."""
 
@@ -121,10 +128,25 @@ def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], q
         edge.start()
         hub.wait_alive(streams.EDGE_ALIVE, keys, timeout_s=120.0)
         cloud = subprocess.Popen([*cloud_cmd, *argv])
+        cloud_exit_at: float | None = None
+        stopped_for_cloud = False
         try:
             while edge.is_alive():
                 progress.show()
                 edge.join(0.5)
+                if cloud_exit_at is None and cloud.poll() is not None:
+                    cloud_exit_at = time.monotonic()
+                    log.info("the cloud process exited (code %s); the episode ends if the edge has not ended "
+                             "itself within %.0f s", cloud.returncode, spec.cloud_grace_s + CLOUD_EXIT_MARGIN_S)
+                # A cloud seen alive ends the edge's episode after cloud_grace_s by its own logic; one that died
+                # before it declared its presence never would (the edge would run to timeout_s).
+                if (cloud_exit_at is not None and not stopped_for_cloud and edge.is_alive()
+                        and time.monotonic() - cloud_exit_at > spec.cloud_grace_s + CLOUD_EXIT_MARGIN_S):
+                    log.warning("the cloud exited %.0f s ago and the edge runs on: stopping it",
+                                time.monotonic() - cloud_exit_at)
+                    stopped_for_cloud = True
+                    edge.terminate()  # SIGTERM: run_sim_edge ends, scores and writes episode.json
+                    edge.join(EDGE_STOP_S)
         finally:
             try:
                 cloud.wait(10)
@@ -142,6 +164,9 @@ def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], q
         progress.show(end=True)
     ep = json.loads((out / "episode.json").read_text()) if (out / "episode.json").exists() else {"success": False}
     cl = json.loads((out / "cloud.json").read_text()) if (out / "cloud.json").exists() else {}
+    if stopped_for_cloud:
+        ep.update({"end_reason": "cloud_exited", "failure": f"the cloud process exited with code {cloud.returncode} "
+                   "and the edge was stopped"})
     ep.update({"cloud": cl, "wall_time_total_s": time.monotonic() - t0, "edge_exit": edge.exitcode,
                "cloud_exit": cloud.returncode})
     (out / "episode.json").write_text(json.dumps(ep, indent=1))

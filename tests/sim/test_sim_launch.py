@@ -166,3 +166,16 @@ def test_two_namespace_episode_matches_the_loopback_run(loopback, namespaces, tm
     assert json.loads((tmp_path / "cloud.json").read_text())["counters"] == \
         json.loads(next((tmp_path / "edge").glob("ep000-*/episode.json")).read_text())["cloud_stats"]["counters"]
 
+
+
+@pytest.mark.slow  # a whole sim+edge start-up (~1-2 min on a loaded host) for one end reason
+def test_a_cloud_that_dies_before_it_is_seen_ends_the_episode(tmp_path: Path) -> None:
+    """A cloud process that exits at start-up never declares its presence, so the edge's own cloud_gone rule
+    cannot fire; the launcher stops the edge, and the episode still scores and writes its results."""
+    spec = EpisodeSpec("connector-docking", SEED, timeout_s=300.0, gif=False, keyframes=False, cloud_grace_s=1.0)
+    ep = run_episode(spec, tmp_path, "offline", [], quiet=True,
+                     cloud_cmd=(sys.executable, "-c", "import sys; sys.exit(3)"))
+    assert ep["cloud_exit"] == 3
+    assert ep["end_reason"] == "cloud_exited", ep.get("end_reason")
+    assert ep["edge_exit"] == 0 and ep["success"] is False
+    assert "exited with code 3" in ep["failure"]
