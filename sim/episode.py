@@ -56,6 +56,7 @@ from progvlm.edge.spatial.pipeline import SpatialPipeline
 from progvlm.sim import scoring
 from progvlm.sim.devices import make_sim
 from progvlm.sim.faults import FaultConfig
+from progvlm.sim.metrics import rest_and_overlap
 from progvlm.sim.render import CameraRenderer
 
 log = logging.getLogger("progvlm.sim.episode")
@@ -200,7 +201,8 @@ def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, clo
     transport meanwhile and less the frames an ``observe`` call renders and folds (rendering, perception);
     startup: until the cloud's liveliness first appears (the cloud process starting). ``other`` is the rest:
     waiting, Python between stages, the harness. Stages of different processes may overlap in wall time (the
-    cloud decodes feedback while the edge moves; the edge folds its first view while the cloud starts).
+    cloud decodes feedback while the edge moves; the edge folds its first view while the cloud starts); when
+    they sum past the wall time, ``other`` is 0 and ``overlap`` is the excess.
     """
     gauges = cloud.gauges if cloud is not None else {}
     stage_s = {
@@ -213,7 +215,7 @@ def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, clo
     }
     shares = {k: v / wall_s for k, v in stage_s.items()} if wall_s > 0 else {}
     if shares:
-        shares["other"] = 1.0 - sum(shares.values())
+        shares.update(rest_and_overlap(shares))
     counters = dict(cloud.counters) if cloud is not None else {}
     tokens = [[m, counters.pop(f"prompt_tokens.{m}", 0)] for m in ("coarse", "fine")]
     return {"stage_wall_s": {**stage_s, "physics": robot.physics_s}, "wall_share": shares,

@@ -17,7 +17,8 @@ per subtask the model calls (re-asks included), prompts and prompt tokens, as me
 subtask of every episode.
 
 ``wall_share`` is each stage's wall seconds summed over episodes over the summed episode wall
-time (stages and their owners: :func:`progvlm.sim.episode._stage_times`); ``other`` is the rest.
+time (stages and their owners: :func:`progvlm.sim.episode._stage_times`); ``other`` is the rest, and
+``overlap`` how far stages that run at once sum past the wall time (:func:`rest_and_overlap`).
 The cloud's counters come from its report file, or else from its ``stats/cloud`` message.
 """
 
@@ -36,13 +37,20 @@ def _cloud(e: dict[str, Any]) -> dict[str, Any]:
     return c if c.get("counters") else e.get("cloud_stats") or {}
 
 
+def rest_and_overlap(shares: dict[str, float]) -> dict[str, float]:
+    """``other``, the wall time no stage accounts for, and ``overlap``, how far stages of different processes
+    (which can run at once) sum past the wall time: one of the two is 0, neither is negative."""
+    rest = 1.0 - sum(shares.values())
+    return {"other": max(rest, 0.0), "overlap": max(-rest, 0.0)}
+
+
 def wall_shares(episodes: list[dict[str, Any]]) -> dict[str, float]:
     wall = sum(e.get("wall_time_s", 0.0) for e in episodes)
     if wall <= 0:
         return {}
     stages = ("rendering", "perception", "planning", "transport", "control_physics", "startup")
     out = {k: sum(e.get("stage_wall_s", {}).get(k, 0.0) for e in episodes) / wall for k in stages}
-    out["other"] = 1.0 - sum(out.values())
+    out.update(rest_and_overlap(out))
     out["physics"] = sum(e.get("stage_wall_s", {}).get("physics", 0.0) for e in episodes) / wall
     return out
 

@@ -120,6 +120,7 @@ MODULES: dict[str, Kind] = {
     "sim/test_sim_family.py": "unit",
     "sim/test_sim_kinematics_match.py": "unit",
     "sim/test_sim_launch.py": "integration",
+    "sim/test_sim_metrics.py": "unit",
     "sim/test_sim_local_llm.py": "integration",
     "sim/test_sim_oracle.py": "integration",
     "sim/test_sim_robot.py": "unit",
