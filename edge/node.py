@@ -92,51 +92,6 @@ owner/memory                      queryable      memory_image -> image_reply    
                                                                                  the worker lost the robot and stops
                                                                                  serving it
 ================================  =============  ==============================  ===================================
-================================  =============  ==============================  ===================================
-key                               how            schema                          QoS; rate; notes
-================================  =============  ==============================  ===================================
-scene                             put            scene_graph                     block, data; each new camera frame
-                                                                                 while no goal runs, then once after
-                                                                                 each goal; the edge checks and runs
-                                                                                 goals against the scenes it made,
-                                                                                 in process, never against this
-                                                                                 stream
-state                             put            robot_state                     drop, data; --state-hz (30 Hz)
-camera/<camera>/jpeg              put            camera_preview                  drop, data; --preview-hz (1 Hz); in
-                                                                                 lockstep one per scene, just before
-                                                                                 it; the cloud reads it with
-                                                                                 --camera and attaches it with
-                                                                                 --image
-action/goal                       queryable      action_goal -> goal_reply       block, interactive-high; one per
-                                                                                 plan step; answered at once:
-                                                                                 accepted, or refused with a reason
-                                                                                 code; timeout --goal-timeout
-action/cancel                     queryable      cancel_request -> cancel_reply  block, interactive-high; when a
-                                                                                 result is overdue
-action/feedback                   put            action_feedback                 block, data; about 20 Hz while a
-                                                                                 goal runs
-action/result                     put            action_result                   block, data; once per goal,
-                                                                                 refusals included; every result is
-                                                                                 followed by a fresh scene
-action/log                        put            goal_log                        block, data; once per goal
-                                                                                 answered; each goal the edge
-                                                                                 answered with its reply, so a tap
-                                                                                 sees what queries carry
-memory                            sub (history)  task_memory                     block, data; on every change; the
-                                                                                 edge takes the task instruction
-                                                                                 from it when given none
-stats/edge                        put            stats                           drop, data; 1 Hz; the cloud once
-                                                                                 more at the end; counters and
-                                                                                 gauges, each described under
-                                                                                 Statistics in docs/wire.md
-alive/edge/<epoch>                token          (token)                         held while running; the launcher
-                                                                                 waits on it before starting the
-                                                                                 cloud; the cloud follows the newest
-                                                                                 epoch
-progvlm/cloud/alive/<id>/<epoch>  watch          (token)                         held while running; with none alive
-                                                                                 (after one was seen) the edge holds
-                                                                                 and refuses goals
-================================  =============  ==============================  ===================================
 
 The action keys are served by :mod:`progvlm.edge.control.server`, in this process.
 

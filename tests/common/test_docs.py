@@ -37,6 +37,10 @@ def test_process_contracts_are_rendered_from_the_stream_table(process: streams.P
     assert wire_docs.replace_process_table(source, process) == source, (
         "regenerate: python -m progvlm.common.wire_docs --write"
     )
+    # one table, three borders: a stale copy left below the rendered one (a merge's leftover) is caught too
+    doc = ast.get_docstring(ast.parse(source)) or ""
+    borders = [line for line in doc.split("\n") if line.startswith("=") and set(line) <= {"=", " "}]
+    assert len(borders) == 3, f"{wire_docs.PROCESS_MODULES[process]}: {len(borders)} table borders in its docstring"
 
 
 def test_every_schema_travels_on_a_stream_and_every_robot_key_has_one() -> None:
