@@ -23,7 +23,6 @@ stays out of view is looked for where it was last seen, and its subtask fails af
 from __future__ import annotations
 
 import logging
-import threading
 import time
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
@@ -38,6 +37,7 @@ from progvlm.cloud.goals import GoalRunner
 from progvlm.cloud.link import EdgeLink
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.parsing import Plan, request_plan
+from progvlm.cloud.plan_ledger import PlanLedger
 from progvlm.cloud.prompts import Prompt, build_prompt, crop_jpeg
 from progvlm.cloud.state import SubtaskKind, SubtaskRow
 from progvlm.cloud.topology import TopologyGraph, associate
@@ -103,11 +103,7 @@ class Planner:
         self.topology = TopologyGraph()
         self.view = sec.View(dual_layer=self.config.dual_layer, memory=self.config.memory)
         self.scene: SceneGraph | None = None
-        self._prompt_log: list[tuple[GoalMode, Prompt, str]] = []
-        self._counted: list[tuple[GoalMode, int]] = []
-        self._by_subtask: dict[str, dict[str, int]] = {}
-        self._log_lock = threading.Lock()
-        self._count_lock = threading.Lock()
+        self.ledger = PlanLedger()
         self.prompts: list[Prompt] = []
         self.last_seen: dict[int, tuple[SceneObject, int]] = {}
         """Where each object was last seen: the spatio-temporal memory for objects that drop out of view."""
@@ -119,28 +115,13 @@ class Planner:
 
     @property
     def tokens(self) -> list[tuple[GoalMode, int]]:
-        """Each prompt's mode and tokens, in order. Counted here, when read (the statistics thread, the run
-        report), never while planning: the first count waits for the counter's encoding to load."""
-        with self._count_lock:  # one reader at a time; planning takes only the log's lock, never this one
-            with self._log_lock:
-                pending, self._prompt_log = self._prompt_log, []
-            for mode, prompt, sub_id in pending:
-                n = prompt.tokens.total
-                self._counted.append((mode, n))
-                with self._log_lock:
-                    self._subtask_row(sub_id)["prompt_tokens"] += n
-            return list(self._counted)
+        """Each prompt's mode and tokens, in order (:class:`~progvlm.cloud.plan_ledger.PlanLedger`)."""
+        return self.ledger.tokens
 
     @property
     def by_subtask(self) -> dict[str, dict[str, int]]:
-        """Model calls (re-asks included), prompts built and prompt tokens per subtask id (see
-        ``RunReport.by_subtask``); its tokens are counted as :attr:`tokens` counts them, when read."""
-        self.tokens  # noqa: B018 - counts what is pending
-        with self._log_lock:
-            return {k: dict(v) for k, v in self._by_subtask.items()}
-
-    def _subtask_row(self, sub_id: str) -> dict[str, int]:
-        return self._by_subtask.setdefault(sub_id, {"calls": 0, "plans": 0, "prompt_tokens": 0})
+        """Model calls, prompts built and prompt tokens per subtask id (see ``RunReport.by_subtask``)."""
+        return self.ledger.by_subtask
 
     # --- scenes ------------------------------------------------------------------------------
     def observe(self, newer_than_seq: int = -1, timeout_s: float | None = None) -> SceneGraph:
@@ -367,16 +348,12 @@ class Planner:
         limits = self.scene.limits  # the edge's own bounds; None (an older edge): its defaults
         prompt = build_prompt(mode, self.sections(sub, mode), image_jpeg=image, with_tools=self.config.with_tools,
                               limits=limits)
-        with self._log_lock:
-            self._prompt_log.append((mode, prompt, sub.id))
+        self.ledger.prompt_built(mode, prompt, sub.id)
         self.prompts = [*self.prompts[-7:], prompt]
         check = SceneCheck(frozenset(o.id for o in self.scene.objects), self.allowed_ids(sub), limits)
         plan, stats = request_plan(self.vlm, prompt.messages, prompt.tools, mode, check, self.config.max_reasks)
         self.memory.bump("plan_attempts", stats.attempts)
-        with self._log_lock:
-            row = self._subtask_row(sub.id)
-            row["calls"] += stats.attempts
-            row["plans"] += 1
+        self.ledger.answered(sub.id, stats.attempts)
         self.memory.bump("plan_valid", stats.valid)
         if plan is not None:
             for v in self.topology.propose_all(list(plan.relations)):

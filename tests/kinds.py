@@ -43,6 +43,7 @@ MODULES: dict[str, Kind] = {
     "cloud/test_cloud_offline_keyed.py": "unit",
     "cloud/test_cloud_offline_survey.py": "unit",
     "cloud/test_cloud_parsing.py": "unit",
+    "cloud/test_cloud_plan_ledger.py": "unit",
     "cloud/test_cloud_planner.py": "unit",
     "cloud/test_cloud_prompts.py": "unit",
     "cloud/test_cloud_recovery.py": "integration",
