@@ -24,6 +24,7 @@ MODULES: dict[str, Kind] = {
     "bench/test_bench_control.py": "integration",
     "bench/test_bench_faults.py": "integration",
     "bench/test_bench_faults_spoof.py": "integration",
+    "bench/test_bench_faults_partition.py": "unit",
     "bench/test_bench_record.py": "integration",
     "bench/test_bench_imports.py": "unit",
     "bench/test_bench_prompts.py": "unit",

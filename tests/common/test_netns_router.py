@@ -1,11 +1,12 @@
 """Edge and cloud in two network namespaces the test creates, talking through ``progvlm router``.
 
-Topology (TEST-NET-1 addresses, only inside namespaces this test makes)::
+Topology (TEST-NET-1 addresses, only inside namespaces this test makes), the router on either side::
 
-    [ns edge] veth 192.0.2.1/24  <---->  192.0.2.2/24 veth [ns cloud: progvlm router + cloud peer]
+    [ns edge] veth 192.0.2.1/24  <---->  192.0.2.2/24 veth [ns cloud: progvlm router + cloud client]
+    [ns edge: progvlm router + edge client] veth 192.0.2.1/24  <---->  192.0.2.2/24 veth [ns cloud]
 
-Cutting the veth makes each side's liveliness vanish for the other within 2 s;
-bringing it back reconnects by itself.
+Both are Zenoh clients, as deploy/ has them, at the default 1 s lease. Cutting the veth makes each side's
+liveliness vanish for the other within the lease and a margin (2 s); bringing it back reconnects by itself.
 """
 
 from __future__ import annotations
@@ -52,8 +53,11 @@ class Lines:
                 return item
 
 
-def test_link_cut_drops_liveliness_and_restore_reconnects(namespaces) -> None:
+@pytest.mark.parametrize("router_side", ["cloud", "edge"])
+def test_link_cut_drops_liveliness_and_restore_reconnects(namespaces, router_side: str) -> None:
     edge_ns, cloud_ns, veth_e = namespaces
+    router_ns, router_ip = (cloud_ns, "192.0.2.2") if router_side == "cloud" else (edge_ns, "192.0.2.1")
+    endpoint = f"tcp/{router_ip}:7447"  # one client reaches it across the veth, the other inside its namespace
     procs: list[subprocess.Popen[str]] = []
 
     def run(ns: str, *cmd: str) -> subprocess.Popen[str]:
@@ -63,10 +67,10 @@ def test_link_cut_drops_liveliness_and_restore_reconnects(namespaces) -> None:
         return p
 
     try:
-        router = run(cloud_ns, "-m", "progvlm.common.cli", "router", "--listen", "tcp/192.0.2.2:7447", "--duration", "60")
+        router = run(router_ns, "-m", "progvlm.common.cli", "router", "--listen", endpoint, "--duration", "60")
         assert router.stdout is not None and "listening" in router.stdout.readline()
-        cloud = Lines(run(cloud_ns, str(HERE / "netns_peer.py"), "cloud", "tcp/192.0.2.2:7447", "60"))
-        edge = Lines(run(edge_ns, str(HERE / "netns_peer.py"), "edge", "tcp/192.0.2.2:7447", "60"))
+        cloud = Lines(run(cloud_ns, str(HERE / "netns_peer.py"), "cloud", endpoint, "60"))
+        edge = Lines(run(edge_ns, str(HERE / "netns_peer.py"), "edge", endpoint, "60"))
         cloud.wait(lambda e: e.get("alive") is True, 20)
         edge.wait(lambda e: e.get("alive") is True, 20)
 
