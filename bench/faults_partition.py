@@ -314,6 +314,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 r = {"seconds": seconds, "seed": k, "error": f"{type(exc).__name__}: {exc}"}
             r["ok"] = ok(r)
             runs.append(r)
+            say(f"{seconds:g} s seed {k}: " + json.dumps(r, default=str))  # each run's figures as it ends
     by_len = {}
     for seconds in args.partition_seconds:
         rs = [r for r in runs if r["seconds"] == seconds]
