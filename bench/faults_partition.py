@@ -179,8 +179,9 @@ def _stale(tap: _Tap, t_restored: float) -> list[str]:
 
 
 _EVENTS = {"cloud_saw_edge_gone": "the edge is gone", "cloud_saw_edge_back": "the edge is back",
-           "edge_saw_cloud_gone": "went away; holding", "edge_saw_cloud_back": "a new cloud run appeared"}
-"""What each side logs when the other's presence token goes or comes back (cloud/zenoh_link.py, edge/)."""
+           "edge_saw_cloud_gone": "went away; holding", "edge_saw_cloud_back": "is back; holding ends"}
+"""What each side logs when the other's presence token goes or comes back (cloud/zenoh_link.py,
+edge/control/server.py)."""
 
 
 def presence_delays(log_path: Path, cut_at: float, restored_at: float) -> dict[str, float | None]:

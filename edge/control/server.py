@@ -132,6 +132,7 @@ class ActionServer:
 
     def _on_cloud(self, key: str, alive: bool) -> None:
         with self._lock:
+            was_holding = self._seen_cloud and not self._clouds
             if alive:
                 self._clouds.add(key)
                 self._seen_cloud = True
@@ -139,6 +140,8 @@ class ActionServer:
                 self._clouds.discard(key)
         if not alive:
             log.warning("cloud %s went away; %s", key, "holding" if self.holding else "others remain")
+        elif was_holding:
+            log.warning("cloud %s is back; holding ends", key)
 
     # --- queries --------------------------------------------------------------------------
     def _on_goal(self, goal: ActionGoal) -> GoalReply:

@@ -6,6 +6,7 @@ edge node hands over what perception makes.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Iterator
@@ -186,7 +187,7 @@ def test_cancel_stops_a_running_goal(rig) -> None:  # type: ignore[no-untyped-de
     assert not cloud.cancel("long").canceled
 
 
-def test_cloud_loss_finishes_the_primitive_then_holds(rig, port: int) -> None:  # type: ignore[no-untyped-def]
+def test_cloud_loss_finishes_the_primitive_then_holds(rig, port: int, caplog) -> None:  # type: ignore[no-untyped-def]
     robot, server, cloud, _ = rig
     with Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as presence:
         presence.declare_token(streams.CLOUD_ALIVE, KEYS, at="planner")
@@ -203,3 +204,12 @@ def test_cloud_loss_finishes_the_primitive_then_holds(rig, port: int) -> None:  
     assert server.holding
     refused = cloud.goal("three", [_move()])
     assert not refused.accepted and refused.reason_code == "holding"
+    # A cloud back ends the hold, and the edge says so.
+    with caplog.at_level(logging.WARNING, logger="progvlm.edge.control.server"), \
+            Bus(SessionSettings(connect=[f"tcp/127.0.0.1:{port}"])) as presence:
+        presence.declare_token(streams.CLOUD_ALIVE, KEYS, at="planner")
+        deadline = time.monotonic() + 10
+        while server.holding:
+            assert time.monotonic() < deadline, "the edge still holds with a cloud back"
+            time.sleep(0.02)  # deliberate: polling the server's presence state, bounded by the deadline
+        assert any("is back; holding ends" in r.getMessage() for r in caplog.records)
