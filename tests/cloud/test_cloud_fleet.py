@@ -1,8 +1,8 @@
 """The cloud as a service (``progvlm cloud serve``) on real Zenoh (loopback): edges discovered by their tokens,
 tasks over the ``task`` queryable, robots planned concurrently, and the ownership lease with failover.
 
-The edges are small stubs in this process (tests/cloud/cloud_stub_edge.py) with the real edge's
-:class:`~progvlm.edge.owner_lease.OwnerLease`.
+The edges are small stubs in this process (:class:`~progvlm.bench.stub_edge.StubFleet`, which
+``progvlm bench fleet`` measures with) with the real edge's :class:`~progvlm.edge.owner_lease.OwnerLease`.
 """
 
 from __future__ import annotations
@@ -21,18 +21,16 @@ from typing import Any
 
 import msgspec
 import pytest
-from cloud_stub_edge import StubWorld, ZenohStubEdge, load_fixture
+from progvlm.bench.stub_edge import ENDED, StubFleet
 from progvlm.cloud.fleet import FleetWorker
 from progvlm.cloud.vlm.base import VLM, Messages, VLMResponse
 from progvlm.cloud.vlm.registry import make_vlm
 from progvlm.common import streams
 from progvlm.common.bus import Bus
-from progvlm.common.messages import ImageReply, LeaseRequest, MemoryImage, TaskRequest, TaskStatus
+from progvlm.common.messages import ImageReply, LeaseRequest, MemoryImage
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.owner_lease import OwnerLease
 from test_cloud_node import free_port
-
-ENDED = ("done", "failed", "cancelled")
 
 
 def peer(port: int, listen: bool = False) -> SessionSettings:
@@ -79,51 +77,13 @@ def images_keep_the_running_task_s_memory(lease: RecordingLease) -> bool:
     return bool(lease.stored)
 
 
-class Edges:
-    """Stub edges (each with its lease) on one listening bus, and a status board fed by ``task/status``."""
+class Edges(StubFleet):
+    """The bench's stub fleet with leases that keep every memory image they stored."""
+
+    leases: dict[str, RecordingLease]  # type: ignore[assignment]
 
     def __init__(self, bus: Bus, robots: list[str]) -> None:
-        self.bus = bus
-        self.worlds = {r: StubWorld(load_fixture("docking_scene")) for r in robots}
-        self.stubs = {r: ZenohStubEdge(bus, r, self.worlds[r], exec_s=0.05) for r in robots}
-        self.leases = {r: RecordingLease(bus, r).start() for r in robots}
-        self.status: dict[tuple[str, str], TaskStatus] = {}
-        self._cond = threading.Condition()
-        for r in robots:
-            bus.subscribe(streams.TASK_STATUS, r, lambda k, st: self._on_status(k.split("/")[1], st))
-
-    def _on_status(self, robot: str, st: TaskStatus) -> None:
-        with self._cond:
-            self.status[(robot, st.task_id)] = st
-            self._cond.notify_all()
-
-    def submit(self, robot: str, task_id: str, timeout_s: float = 20.0) -> None:
-        """Submit through whichever worker owns ``robot`` (asking until one answers)."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                reply = self.bus.query(streams.TASK, robot, TaskRequest(op="submit", task_id=task_id), 1.0)
-                assert reply.ok, reply.reason
-                return
-            except Exception:
-                if time.monotonic() > deadline:
-                    raise
-            time.sleep(0.1)  # deliberate: no worker owns the robot yet; ask again
-
-    def wait_state(self, robot: str, task_id: str, states: tuple[str, ...], timeout_s: float) -> TaskStatus:
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                st = self.status.get((robot, task_id))
-                if st is not None and st.state in states:
-                    return st
-                left = deadline - time.monotonic()
-                assert left > 0, f"{robot}/{task_id} never reached {states}: {st}"
-                self._cond.wait(min(0.5, left))
-
-    def stop(self) -> None:
-        for s in self.stubs.values():
-            s.stop()
+        super().__init__(bus, robots, make_lease=RecordingLease)
 
 
 @pytest.fixture

@@ -1,0 +1,207 @@
+"""``progvlm bench fleet``: how many robots one ``progvlm cloud serve`` worker serves, and at what cost.
+
+    progvlm bench fleet --robots 1,4,10,20 --samples 60 [--json]
+
+For each N in ``--robots``, rounds run until ``--samples`` plans were timed: a round starts N stub edges in
+this process (:class:`~progvlm.bench.stub_edge.StubFleet`: each robot's scene every 0.2 s and after each
+goal, a goal run in 0.05 s, the real edge's lease) and a fresh worker subprocess with the offline backend,
+waits until the worker holds every robot's lease, submits one docking task per robot at once, and waits for
+every task to end. Measured per N:
+
+* planning latency, from a scene handed to a robot's planner to its goal leaving (the worker's own
+  figures, pooled over every robot of every round): p50, p99, and p99 over the single-robot p99 when
+  N = 1 is in the list (the goal: at least 20 robots within 2x);
+* the worker's CPU seconds after start-up (imports and discovery are not the robots' cost), per
+  robot-task and as a share of one core over the rounds' wall time;
+* the worker's peak RSS (VmHWM), and its growth per robot over the smallest N measured.
+
+Every task should end ``done``; ``tasks_done`` says how many did. The machine's load average is printed
+with each N: the worker shares the cores with the stub edges and anything else running.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from progvlm.bench.stub_edge import ENDED, StubFleet
+from progvlm.common.bus import Bus
+from progvlm.common.demo import free_port
+from progvlm.common.errors import ProgvlmError
+from progvlm.common.settings import SessionSettings
+
+START_TIMEOUT_S = 120.0
+"""How long a round waits for the worker to hold every robot's lease."""
+TASK_TIMEOUT_S = 600.0
+
+
+@dataclass(frozen=True)
+class Round:
+    """One round: N robots, one task each."""
+
+    states: list[str]
+    wall_s: float
+    cpu_s: float
+    rss_mib: float
+    plan_s: list[float]
+
+
+@dataclass(frozen=True)
+class FleetFigure:
+    """The figures for one N, over every round."""
+
+    robots: int
+    rounds: int
+    tasks_done: int
+    tasks: int
+    plans: int
+    plan_p50_s: float | None
+    plan_p99_s: float | None
+    worker_cpu_s_per_robot_task: float
+    worker_cpu_share: float
+    worker_peak_rss_mib: float
+    load: float
+
+
+def proc_cpu_rss(pid: int) -> tuple[float, float]:
+    """(utime + stime in s, VmHWM in MiB) of a live process, from /proc (Linux)."""
+    stat = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    cpu = (int(stat[11]) + int(stat[12])) / os.sysconf("SC_CLK_TCK")
+    hwm_kib = next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                   if line.startswith("VmHWM"))
+    return cpu, hwm_kib / 1024
+
+
+def serve_cmd(port: int, state_dir: Path, report: Path) -> list[str]:
+    """The worker under test: ``progvlm cloud serve`` with the offline backend, connected to the stub edges."""
+    return [sys.executable, "-m", "progvlm.cloud.node", "serve", "--worker", "bench", "--vlm", "offline",
+            "--state-dir", str(state_dir), "--mode", "peer", "--connect", f"tcp/127.0.0.1:{port}",
+            "--log-level", "WARNING", "--report", str(report)]
+
+
+def one_round(n: int, tmp: Path) -> Round:
+    port = free_port()
+    robots = [f"fr3-{k}" for k in range(n)]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    with Bus(SessionSettings(mode="peer", listen=[f"tcp/127.0.0.1:{port}"])) as bus:
+        fleet = StubFleet(bus, robots)
+        worker = subprocess.Popen(serve_cmd(port, tmp / "state", tmp / "report.json"), stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL, env=env)
+        try:
+            deadline = time.monotonic() + START_TIMEOUT_S
+            while not fleet.owned():
+                if worker.poll() is not None or time.monotonic() > deadline:
+                    raise ProgvlmError(f"the worker did not take all {n} robots (exit code {worker.poll()})")
+                time.sleep(0.05)  # polling the leases
+            cpu0, _ = proc_cpu_rss(worker.pid)
+            t0 = time.monotonic()
+            for r in robots:
+                fleet.submit(r, "t", timeout_s=START_TIMEOUT_S)
+            states: list[str] = [fleet.wait_state(r, "t", ENDED, TASK_TIMEOUT_S).state for r in robots]
+            wall = time.monotonic() - t0
+            cpu, rss = proc_cpu_rss(worker.pid)
+        finally:
+            worker.send_signal(signal.SIGTERM)
+            try:
+                worker.wait(60)
+            except subprocess.TimeoutExpired:
+                worker.kill()
+                worker.wait(10)
+            fleet.stop()
+    report = json.loads((tmp / "report.json").read_text())
+    plan_s = [float(x) for r in report["robots"].values() for x in r["plan_s"]]
+    return Round(states=states, wall_s=wall, cpu_s=cpu - cpu0, rss_mib=rss, plan_s=plan_s)
+
+
+def quantile(sorted_xs: list[float], f: float) -> float:
+    """The ``f`` quantile of sorted values (nearest rank, no interpolation)."""
+    return sorted_xs[min(len(sorted_xs) - 1, int(f * len(sorted_xs)))]
+
+
+def measure(n: int, samples: int) -> FleetFigure:
+    """Rounds of N robots until ``samples`` plans were timed (at least one round)."""
+    rounds: list[Round] = []
+    while not rounds or sum(len(r.plan_s) for r in rounds) < samples:
+        with tempfile.TemporaryDirectory(prefix="progvlm-fleet-") as d:
+            rounds.append(one_round(n, Path(d)))
+    lat = sorted(x for r in rounds for x in r.plan_s)
+    tasks = n * len(rounds)
+    cpu, wall = sum(r.cpu_s for r in rounds), sum(r.wall_s for r in rounds)
+    return FleetFigure(
+        robots=n, rounds=len(rounds), tasks_done=sum(s == "done" for r in rounds for s in r.states), tasks=tasks,
+        plans=len(lat), plan_p50_s=round(quantile(lat, 0.5), 4) if lat else None,
+        plan_p99_s=round(quantile(lat, 0.99), 4) if lat else None,
+        worker_cpu_s_per_robot_task=round(cpu / tasks, 3), worker_cpu_share=round(cpu / wall, 3),
+        worker_peak_rss_mib=round(max(r.rss_mib for r in rounds), 1), load=round(os.getloadavg()[0], 1))
+
+
+def summarise(figures: list[FleetFigure], samples: int) -> dict[str, object]:
+    """The JSON object: every N's figures, p99 over the single-robot p99 (when N = 1 was measured) and the peak
+    RSS growth per robot over the smallest N."""
+    out: dict[str, object] = {"samples": samples, "fleet": [asdict(f) for f in figures]}
+    single = next((f for f in figures if f.robots == 1), None)
+    if single is not None and single.plan_p99_s:
+        out["p99_over_single"] = {str(f.robots): round(f.plan_p99_s / single.plan_p99_s, 2)
+                                  for f in figures if f.plan_p99_s is not None}
+    smallest = min(figures, key=lambda f: f.robots)
+    out["rss_mib_per_robot"] = {str(f.robots): round((f.worker_peak_rss_mib - smallest.worker_peak_rss_mib)
+                                                     / (f.robots - smallest.robots), 2)
+                                for f in figures if f.robots > smallest.robots}
+    return out
+
+
+def _ms(x: float | None) -> str:
+    return "-" if x is None else f"{x * 1e3:.0f}"
+
+
+def _num(x: object) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def parse_robots(text: str) -> list[int]:
+    try:
+        counts = [int(x) for x in text.split(",")]
+    except ValueError:
+        counts = []
+    if not counts or min(counts) < 1:
+        raise argparse.ArgumentTypeError(f"--robots must be positive counts like 1,4,10,20, got {text!r}")
+    return counts
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="progvlm bench fleet", description=__doc__.split("\n\n")[0])
+    p.add_argument("--robots", type=parse_robots, default=[1, 4, 10, 20], help="robot counts, comma-separated")
+    p.add_argument("--samples", type=int, default=60, help="plans timed per robot count (whole rounds, at least one)")
+    p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
+    args = p.parse_args(argv)
+    if args.samples < 1:
+        p.error(f"--samples must be at least 1, got {args.samples}")
+    figures = [measure(n, args.samples) for n in args.robots]
+    res = summarise(figures, args.samples)
+    ratio: dict[str, float] = res.get("p99_over_single", {})  # type: ignore[assignment]
+    per_robot: dict[str, float] = res["rss_mib_per_robot"]  # type: ignore[assignment]
+    print("one progvlm cloud serve worker (offline backend), N stub edges, one docking task per robot at once;")
+    print("plan latency = scene handed to a robot's planner -> its goal sent, pooled over robots and rounds")
+    print(f"  {'robots':>6} {'tasks done':>10} {'plans':>5} {'p50 ms':>6} {'p99 ms':>6} {'p99/1':>5} "
+          f"{'CPU s/task':>10} {'CPU share':>9} {'RSS MiB':>7} {'MiB/robot':>9} {'load':>5}")
+    for f in figures:
+        n = str(f.robots)
+        print(f"  {f.robots:>6} {f'{f.tasks_done}/{f.tasks}':>10} {f.plans:>5} {_ms(f.plan_p50_s):>6} "
+              f"{_ms(f.plan_p99_s):>6} {_num(ratio.get(n)):>5} {f.worker_cpu_s_per_robot_task:>10.2f} "
+              f"{f.worker_cpu_share:>9.2f} {f.worker_peak_rss_mib:>7.0f} {_num(per_robot.get(n)):>9} {f.load:>5.1f}")
+    print("  goal: >= 20 robots with p99 within 2x the single-robot p99 and every task done")
+    if args.json:
+        print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
