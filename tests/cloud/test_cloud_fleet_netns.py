@@ -137,7 +137,8 @@ def test_a_worker_cut_off_mid_task_loses_its_robots_and_sends_nothing_when_the_l
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     robots = ROBOTS[:2]
     edges = subprocess.Popen(["ip", "netns", "exec", edge_ns, sys.executable, str(HERE / "fleet_edges.py"),
-                              "--listen", "tcp/0.0.0.0:7447", "--robots", ",".join(robots), "--timeout", "300"],
+                              "--listen", "tcp/0.0.0.0:7447", "--robots", ",".join(robots), "--timeout", "300",
+                              "--await-refusal", "wa"],
                              stdout=subprocess.PIPE, text=True, env=env)
     lines = _lines(edges)
     _next(lines, "ready", 60)
@@ -149,6 +150,9 @@ def test_a_worker_cut_off_mid_task_loses_its_robots_and_sends_nothing_when_the_l
                                 stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
 
     wa = worker("wa", a_ns, "192.0.2.1")
+    said: list[str] = []  # wa's log, read as it comes (a full pipe would stall wa's logging, and wa with it)
+    reader = threading.Thread(target=lambda: said.extend(wa.stdout or ()), daemon=True)
+    reader.start()
     wb: subprocess.Popen[str] | None = None
     try:
         assert set(_next(lines, "submitted", 120)["owners"].values()) == {"wa"}
@@ -173,5 +177,10 @@ def test_a_worker_cut_off_mid_task_loses_its_robots_and_sends_nothing_when_the_l
         assert len(r["goals"]) == len(set(r["goals"])), f"{robot}: a goal ran twice"
         assert Counter(r["events"]) == {"grasped": 1, "seated": 1, "released_seated": 1}, (robot, r["events"])
         assert [w for w, _ in r["grants"]] == ["wa", "wb"], r["grants"]
-    said = wa.stdout.read() if wa.stdout is not None else ""
-    print("wa after the cut:", [ln[24:160] for ln in said.splitlines() if "lease" in ln or "no longer" in ln][-4:])
+        # wa came back still holding its robots' tasks: the edge refused the memory image it stores before a
+        # goal leaves, so that goal never left (every goal above ran once, all of them wb's or wa's before the cut).
+        assert ["wa", "wa does not hold the lease (wb does)"] in r["refused"], (robot, r["refused"])
+    reader.join(30)  # wa has exited: its stdout is at its end
+    for robot in robots:
+        assert any(f"{robot}: wa does not hold the lease (wb does); no longer serving it" in ln for ln in said), \
+            f"wa never learned it lost {robot}"
