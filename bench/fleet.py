@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -184,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.samples < 1:
         p.error(f"--samples must be at least 1, got {args.samples}")
+    # Every round ends by stopping its worker, so each edge's "owner is gone: the lease is free" is expected.
+    logging.getLogger("progvlm.edge.lease").setLevel(logging.ERROR)
     figures = [measure(n, args.samples) for n in args.robots]
     res = summarise(figures, args.samples)
     ratio: dict[str, float] = res.get("p99_over_single", {})  # type: ignore[assignment]
