@@ -1,7 +1,11 @@
 """Durable task memory: one SQLite database per state directory.
 
 The file is ``<state_dir>/task_memory.sqlite3``, in WAL mode with
-``synchronous=FULL`` so a committed transaction survives SIGKILL and power loss.
+``synchronous=FULL`` so a committed transaction survives SIGKILL and power loss. A working copy whose
+durable copy lives elsewhere (a fleet worker's: the robot's edge keeps the memory image, stored before
+every goal) is opened with ``durable=False``: ``synchronous=OFF``, no fsync per commit. A commit still
+survives the process's SIGKILL (it is in the OS's page cache); a power loss may lose or tear the file,
+which is then never read again (the next owner starts from the edge's image).
 Every change that must be atomic (a result recorded together with the subtask
 status it implies, the in-flight goal cleared) runs in one ``BEGIN IMMEDIATE``
 transaction. Tables::
@@ -102,15 +106,18 @@ def _inflight_row(r: tuple[Any, ...]) -> InflightRow:
 class MemoryStore:
     """SQLite persistence for :class:`~progvlm.cloud.memory.TaskMemory`. Use in ``with``."""
 
-    def __init__(self, state_dir: Path | str) -> None:
+    def __init__(self, state_dir: Path | str, durable: bool = True) -> None:
         self.state_dir = Path(state_dir)
+        self.durable = durable
         self.path = self.state_dir / FILENAME
         self._lock = threading.RLock()
         try:
             self.state_dir.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=10.0)
             self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=FULL")
+            # An fsync per commit costs 4-8 ms on a virtual disk, and a fleet worker's robots queue on it:
+            # at 20 robots most of a plan's latency was waiting for other robots' fsyncs.
+            self._db.execute(f"PRAGMA synchronous={'FULL' if durable else 'OFF'}")
             self._db.execute("PRAGMA foreign_keys=ON")
             with self.transaction():
                 for stmt in _DDL.split(";"):  # executescript() would commit on its own
@@ -141,14 +148,14 @@ class MemoryStore:
             return self._db.serialize()
 
     @classmethod
-    def from_image(cls, state_dir: Path | str, image: bytes) -> MemoryStore:
+    def from_image(cls, state_dir: Path | str, image: bytes, durable: bool = True) -> MemoryStore:
         """A store in ``state_dir`` holding ``image`` (from :meth:`image`), replacing what the directory held."""
         state_dir = Path(state_dir)
         state_dir.mkdir(parents=True, exist_ok=True)
         for suffix in ("", "-wal", "-shm"):
             (state_dir / (FILENAME + suffix)).unlink(missing_ok=True)
         (state_dir / FILENAME).write_bytes(image)
-        return cls(state_dir)
+        return cls(state_dir, durable)
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
