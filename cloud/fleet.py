@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from progvlm.cloud.config import PlannerConfig
+from progvlm.cloud.prompts import counting_method
 from progvlm.cloud.robot_desk import RobotDesk
 from progvlm.cloud.vlm.base import VLM
 from progvlm.cloud.vlm.registry import VLMS, make_vlm
@@ -131,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config_from_args(args)
         make_vlm(args.vlm, **options)  # a bad backend is a configuration error now, not one per robot later
+        # The token counter's encoding costs ~2 s of CPU to load: paid here, before any robot is served, not
+        # on the first statistics tick while every robot's planner wants the same core.
+        counting_method()
         with Bus(session_settings(args)) as bus:
             worker = FleetWorker(bus, args.worker, args.state_dir, lambda _robot: make_vlm(args.vlm, **options),
                                  config_from_args(args), args.on_new_edge).start()

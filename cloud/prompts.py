@@ -19,7 +19,6 @@ one token per 4 bytes of UTF-8 (never a download).
 from __future__ import annotations
 
 import base64
-import functools
 import hashlib
 import importlib.util
 import json
@@ -126,13 +125,20 @@ class Prompt:
     """The system message, the user message's text and the tools' JSON: what :attr:`tokens` counts."""
     with_image: bool = False
 
-    @functools.cached_property
+    @property
     def tokens(self) -> TokenCount:
         """The prompt's tokens, counted when first read: a prompt is sent without waiting for the counter's
         encoding (it loads in ~2 s of CPU, most of a restarted cloud's time to its first goal)."""
-        system, user, tools = self.texts
-        return TokenCount(count_tokens(system), count_tokens(user), IMAGE_TOKENS if self.with_image else 0,
-                          count_tokens(tools) if tools else 0, counting_method())
+        # Not functools.cached_property: before Python 3.12 it holds one lock per class, so every prompt of
+        # every robot a fleet worker serves would be counted one after another. Two threads counting the same
+        # prompt at once both get the same count; the second store is harmless.
+        cached: TokenCount | None = self.__dict__.get("_tokens")
+        if cached is None:
+            system, user, tools = self.texts
+            cached = TokenCount(count_tokens(system), count_tokens(user), IMAGE_TOKENS if self.with_image else 0,
+                                count_tokens(tools) if tools else 0, counting_method())
+            self.__dict__["_tokens"] = cached  # a frozen dataclass: its fields stay frozen, this is a cache
+        return cached
 
     @property
     def digest(self) -> str:
