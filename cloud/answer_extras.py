@@ -12,6 +12,8 @@ Any fault raises :class:`~progvlm.common.errors.ParseError` (``bad_features`` or
 
 from __future__ import annotations
 
+import copy
+import functools
 import re
 from collections.abc import Collection
 from typing import Annotated, Any, Literal
@@ -138,10 +140,18 @@ def _compact(schema: Any) -> Any:
     return {k: _compact(v) for k, v in schema.items() if k not in ("title", "default", "description")}
 
 
-def output_schema_parts() -> dict[str, Any]:
-    """JSON schemas of ``relations`` and ``features`` for the prompt's output schema, from the models."""
+@functools.cache
+def _output_schema_parts() -> dict[str, Any]:
+    # Generating a pydantic JSON schema costs ~3 ms of CPU and every prompt's system message embeds these:
+    # generated once per process (the models do not change while it runs).
     return {
         "relations": {"type": "array", "maxItems": MAX_RELATIONS, "items": _compact(RelationClaim.model_json_schema())},
         "features": {"type": "object", "description": "object id (digits) -> what you perceive of it",
                      "additionalProperties": _compact(ObjectFeatures.model_json_schema())},
     }
+
+
+def output_schema_parts() -> dict[str, Any]:
+    """JSON schemas of ``relations`` and ``features`` for the prompt's output schema, from the models (a copy
+    the caller may change)."""
+    return copy.deepcopy(_output_schema_parts())

@@ -109,7 +109,9 @@ class GoalRunner:
 
     def revalidate(self, sub: SubtaskRow, scene: SceneGraph) -> int:
         """The scene seq to send a plan with: the newest scene, if nothing the plan relies on moved since."""
-        newest = self.link.wait_scene(scene.seq, 1e-3)
+        # A look at what the link holds, not a wait: even a 1 ms wait hands the GIL away, and with a fleet's
+        # threads runnable, getting it back took tens of ms of a plan's latency.
+        newest = self.link.wait_scene(scene.seq, 0.0)
         if newest is None:
             return scene.seq
         tol = self.config.revalidate_tol_m
