@@ -170,7 +170,7 @@ class RobotDesk:
                 if st.state == "running":
                     resume = st.task_id
         if resume is not None and image.db:
-            MemoryStore.from_image(self.state_dir / resume, image.db, durable=False).close()
+            MemoryStore.from_image(self.state_dir / resume, image.db, working_copy=True).close()
         # Until the resumed task's store is open, a store of the image (a queue change) carries the database
         # as it came: never an image without it, which would lose the task's memory.
         self._db = (lambda db=image.db: db) if resume is not None else None
@@ -285,7 +285,7 @@ class RobotDesk:
             shutil.rmtree(task_dir)  # a stale local copy: the edge's image is the memory
         self._link.end(None)
         self._cancel = None
-        with MemoryStore(task_dir, durable=False) as store:  # the edge's image is the durable copy
+        with MemoryStore(task_dir, working_copy=True) as store:  # the edge's image is the durable copy
             self._db = store.image
             self._set(st.task_id, state="running", worker=self.worker)
             if not self.sync():

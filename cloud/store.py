@@ -1,11 +1,15 @@
 """Durable task memory: one SQLite database per state directory.
 
 The file is ``<state_dir>/task_memory.sqlite3``, in WAL mode with
-``synchronous=FULL`` so a committed transaction survives SIGKILL and power loss. A working copy whose
-durable copy lives elsewhere (a fleet worker's: the robot's edge keeps the memory image, stored before
-every goal) is opened with ``durable=False``: ``synchronous=OFF``, no fsync per commit. A commit still
-survives the process's SIGKILL (it is in the OS's page cache); a power loss may lose or tear the file,
-which is then never read again (the next owner starts from the edge's image).
+``synchronous=FULL`` so a committed transaction survives SIGKILL and power loss.
+
+A working copy (``working_copy=True``: a fleet worker's, whose durable copy is the memory image the
+robot's edge keeps, stored before every goal) is opened with ``synchronous=OFF``, no fsync per commit: a
+commit still survives the process's SIGKILL (it is in the OS's page cache), and a power loss may lose or
+tear a file that is never read again (the next owner starts from the edge's image). No other connection
+opens a working copy, so its reads are answered from memory until the next write transaction: the
+planner reads the same rows many times an iteration, and each SQLite call hands the GIL to the worker's
+other robots and waits to get it back.
 Every change that must be atomic (a result recorded together with the subtask
 status it implies, the in-flight goal cleared) runs in one ``BEGIN IMMEDIATE``
 transaction. Tables::
@@ -27,7 +31,7 @@ import functools
 import json
 import sqlite3
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
@@ -106,9 +110,11 @@ def _inflight_row(r: tuple[Any, ...]) -> InflightRow:
 class MemoryStore:
     """SQLite persistence for :class:`~progvlm.cloud.memory.TaskMemory`. Use in ``with``."""
 
-    def __init__(self, state_dir: Path | str, durable: bool = True) -> None:
+    def __init__(self, state_dir: Path | str, working_copy: bool = False) -> None:
         self.state_dir = Path(state_dir)
-        self.durable = durable
+        self.working_copy = working_copy
+        self._reads: dict[tuple[Any, ...], Any] | None = {} if working_copy else None
+        """A working copy's read results since its last write transaction (None: not a working copy)."""
         self.path = self.state_dir / FILENAME
         self._lock = threading.RLock()
         try:
@@ -117,7 +123,7 @@ class MemoryStore:
             self._db.execute("PRAGMA journal_mode=WAL")
             # An fsync per commit costs 4-8 ms on a virtual disk, and a fleet worker's robots queue on it:
             # at 20 robots most of a plan's latency was waiting for other robots' fsyncs.
-            self._db.execute(f"PRAGMA synchronous={'FULL' if durable else 'OFF'}")
+            self._db.execute(f"PRAGMA synchronous={'OFF' if working_copy else 'FULL'}")
             self._db.execute("PRAGMA foreign_keys=ON")
             with self.transaction():
                 for stmt in _DDL.split(";"):  # executescript() would commit on its own
@@ -148,14 +154,14 @@ class MemoryStore:
             return self._db.serialize()
 
     @classmethod
-    def from_image(cls, state_dir: Path | str, image: bytes, durable: bool = True) -> MemoryStore:
+    def from_image(cls, state_dir: Path | str, image: bytes, working_copy: bool = False) -> MemoryStore:
         """A store in ``state_dir`` holding ``image`` (from :meth:`image`), replacing what the directory held."""
         state_dir = Path(state_dir)
         state_dir.mkdir(parents=True, exist_ok=True)
         for suffix in ("", "-wal", "-shm"):
             (state_dir / (FILENAME + suffix)).unlink(missing_ok=True)
         (state_dir / FILENAME).write_bytes(image)
-        return cls(state_dir, durable)
+        return cls(state_dir, working_copy)
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
@@ -164,6 +170,8 @@ class MemoryStore:
             if self._db.in_transaction:
                 yield self._db
                 return
+            if self._reads is not None:
+                self._reads.clear()  # from here until the commit or rollback, every read goes to SQLite
             try:
                 self._db.execute("BEGIN IMMEDIATE")
                 yield self._db
@@ -172,12 +180,29 @@ class MemoryStore:
                 if self._db.in_transaction:
                     self._db.execute("ROLLBACK")
                 raise
+            finally:
+                if self._reads is not None:
+                    self._reads.clear()
+
+    def _read(self, key: tuple[Any, ...], query: Callable[[], Any]) -> Any:
+        """``query()`` (the caller holds the lock), or a working copy's result of it since its last write."""
+        if self._reads is None or self._db.in_transaction:
+            return query()
+        if key not in self._reads:
+            self._reads[key] = query()
+        return self._reads[key]
 
     # --- meta ---------------------------------------------------------------------
     def get_meta(self, key: str, default: Any = None) -> Any:
         with self._lock:
-            row = self._db.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
-        return default if row is None else json.loads(row[0])
+            if self._reads is None or self._db.in_transaction:
+                row = self._db.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
+                raw = None if row is None else row[0]
+            else:  # the whole table at once: a task's counters are read together
+                meta: dict[str, str] = self._read(("meta",), lambda: dict(
+                    self._db.execute("SELECT key, value FROM meta").fetchall()))
+                raw = meta.get(key)
+        return default if raw is None else json.loads(raw)
 
     def set_meta(self, key: str, value: Any) -> None:
         with self.transaction() as db:
@@ -201,10 +226,10 @@ class MemoryStore:
 
     def subtasks(self) -> list[SubtaskRow]:
         with self._lock:
-            rows = self._db.execute(
+            rows = self._read(("subtasks",), lambda: self._db.execute(
                 "SELECT id, kind, objects, parent, depends_on, params, status, attempts, failures, ord "
                 "FROM subtasks ORDER BY ord"
-            ).fetchall()
+            ).fetchall())
         out = []
         for r in rows:
             with self._reading("subtasks", r[0]):
@@ -255,7 +280,7 @@ class MemoryStore:
         if limit is not None:
             sql += f" LIMIT {int(limit)}"
         with self._lock:
-            rows = self._db.execute(sql, args).fetchall()
+            rows = self._read(("motions", sql, *args), lambda: self._db.execute(sql, args).fetchall())
         out = []
         for r in reversed(rows):
             with self._reading("motions", r[1]):
@@ -264,7 +289,8 @@ class MemoryStore:
 
     def has_motion(self, goal_id: str) -> bool:
         with self._lock:
-            return self._db.execute("SELECT 1 FROM motions WHERE goal_id=?", (goal_id,)).fetchone() is not None
+            return bool(self._read(("has_motion", goal_id), lambda: self._db.execute(
+                "SELECT 1 FROM motions WHERE goal_id=?", (goal_id,)).fetchone() is not None))
 
     # --- in-flight goal -----------------------------------------------------------
     def put_inflight(self, row: InflightRow) -> None:
@@ -280,9 +306,9 @@ class MemoryStore:
 
     def inflight(self) -> list[InflightRow]:
         with self._lock:
-            rows = self._db.execute(
+            rows = self._read(("inflight",), lambda: self._db.execute(
                 "SELECT goal_id, subtask_id, mode, calls, scene_seq, state, stamp_ns FROM inflight ORDER BY stamp_ns"
-            ).fetchall()
+            ).fetchall())
         out = []
         for r in rows:
             with self._reading("inflight", r[0]):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sqlite3
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -36,6 +37,43 @@ def test_wal_and_full_sync(tmp_path: Path) -> None:
     db = mem.store._db
     assert db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     assert db.execute("PRAGMA synchronous").fetchone()[0] == 2  # FULL
+
+
+def _reads_through_a_task(mem: TaskMemory) -> list[object]:
+    """Every kind of read, after every kind of write, and after a transaction rolled back."""
+    seen: list[object] = []
+
+    def look() -> None:
+        inflight = mem.inflight()  # (the stamps are the clock's: each store was written at its own time)
+        seen.append((mem.task_id, mem.counters(), mem.subtasks(), [replace(m, stamp_ns=0) for m in mem.history()],
+                     None if inflight is None else replace(inflight, stamp_ns=0), mem.store.has_motion("t1-g1"),
+                     mem.next_subtask()))
+
+    look()
+    mem.bump("iterations")
+    look()
+    inflight = mem.prepare_goal(goal(mem, "g1.pick"))
+    look()
+    mem.goal_accepted(inflight.goal_id)
+    look()
+    mem.resolve_goal(inflight, "succeeded", {"grasped": True}, Outcome("done", Progress(seated=True), True))
+    look()
+    with pytest.raises(RuntimeError), mem.store.transaction():
+        mem.bump("iterations")
+        mem.set_status("g1.insert", "failed")
+        look()  # inside the transaction: its own writes
+        raise RuntimeError("rolled back")
+    look()
+    return seen
+
+
+def test_a_working_copy_reads_what_a_durable_store_reads_without_an_fsync(tmp_path: Path) -> None:
+    durable = new_memory(tmp_path / "durable")
+    copy = TaskMemory(MemoryStore(tmp_path / "copy", working_copy=True))
+    copy.start_task("t1", INSTR, RuleDecomposer().decompose(INSTR, TRUSS))
+    assert copy.store._db.execute("PRAGMA synchronous").fetchone()[0] == 0  # OFF: the edge's image is durable
+    assert _reads_through_a_task(copy) == _reads_through_a_task(durable)
+    assert copy.counters()["iterations"] == 1 and copy.get("g1.insert").status == "pending"  # the rollback held
 
 
 def test_order_dependencies_and_status(tmp_path: Path) -> None:
