@@ -13,7 +13,10 @@ every task to end. Measured per N:
   N = 1 is in the list (the goal: at least 20 robots within 2x);
 * the worker's CPU seconds after start-up (imports and discovery are not the robots' cost), per
   robot-task and as a share of one core over the rounds' wall time;
-* the worker's peak RSS (VmHWM), and its growth per robot over the smallest N measured.
+* the worker's peak RSS (VmHWM), and its growth per robot over the smallest N measured;
+* the scene backlog: scenes the worker received per second over its life (every robot's, each decoded on
+  arrival), and scenes it missed (gaps in each edge's scene seq: lost, or dropped by a subscriber that
+  could not keep up).
 
 Every task should end ``done``; ``tasks_done`` says how many did. The machine's load average is printed
 with each N: the worker shares the cores with the stub edges and anything else running.
@@ -53,6 +56,9 @@ class Round:
     cpu_s: float
     rss_mib: float
     plan_s: list[float]
+    scenes_received: int
+    scenes_missed: int
+    life_s: float
 
 
 @dataclass(frozen=True)
@@ -69,6 +75,8 @@ class FleetFigure:
     worker_cpu_s_per_robot_task: float
     worker_cpu_share: float
     worker_peak_rss_mib: float
+    scenes_per_s: float
+    scenes_missed: int
     load: float
 
 
@@ -94,6 +102,7 @@ def one_round(n: int, tmp: Path) -> Round:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with Bus(SessionSettings(mode="peer", listen=[f"tcp/127.0.0.1:{port}"])) as bus:
         fleet = StubFleet(bus, robots)
+        born = time.monotonic()
         worker = subprocess.Popen(serve_cmd(port, tmp / "state", tmp / "report.json"), stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL, env=env)
         try:
@@ -110,6 +119,7 @@ def one_round(n: int, tmp: Path) -> Round:
             wall = time.monotonic() - t0
             cpu, rss = proc_cpu_rss(worker.pid)
         finally:
+            life = time.monotonic() - born
             worker.send_signal(signal.SIGTERM)
             try:
                 worker.wait(60)
@@ -118,8 +128,11 @@ def one_round(n: int, tmp: Path) -> Round:
                 worker.wait(10)
             fleet.stop()
     report = json.loads((tmp / "report.json").read_text())
-    plan_s = [float(x) for r in report["robots"].values() for x in r["plan_s"]]
-    return Round(states=states, wall_s=wall, cpu_s=cpu - cpu0, rss_mib=rss, plan_s=plan_s)
+    served = report["robots"].values()
+    plan_s = [float(x) for r in served for x in r["plan_s"]]
+    return Round(states=states, wall_s=wall, cpu_s=cpu - cpu0, rss_mib=rss, plan_s=plan_s,
+                 scenes_received=sum(int(r["scenes_received"]) for r in served),
+                 scenes_missed=sum(int(r["scenes_missed"]) for r in served), life_s=life)
 
 
 def quantile(sorted_xs: list[float], f: float) -> float:
@@ -141,7 +154,9 @@ def measure(n: int, samples: int) -> FleetFigure:
         plans=len(lat), plan_p50_s=round(quantile(lat, 0.5), 4) if lat else None,
         plan_p99_s=round(quantile(lat, 0.99), 4) if lat else None,
         worker_cpu_s_per_robot_task=round(cpu / tasks, 3), worker_cpu_share=round(cpu / wall, 3),
-        worker_peak_rss_mib=round(max(r.rss_mib for r in rounds), 1), load=round(os.getloadavg()[0], 1))
+        worker_peak_rss_mib=round(max(r.rss_mib for r in rounds), 1),
+        scenes_per_s=round(sum(r.scenes_received for r in rounds) / sum(r.life_s for r in rounds), 1),
+        scenes_missed=sum(r.scenes_missed for r in rounds), load=round(os.getloadavg()[0], 1))
 
 
 def summarise(figures: list[FleetFigure], samples: int) -> dict[str, object]:
@@ -194,12 +209,13 @@ def main(argv: list[str] | None = None) -> int:
     print("one progvlm cloud serve worker (offline backend), N stub edges, one docking task per robot at once;")
     print("plan latency = scene handed to a robot's planner -> its goal sent, pooled over robots and rounds")
     print(f"  {'robots':>6} {'tasks done':>10} {'plans':>5} {'p50 ms':>6} {'p99 ms':>6} {'p99/1':>5} "
-          f"{'CPU s/task':>10} {'CPU share':>9} {'RSS MiB':>7} {'MiB/robot':>9} {'load':>5}")
+          f"{'CPU s/task':>10} {'CPU share':>9} {'RSS MiB':>7} {'MiB/robot':>9} {'scenes/s':>8} {'missed':>6} {'load':>5}")
     for f in figures:
         n = str(f.robots)
         print(f"  {f.robots:>6} {f'{f.tasks_done}/{f.tasks}':>10} {f.plans:>5} {_ms(f.plan_p50_s):>6} "
               f"{_ms(f.plan_p99_s):>6} {_num(ratio.get(n)):>5} {f.worker_cpu_s_per_robot_task:>10.2f} "
-              f"{f.worker_cpu_share:>9.2f} {f.worker_peak_rss_mib:>7.0f} {_num(per_robot.get(n)):>9} {f.load:>5.1f}")
+              f"{f.worker_cpu_share:>9.2f} {f.worker_peak_rss_mib:>7.0f} {_num(per_robot.get(n)):>9} {f.scenes_per_s:>8.1f} "
+              f"{f.scenes_missed:>6} {f.load:>5.1f}")
     print("  goal: >= 20 robots with p99 within 2x the single-robot p99 and every task done")
     if args.json:
         print(json.dumps(res))

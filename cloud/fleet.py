@@ -88,6 +88,8 @@ class FleetWorker:
                 "plan_p50_s": round(lat[len(lat) // 2], 4) if lat else None,
                 "plan_p99_s": round(lat[min(len(lat) - 1, int(0.99 * len(lat)))], 4) if lat else None,
                 "plan_s": [round(x, 4) for x in desk.latencies_s[-1000:]],
+                "scenes_received": desk.link.scenes_received if desk.link is not None else 0,
+                "scenes_missed": desk.link.scenes_missed if desk.link is not None else 0,
             }
         return {"worker": self.worker, "robots": out}
 

@@ -250,6 +250,11 @@ class RobotDesk:
 
     _cancel: str | None = None
 
+    @property
+    def link(self) -> ZenohEdgeLink | None:
+        """The robot's link (None until the desk thread made it): its scene counters."""
+        return self._link
+
     # --- the desk thread ----------------------------------------------------------------------------
     def _serve(self) -> None:
         """Claim, serve until the lease is lost (a new edge run knows no owner, or a cut ended it), claim again."""

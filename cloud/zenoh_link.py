@@ -86,6 +86,12 @@ class ZenohEdgeLink:
         """Each goal this link sent, and the edge run it was sent to."""
         self._keep = keep_results
         self.on_edge: Callable[[Epoch, bool], None] | None = None
+        self.scenes_received = 0
+        """Scenes received from the followed run (each decoded once, on its Zenoh thread)."""
+        self.scenes_missed = 0
+        """Scenes of the followed run never received: the gaps in their publisher's seq (a sample lost, or
+        dropped by a subscriber that could not keep up)."""
+        self._last_scene_seq: tuple[Epoch | None, int] = (None, 0)
         self._memory_pub = bus.publisher(streams.MEMORY, self.k)
         bus.watch_liveliness(streams.EDGE_ALIVE, self.k, self._on_edge_token)
         bus.subscribe_tagged(streams.SCENE, self.k, self._on_scene)
@@ -135,7 +141,7 @@ class ZenohEdgeLink:
         if self.on_edge is not None and epoch is not None and (switched or was != self._follow.alive):
             self.on_edge(epoch, self._follow.alive)
 
-    def _on_scene(self, _key: str, msg: SceneGraph, epoch: Epoch | None) -> None:
+    def _on_scene(self, key: str, msg: SceneGraph, epoch: Epoch | None) -> None:
         with self._cond:
             if not self._follow.follows("scene", epoch):
                 if epoch is not None and epoch.newer_than(self._follow.epoch):
@@ -144,6 +150,13 @@ class ZenohEdgeLink:
                     while len(self._early) > 8:
                         self._early.popitem(last=False)
                 return
+            if key:  # published (a scene asked for comes back on a reply, outside the seq order)
+                self.scenes_received += 1
+                last_epoch, last_seq = self._last_scene_seq
+                if last_epoch == epoch and msg.seq > last_seq + 1:
+                    self.scenes_missed += msg.seq - last_seq - 1
+                if last_epoch != epoch or msg.seq > last_seq:
+                    self._last_scene_seq = (epoch, msg.seq)
             if self._scene is None or msg.seq > self._scene.seq or msg.stamp_ns > self._scene.stamp_ns:
                 self._scene, self._scene_epoch = msg, epoch
                 self._cond.notify_all()

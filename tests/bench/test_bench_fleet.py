@@ -21,6 +21,7 @@ def test_bench_fleet_serves_one_and_two_robots_and_reports_every_figure(capsys: 
         assert 0 < f["plan_p50_s"] <= f["plan_p99_s"]
         assert f["worker_cpu_s_per_robot_task"] > 0 and f["worker_cpu_share"] > 0
         assert f["worker_peak_rss_mib"] > 0
+        assert f["scenes_per_s"] > 0 and f["scenes_missed"] == 0  # every scene of every edge, on loopback
     assert res["p99_over_single"]["1"] == 1.0
     assert res["p99_over_single"]["2"] == round(fleet[2]["plan_p99_s"] / fleet[1]["plan_p99_s"], 2)
     assert set(res["rss_mib_per_robot"]) == {"2"}
