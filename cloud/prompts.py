@@ -19,6 +19,7 @@ one token per 4 bytes of UTF-8 (never a download).
 from __future__ import annotations
 
 import base64
+import functools
 import hashlib
 import importlib.util
 import json
@@ -91,8 +92,14 @@ def system_message(mode: str | None = None, limits: Limits | None = None) -> str
         "Use only the object ids listed in the scene. Use only these functions, within their bounds:",
         "\n".join(_mode_tagged(line) for line in prompt_catalogue(limits or DEFAULT_LIMITS).splitlines()),
         "Answer with the tools, or with exactly one JSON object (no prose) matching this schema:",
-        json.dumps(output_schema(), separators=(",", ":")),
+        _output_schema_json(),
     ])
+
+
+@functools.cache
+def _output_schema_json() -> str:
+    """The schema as the system message carries it: the same text for every prompt of the process."""
+    return json.dumps(output_schema(), separators=(",", ":"))
 
 
 SECTION_ORDER = {"coarse": ("TTP_motion", "E_motion", "MSH_similar", "SS_motion", "S_global"),

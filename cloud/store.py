@@ -7,9 +7,9 @@ A working copy (``working_copy=True``: a fleet worker's, whose durable copy is t
 robot's edge keeps, stored before every goal) is opened with ``synchronous=OFF``, no fsync per commit: a
 commit still survives the process's SIGKILL (it is in the OS's page cache), and a power loss may lose or
 tear a file that is never read again (the next owner starts from the edge's image). No other connection
-opens a working copy, so its reads are answered from memory until the next write transaction: the
-planner reads the same rows many times an iteration, and each SQLite call hands the GIL to the worker's
-other robots and waits to get it back.
+opens a working copy, so its reads are answered from memory until a transaction that wrote their table
+commits: the planner reads the same rows many times an iteration, and each SQLite call hands the GIL to
+the worker's other robots and waits to get it back.
 Every change that must be atomic (a result recorded together with the subtask
 status it implies, the in-flight goal cleared) runs in one ``BEGIN IMMEDIATE``
 transaction. Tables::
@@ -114,7 +114,10 @@ class MemoryStore:
         self.state_dir = Path(state_dir)
         self.working_copy = working_copy
         self._reads: dict[tuple[Any, ...], Any] | None = {} if working_copy else None
-        """A working copy's read results since its last write transaction (None: not a working copy)."""
+        """A working copy's read results, by table and query, since a commit last wrote that table (None: not
+        a working copy)."""
+        self._written: set[str] = set()
+        """The tables the open transaction wrote."""
         self.path = self.state_dir / FILENAME
         self._lock = threading.RLock()
         try:
@@ -165,24 +168,32 @@ class MemoryStore:
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (or ``ROLLBACK`` on error); re-entrant."""
+        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (or ``ROLLBACK`` on error); re-entrant. Write through the store's
+        methods, not the connection yielded: a working copy forgets the reads of the tables they wrote."""
         with self._lock:
             if self._db.in_transaction:
                 yield self._db
                 return
-            if self._reads is not None:
-                self._reads.clear()  # from here until the commit or rollback, every read goes to SQLite
-            try:
+            self._written.clear()
+            try:  # (until the commit or rollback every read goes to SQLite: in_transaction)
                 self._db.execute("BEGIN IMMEDIATE")
                 yield self._db
                 self._db.execute("COMMIT")
             except BaseException:
                 if self._db.in_transaction:
                     self._db.execute("ROLLBACK")
-                raise
-            finally:
                 if self._reads is not None:
                     self._reads.clear()
+                raise
+            if self._reads is not None:
+                for key in [k for k in self._reads if k[0] in self._written]:
+                    del self._reads[key]
+
+    def _write(self, table: str) -> sqlite3.Connection:
+        """The connection, inside the open transaction, noting that ``table`` changes (its reads are
+        forgotten at the commit)."""
+        self._written.add(table)
+        return self._db
 
     def _read(self, key: tuple[Any, ...], query: Callable[[], Any]) -> Any:
         """``query()`` (the caller holds the lock), or a working copy's result of it since its last write."""
@@ -205,8 +216,8 @@ class MemoryStore:
         return default if raw is None else json.loads(raw)
 
     def set_meta(self, key: str, value: Any) -> None:
-        with self.transaction() as db:
-            db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, json.dumps(value)))
+        with self.transaction():
+            self._write("meta").execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, json.dumps(value)))
 
     def bump(self, key: str, by: int = 1) -> int:
         with self.transaction():
@@ -216,7 +227,8 @@ class MemoryStore:
 
     # --- subtasks -----------------------------------------------------------------
     def put_subtasks(self, rows: list[SubtaskRow]) -> None:
-        with self.transaction() as db:
+        with self.transaction():
+            db = self._write("subtasks")
             for k, r in enumerate(rows):
                 db.execute(
                     "INSERT INTO subtasks VALUES (?,?,?,?,?,?,?,?,?,?)",
@@ -245,8 +257,8 @@ class MemoryStore:
             raise MemoryStoreError(f"{self.path}: {table} row {key!r} cannot be read by this build: {exc}") from exc
 
     def update_subtask(self, row: SubtaskRow) -> None:
-        with self.transaction() as db:
-            cur = db.execute(
+        with self.transaction():
+            cur = self._write("subtasks").execute(
                 "UPDATE subtasks SET objects=?, params=?, status=?, attempts=?, failures=? WHERE id=?",
                 (json.dumps(list(row.objects)), _params_json(row), row.status, row.attempts, row.failures, row.id),
             )
@@ -255,8 +267,8 @@ class MemoryStore:
 
     # --- motions (MSH) ------------------------------------------------------------
     def add_motion(self, m: MotionRow) -> None:
-        with self.transaction() as db:
-            db.execute(
+        with self.transaction():
+            self._write("motions").execute(
                 "INSERT INTO motions (subtask_id, goal_id, mode, kind, category, calls, status, measured, error, "
                 "stamp_ns) VALUES (?,?,?,?,?,?,?,?,?,?)",
                 (m.subtask_id, m.goal_id, m.mode, m.kind, m.category, _calls_json(m.calls), m.status,
@@ -289,20 +301,20 @@ class MemoryStore:
 
     def has_motion(self, goal_id: str) -> bool:
         with self._lock:
-            return bool(self._read(("has_motion", goal_id), lambda: self._db.execute(
+            return bool(self._read(("motions", "has", goal_id), lambda: self._db.execute(
                 "SELECT 1 FROM motions WHERE goal_id=?", (goal_id,)).fetchone() is not None))
 
     # --- in-flight goal -----------------------------------------------------------
     def put_inflight(self, row: InflightRow) -> None:
-        with self.transaction() as db:
-            db.execute(
+        with self.transaction():
+            self._write("inflight").execute(
                 "INSERT INTO inflight VALUES (?,?,?,?,?,?,?)",
                 (row.goal_id, row.subtask_id, row.mode, _calls_json(row.calls), row.scene_seq, row.state, row.stamp_ns),
             )
 
     def set_inflight_state(self, goal_id: str, state: InflightState) -> None:
-        with self.transaction() as db:
-            db.execute("UPDATE inflight SET state=? WHERE goal_id=?", (state, goal_id))
+        with self.transaction():
+            self._write("inflight").execute("UPDATE inflight SET state=? WHERE goal_id=?", (state, goal_id))
 
     def inflight(self) -> list[InflightRow]:
         with self._lock:
@@ -316,5 +328,5 @@ class MemoryStore:
         return out
 
     def clear_inflight(self, goal_id: str) -> None:
-        with self.transaction() as db:
-            db.execute("DELETE FROM inflight WHERE goal_id=?", (goal_id,))
+        with self.transaction():
+            self._write("inflight").execute("DELETE FROM inflight WHERE goal_id=?", (goal_id,))
