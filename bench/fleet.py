@@ -1,12 +1,12 @@
 """``progvlm bench fleet``: how many robots one ``progvlm cloud serve`` worker serves, and at what cost.
 
-    progvlm bench fleet --robots 1,4,10,20 --samples 60 [--json]
+    progvlm bench fleet --robots 1,4,10,20 --samples 60 [--goal-s 0.05] [--json]
 
 For each N in ``--robots``, rounds run until ``--samples`` plans were timed: a round starts N stub edges in
 this process (:class:`~progvlm.bench.stub_edge.StubFleet`: each robot's scene every 0.2 s and after each
-goal, a goal run in 0.05 s, the real edge's lease) and a fresh worker subprocess with the offline backend,
-waits until the worker holds every robot's lease, submits one docking task per robot at once, and waits for
-every task to end. Measured per N:
+goal, a goal run in ``--goal-s``, 0.05 s by default, the real edge's lease) and a fresh worker subprocess
+with the offline backend, waits until the worker holds every robot's lease, submits one docking task per
+robot at once, and waits for every task to end. Measured per N:
 
 * planning latency, from a scene handed to a robot's planner to its goal leaving (the worker's own
   figures, pooled over every robot of every round): p50, p99, and p99 over the single-robot p99 when
@@ -14,9 +14,9 @@ every task to end. Measured per N:
 * the worker's CPU seconds after start-up (imports and discovery are not the robots' cost), per
   robot-task and as a share of one core over the rounds' wall time;
 * the worker's peak RSS (VmHWM), and its growth per robot over the smallest N measured;
-* the scene backlog: scenes the worker received per second over its life (every robot's, each decoded on
-  arrival), and scenes it missed (gaps in each edge's scene seq: lost, or dropped by a subscriber that
-  could not keep up).
+* the scene backlog: scenes the worker received per second while it served (from holding every lease to
+  its stop; every robot's, each decoded on arrival), and scenes it missed (gaps in each edge's scene seq:
+  lost, or dropped by a subscriber that could not keep up).
 
 Every task should end ``done``; ``tasks_done`` says how many did. The machine's load average is printed
 with each N: the worker shares the cores with the stub edges and anything else running.
@@ -96,15 +96,15 @@ def serve_cmd(port: int, state_dir: Path, report: Path) -> list[str]:
             "--log-level", "WARNING", "--report", str(report)]
 
 
-def one_round(n: int, tmp: Path) -> Round:
+def one_round(n: int, tmp: Path, goal_s: float = 0.05) -> Round:
     port = free_port()
     robots = [f"fr3-{k}" for k in range(n)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with Bus(SessionSettings(mode="peer", listen=[f"tcp/127.0.0.1:{port}"])) as bus:
-        fleet = StubFleet(bus, robots)
-        born = time.monotonic()
+        fleet = StubFleet(bus, robots, exec_s=goal_s)
         worker = subprocess.Popen(serve_cmd(port, tmp / "state", tmp / "report.json"), stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL, env=env)
+        born = time.monotonic()
         try:
             deadline = time.monotonic() + START_TIMEOUT_S
             while not fleet.owned():
@@ -113,6 +113,7 @@ def one_round(n: int, tmp: Path) -> Round:
                 time.sleep(0.05)  # polling the leases
             cpu0, _ = proc_cpu_rss(worker.pid)
             t0 = time.monotonic()
+            born = t0  # serving from here (its desks subscribed while they claimed: their few scenes count too)
             for r in robots:
                 fleet.submit(r, "t", timeout_s=START_TIMEOUT_S)
             states: list[str] = [fleet.wait_state(r, "t", ENDED, TASK_TIMEOUT_S).state for r in robots]
@@ -140,12 +141,12 @@ def quantile(sorted_xs: list[float], f: float) -> float:
     return sorted_xs[min(len(sorted_xs) - 1, int(f * len(sorted_xs)))]
 
 
-def measure(n: int, samples: int) -> FleetFigure:
+def measure(n: int, samples: int, goal_s: float = 0.05) -> FleetFigure:
     """Rounds of N robots until ``samples`` plans were timed (at least one round)."""
     rounds: list[Round] = []
     while not rounds or sum(len(r.plan_s) for r in rounds) < samples:
         with tempfile.TemporaryDirectory(prefix="progvlm-fleet-") as d:
-            rounds.append(one_round(n, Path(d)))
+            rounds.append(one_round(n, Path(d), goal_s))
     lat = sorted(x for r in rounds for x in r.plan_s)
     tasks = n * len(rounds)
     cpu, wall = sum(r.cpu_s for r in rounds), sum(r.wall_s for r in rounds)
@@ -196,17 +197,21 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="progvlm bench fleet", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", type=parse_robots, default=[1, 4, 10, 20], help="robot counts, comma-separated")
     p.add_argument("--samples", type=int, default=60, help="plans timed per robot count (whole rounds, at least one)")
+    p.add_argument("--goal-s", type=float, default=0.05, help="how long each stub edge takes to run a goal, s")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     args = p.parse_args(argv)
     if args.samples < 1:
         p.error(f"--samples must be at least 1, got {args.samples}")
+    if not 0 <= args.goal_s <= 60:
+        p.error(f"--goal-s must be within [0, 60] s, got {args.goal_s}")
     # Every round ends by stopping its worker, so each edge's "owner is gone: the lease is free" is expected.
     logging.getLogger("progvlm.edge.lease").setLevel(logging.ERROR)
-    figures = [measure(n, args.samples) for n in args.robots]
+    figures = [measure(n, args.samples, args.goal_s) for n in args.robots]
     res = summarise(figures, args.samples)
     ratio: dict[str, float] = res.get("p99_over_single", {})  # type: ignore[assignment]
     per_robot: dict[str, float] = res["rss_mib_per_robot"]  # type: ignore[assignment]
-    print("one progvlm cloud serve worker (offline backend), N stub edges, one docking task per robot at once;")
+    print(f"one progvlm cloud serve worker (offline backend), N stub edges (goals of {args.goal_s:g} s), "
+          "one docking task per robot at once;")
     print("plan latency = scene handed to a robot's planner -> its goal sent, pooled over robots and rounds")
     print(f"  {'robots':>6} {'tasks done':>10} {'plans':>5} {'p50 ms':>6} {'p99 ms':>6} {'p99/1':>5} "
           f"{'CPU s/task':>10} {'CPU share':>9} {'RSS MiB':>7} {'MiB/robot':>9} {'scenes/s':>8} {'missed':>6} {'load':>5}")
