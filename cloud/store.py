@@ -2,6 +2,14 @@
 
 The file is ``<state_dir>/task_memory.sqlite3``, in WAL mode with
 ``synchronous=FULL`` so a committed transaction survives SIGKILL and power loss.
+
+A working copy (``working_copy=True``: a fleet worker's, whose durable copy is the memory image the
+robot's edge keeps, stored before every goal) is opened with ``synchronous=OFF``, no fsync per commit: a
+commit still survives the process's SIGKILL (it is in the OS's page cache), and a power loss may lose or
+tear a file that is never read again (the next owner starts from the edge's image). No other connection
+opens a working copy, so its reads are answered from memory until a transaction that wrote their table
+commits: the planner reads the same rows many times an iteration, and each SQLite call hands the GIL to
+the worker's other robots and waits to get it back.
 Every change that must be atomic (a result recorded together with the subtask
 status it implies, the in-flight goal cleared) runs in one ``BEGIN IMMEDIATE``
 transaction. Tables::
@@ -23,7 +31,7 @@ import functools
 import json
 import sqlite3
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
@@ -102,15 +110,23 @@ def _inflight_row(r: tuple[Any, ...]) -> InflightRow:
 class MemoryStore:
     """SQLite persistence for :class:`~progvlm.cloud.memory.TaskMemory`. Use in ``with``."""
 
-    def __init__(self, state_dir: Path | str) -> None:
+    def __init__(self, state_dir: Path | str, working_copy: bool = False) -> None:
         self.state_dir = Path(state_dir)
+        self.working_copy = working_copy
+        self._reads: dict[tuple[Any, ...], Any] | None = {} if working_copy else None
+        """A working copy's read results, by table and query, since a commit last wrote that table (None: not
+        a working copy)."""
+        self._written: set[str] = set()
+        """The tables the open transaction wrote."""
         self.path = self.state_dir / FILENAME
         self._lock = threading.RLock()
         try:
             self.state_dir.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=10.0)
             self._db.execute("PRAGMA journal_mode=WAL")
-            self._db.execute("PRAGMA synchronous=FULL")
+            # An fsync per commit costs 4-8 ms on a virtual disk, and a fleet worker's robots queue on it:
+            # at 20 robots most of a plan's latency was waiting for other robots' fsyncs.
+            self._db.execute(f"PRAGMA synchronous={'OFF' if working_copy else 'FULL'}")
             self._db.execute("PRAGMA foreign_keys=ON")
             with self.transaction():
                 for stmt in _DDL.split(";"):  # executescript() would commit on its own
@@ -141,40 +157,67 @@ class MemoryStore:
             return self._db.serialize()
 
     @classmethod
-    def from_image(cls, state_dir: Path | str, image: bytes) -> MemoryStore:
+    def from_image(cls, state_dir: Path | str, image: bytes, working_copy: bool = False) -> MemoryStore:
         """A store in ``state_dir`` holding ``image`` (from :meth:`image`), replacing what the directory held."""
         state_dir = Path(state_dir)
         state_dir.mkdir(parents=True, exist_ok=True)
         for suffix in ("", "-wal", "-shm"):
             (state_dir / (FILENAME + suffix)).unlink(missing_ok=True)
         (state_dir / FILENAME).write_bytes(image)
-        return cls(state_dir)
+        return cls(state_dir, working_copy)
 
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (or ``ROLLBACK`` on error); re-entrant."""
+        """``BEGIN IMMEDIATE`` ... ``COMMIT`` (or ``ROLLBACK`` on error); re-entrant. Write through the store's
+        methods, not the connection yielded: a working copy forgets the reads of the tables they wrote."""
         with self._lock:
             if self._db.in_transaction:
                 yield self._db
                 return
-            try:
+            self._written.clear()
+            try:  # (until the commit or rollback every read goes to SQLite: in_transaction)
                 self._db.execute("BEGIN IMMEDIATE")
                 yield self._db
                 self._db.execute("COMMIT")
             except BaseException:
                 if self._db.in_transaction:
                     self._db.execute("ROLLBACK")
+                if self._reads is not None:
+                    self._reads.clear()
                 raise
+            if self._reads is not None:
+                for key in [k for k in self._reads if k[0] in self._written]:
+                    del self._reads[key]
+
+    def _write(self, table: str) -> sqlite3.Connection:
+        """The connection, inside the open transaction, noting that ``table`` changes (its reads are
+        forgotten at the commit)."""
+        self._written.add(table)
+        return self._db
+
+    def _read(self, key: tuple[Any, ...], query: Callable[[], Any]) -> Any:
+        """``query()`` (the caller holds the lock), or a working copy's result of it since its last write."""
+        if self._reads is None or self._db.in_transaction:
+            return query()
+        if key not in self._reads:
+            self._reads[key] = query()
+        return self._reads[key]
 
     # --- meta ---------------------------------------------------------------------
     def get_meta(self, key: str, default: Any = None) -> Any:
         with self._lock:
-            row = self._db.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
-        return default if row is None else json.loads(row[0])
+            if self._reads is None or self._db.in_transaction:
+                row = self._db.execute("SELECT value FROM meta WHERE key=?", (key,)).fetchone()
+                raw = None if row is None else row[0]
+            else:  # the whole table at once: a task's counters are read together
+                meta: dict[str, str] = self._read(("meta",), lambda: dict(
+                    self._db.execute("SELECT key, value FROM meta").fetchall()))
+                raw = meta.get(key)
+        return default if raw is None else json.loads(raw)
 
     def set_meta(self, key: str, value: Any) -> None:
-        with self.transaction() as db:
-            db.execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, json.dumps(value)))
+        with self.transaction():
+            self._write("meta").execute("INSERT OR REPLACE INTO meta VALUES (?, ?)", (key, json.dumps(value)))
 
     def bump(self, key: str, by: int = 1) -> int:
         with self.transaction():
@@ -184,7 +227,8 @@ class MemoryStore:
 
     # --- subtasks -----------------------------------------------------------------
     def put_subtasks(self, rows: list[SubtaskRow]) -> None:
-        with self.transaction() as db:
+        with self.transaction():
+            db = self._write("subtasks")
             for k, r in enumerate(rows):
                 db.execute(
                     "INSERT INTO subtasks VALUES (?,?,?,?,?,?,?,?,?,?)",
@@ -194,10 +238,10 @@ class MemoryStore:
 
     def subtasks(self) -> list[SubtaskRow]:
         with self._lock:
-            rows = self._db.execute(
+            rows = self._read(("subtasks",), lambda: self._db.execute(
                 "SELECT id, kind, objects, parent, depends_on, params, status, attempts, failures, ord "
                 "FROM subtasks ORDER BY ord"
-            ).fetchall()
+            ).fetchall())
         out = []
         for r in rows:
             with self._reading("subtasks", r[0]):
@@ -213,8 +257,8 @@ class MemoryStore:
             raise MemoryStoreError(f"{self.path}: {table} row {key!r} cannot be read by this build: {exc}") from exc
 
     def update_subtask(self, row: SubtaskRow) -> None:
-        with self.transaction() as db:
-            cur = db.execute(
+        with self.transaction():
+            cur = self._write("subtasks").execute(
                 "UPDATE subtasks SET objects=?, params=?, status=?, attempts=?, failures=? WHERE id=?",
                 (json.dumps(list(row.objects)), _params_json(row), row.status, row.attempts, row.failures, row.id),
             )
@@ -223,8 +267,8 @@ class MemoryStore:
 
     # --- motions (MSH) ------------------------------------------------------------
     def add_motion(self, m: MotionRow) -> None:
-        with self.transaction() as db:
-            db.execute(
+        with self.transaction():
+            self._write("motions").execute(
                 "INSERT INTO motions (subtask_id, goal_id, mode, kind, category, calls, status, measured, error, "
                 "stamp_ns) VALUES (?,?,?,?,?,?,?,?,?,?)",
                 (m.subtask_id, m.goal_id, m.mode, m.kind, m.category, _calls_json(m.calls), m.status,
@@ -248,7 +292,7 @@ class MemoryStore:
         if limit is not None:
             sql += f" LIMIT {int(limit)}"
         with self._lock:
-            rows = self._db.execute(sql, args).fetchall()
+            rows = self._read(("motions", sql, *args), lambda: self._db.execute(sql, args).fetchall())
         out = []
         for r in reversed(rows):
             with self._reading("motions", r[1]):
@@ -257,25 +301,26 @@ class MemoryStore:
 
     def has_motion(self, goal_id: str) -> bool:
         with self._lock:
-            return self._db.execute("SELECT 1 FROM motions WHERE goal_id=?", (goal_id,)).fetchone() is not None
+            return bool(self._read(("motions", "has", goal_id), lambda: self._db.execute(
+                "SELECT 1 FROM motions WHERE goal_id=?", (goal_id,)).fetchone() is not None))
 
     # --- in-flight goal -----------------------------------------------------------
     def put_inflight(self, row: InflightRow) -> None:
-        with self.transaction() as db:
-            db.execute(
+        with self.transaction():
+            self._write("inflight").execute(
                 "INSERT INTO inflight VALUES (?,?,?,?,?,?,?)",
                 (row.goal_id, row.subtask_id, row.mode, _calls_json(row.calls), row.scene_seq, row.state, row.stamp_ns),
             )
 
     def set_inflight_state(self, goal_id: str, state: InflightState) -> None:
-        with self.transaction() as db:
-            db.execute("UPDATE inflight SET state=? WHERE goal_id=?", (state, goal_id))
+        with self.transaction():
+            self._write("inflight").execute("UPDATE inflight SET state=? WHERE goal_id=?", (state, goal_id))
 
     def inflight(self) -> list[InflightRow]:
         with self._lock:
-            rows = self._db.execute(
+            rows = self._read(("inflight",), lambda: self._db.execute(
                 "SELECT goal_id, subtask_id, mode, calls, scene_seq, state, stamp_ns FROM inflight ORDER BY stamp_ns"
-            ).fetchall()
+            ).fetchall())
         out = []
         for r in rows:
             with self._reading("inflight", r[0]):
@@ -283,5 +328,5 @@ class MemoryStore:
         return out
 
     def clear_inflight(self, goal_id: str) -> None:
-        with self.transaction() as db:
-            db.execute("DELETE FROM inflight WHERE goal_id=?", (goal_id,))
+        with self.transaction():
+            self._write("inflight").execute("DELETE FROM inflight WHERE goal_id=?", (goal_id,))
