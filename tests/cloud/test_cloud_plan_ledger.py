@@ -25,8 +25,9 @@ def test_tokens_are_counted_when_read_and_each_prompt_once() -> None:
     short, long = _prompt("insert the peg"), _prompt("insert the peg into the hole beside the blue block " * 20)
     ledger.prompt_built("coarse", short, "s1")
     ledger.prompt_built("fine", long, "s1")
-    assert "tokens" not in vars(short)  # nothing counted while planning
+    assert not {"tokens", "_tokens"} & set(vars(short))  # nothing counted while planning (Prompt.tokens caches)
     tokens = ledger.tokens
+    assert "_tokens" in vars(short)  # the cache the assertion above reads is the one Prompt.tokens fills
     assert [m for m, _ in tokens] == ["coarse", "fine"] and tokens[1][1] > tokens[0][1] > 0
     words = count_tokens("system") + count_tokens("insert the peg")
     assert tokens[0][1] == short.tokens.total == words + 2 * MESSAGE_OVERHEAD_TOKENS
