@@ -9,12 +9,13 @@ carries:
 * ``depth_m`` (H, W) float32 along the optical axis, through :mod:`~progvlm.sim.depth_noise`;
 * ``mask`` (H, W) int32 class-agnostic instance ids: each task object gets a stable,
   seeded, arbitrary id in [1, 9999]; table, robot and background are 0;
-* ``K`` (pixel-index convention) and ``T_ee_cam`` (:data:`progvlm.sim.world.T_EE_CAM`);
+* ``K`` (pixel-index convention) and ``T_ee_cam`` (:data:`progvlm.sim.world.T_EE_CAM`, the nominal mount:
+  with the hand-eye fault the camera renders from ``world.T_ee_cam_true`` instead, and the frame does not say so);
 * ``T_base_ee`` sampled with the frame.
 
 The ``drop_frame_prob`` fault loses whole ticks (seeded per tick) and the freeze fault every tick
 of its window, so a caller asking for a fresh frame can get ``StaleFrameError``, as with a real USB
-camera; the depth hole/NaN and pose-noise faults (:mod:`progvlm.sim.faults`) corrupt each frame made. Sim time
+camera; the flying-pixel, depth hole/NaN and pose-noise faults (:mod:`progvlm.sim.faults`) corrupt each frame made. Sim time
 advances inside robot commands; when a caller wants a fresher frame than exists and
 no command is running, ``read_latest`` lets the world run (robot holding still) to the
 next camera tick first, so an idle edge never waits on a frozen clock.
@@ -31,6 +32,7 @@ from progvlm.edge.interfaces import Camera, RGBDFrame
 from progvlm.sim.depth_noise import DepthNoiseConfig, apply_depth_noise
 from progvlm.sim.faults import corrupt_depth, perturb_pose
 from progvlm.sim.render import CameraRenderer
+from progvlm.sim.sensor_faults import add_flying_pixels
 from progvlm.sim.shared import shared_world
 from progvlm.sim.world import T_EE_CAM, CameraConfig, World
 
@@ -133,7 +135,9 @@ class SimCamera(Camera):
         self._seq += 1
         rng = np.random.default_rng([w.seed, 0xDE, self._seq])
         fault_rng = np.random.default_rng([w.seed, 0xFA, self._seq])
-        depth_m = corrupt_depth(apply_depth_noise(depth, self.noise, rng), w.faults, fault_rng)
+        depth_m = apply_depth_noise(depth, self.noise, rng)
+        depth_m = add_flying_pixels(depth_m, depth, w.faults.flying_pixel_frac, self.noise, fault_rng)
+        depth_m = corrupt_depth(depth_m, w.faults, fault_rng)
         frame = RGBDFrame(
             rgb=rgb, depth_m=depth_m, K=self.K.copy(), T_ee_cam=self.T_ee_cam.copy(),
             stamp_ns=stamp, seq=self._seq, mask=self._lut[geoms], T_base_ee=perturb_pose(T_base_ee, w.faults, fault_rng),

@@ -21,7 +21,15 @@
   for ``freeze_s`` seconds (a stalled USB stream: ``read_latest`` keeps the last frame, then raises
   ``StaleFrameError`` once it is too old).
 * ``pose_noise_mm`` / ``pose_noise_deg``: the ``T_base_ee`` sampled with each frame is off by a seeded
-  random translation and rotation of these standard deviations (encoder and hand-eye error).
+  random translation and rotation of these standard deviations (encoder jitter, new each frame).
+* ``hand_eye_mm`` / ``hand_eye_deg``: the wrist camera's true mount is off the extrinsic the edge is told by
+  this translation and rotation, in seeded directions; the sim renders from the true mount.
+* ``wrench_bias_n`` / ``wrench_bias_nm``: a constant, seeded offset of this magnitude on the force and the
+  torque the robot reports (fixed in the EE frame); ``wrench_noise_n`` / ``wrench_noise_nm``: white noise of
+  this sigma per axis on them.
+* ``flying_pixel_frac``: this fraction of the depth-edge pixels read a depth between fore- and background.
+
+:mod:`progvlm.sim.sensor_faults` says exactly what the last three groups do.
 
 ``progvlm sim --fault NAME=VALUE`` sets any of these (repeatable); a bad value names the field and its range.
 """
@@ -51,6 +59,13 @@ class FaultConfig(Config):
     freeze_s: float = Field(0.0, ge=0.0, le=3600.0)
     pose_noise_mm: float = Field(0.0, ge=0.0, le=100.0)
     pose_noise_deg: float = Field(0.0, ge=0.0, le=45.0)
+    hand_eye_mm: float = Field(0.0, ge=0.0, le=50.0)
+    hand_eye_deg: float = Field(0.0, ge=0.0, le=20.0)
+    wrench_noise_n: float = Field(0.0, ge=0.0, le=50.0)
+    wrench_noise_nm: float = Field(0.0, ge=0.0, le=5.0)
+    wrench_bias_n: float = Field(0.0, ge=0.0, le=50.0)
+    wrench_bias_nm: float = Field(0.0, ge=0.0, le=5.0)
+    flying_pixel_frac: float = Field(0.0, ge=0.0, le=1.0)
 
     @property
     def any_active(self) -> bool:
@@ -60,8 +75,6 @@ class FaultConfig(Config):
         """The slip as a transform in the EE frame: held pose ``T_ee_obj`` becomes ``T_slip @ T_ee_obj``."""
         R = rot_y(np.deg2rad(self.slip_tilt_deg)) @ rot_z(np.deg2rad(self.slip_yaw_deg))
         return make_T(R, [0.0, 0.0, self.slip_mm * 1e-3])
-
-
     def frozen(self, time_s: float) -> bool:
         """The camera delivers no new frame at ``time_s`` of sim time."""
         return self.freeze_s > 0.0 and self.freeze_at_s <= time_s < self.freeze_at_s + self.freeze_s

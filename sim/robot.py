@@ -12,7 +12,8 @@ raise ``NotConnectedError``).
 * EE frame: the ``tcp`` site (Franka's default EE: flange -> hand rotated -45 deg about z,
   then +0.1034 m along z, midway between the fingertip pads).
 * ``wrench_ee``: contact wrench on the tool, base frame, at the EE origin (see
-  :mod:`progvlm.sim.grasp`); the raw, uncompensated flange F/T sensor is
+  :mod:`progvlm.sim.grasp`), plus the wrench bias and noise faults (:mod:`progvlm.sim.sensor_faults`);
+  the raw, uncompensated flange F/T sensor is
   :meth:`SimRobot.ft_sensor_raw` (hand frame).
 * Gripper: width 0-0.08 m; ``gripper_grasp`` presses with ``force_n`` per finger and,
   on success, engages grasp assist (:mod:`progvlm.sim.grasp`).
@@ -32,6 +33,7 @@ from progvlm.common.errors import ConfigError, JointLimitError, NotConnectedErro
 from progvlm.edge.interfaces import GripperState, Robot, RobotState, joint_limit_violation
 from progvlm.sim.faults import FaultConfig, FixtureNudge
 from progvlm.sim.grasp import GraspAssist, tool_wrench
+from progvlm.sim.sensor_faults import WrenchCorruption
 from progvlm.sim.shared import set_shared_world
 from progvlm.sim.tasks import check_seeds
 from progvlm.sim.transforms import FloatArray
@@ -94,6 +96,7 @@ class SimRobot(Robot):
         self._grasp = GraspAssist(world, world.faults, enabled=grasp_assist)
         self._goal_of = {g.obj: g for g in world.scene.goals}
         self._nudge_on = world.faults.nudge_mm != 0.0
+        self._wrench_fault = WrenchCorruption(world.faults, world.seed)
         self.physics_s = 0.0
         """Wall seconds inside ``mj_step`` (the physics of every control period)."""
         self._init_command_state()
@@ -162,7 +165,7 @@ class SimRobot(Robot):
             T[:3, 3] = d.site_xpos[w.tcp_site]
             T[3] = (0.0, 0.0, 0.0, 1.0)
             return RobotState(
-                q=q, dq=dq, T_base_ee=T, wrench_ee=tool_wrench(w, held),
+                q=q, dq=dq, T_base_ee=T, wrench_ee=self._wrench_fault.apply(tool_wrench(w, held), T[:3, :3], self._ticks),
                 gripper=GripperState(width_m=width, force_n=self._grasp_force_n if grasped else 0.0,
                                      is_grasped=grasped),
                 stamp_ns=w.sim_time_ns, moving=bool(np.abs(dq).max() > 1e-3),

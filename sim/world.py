@@ -43,6 +43,7 @@ from progvlm.sim.camera_model import (
     R_hand_optical,
 )
 from progvlm.sim.faults import FaultConfig
+from progvlm.sim.sensor_faults import hand_eye_error
 from progvlm.sim.tasks import TaskScene, build_task
 from progvlm.sim.tasks.base import CONTACT_SOLREF, LayoutError
 from progvlm.sim.transforms import FloatArray, make_T, mat_to_quat
@@ -215,6 +216,10 @@ class World:
         self.faults = faults or FaultConfig()
         self.spec, self.scene = build_spec(task, self.seed, self.config, **knobs)
         self.model: mujoco.MjModel = self.spec.compile()
+        self.T_ee_cam_true: FloatArray = T_EE_CAM @ hand_eye_error(self.faults, self.seed)
+        """Where the wrist camera really is on the hand: :data:`T_EE_CAM` unless the hand-eye fault is set
+        (frames still report :data:`T_EE_CAM`, the extrinsic the edge is told)."""
+        self._mount_wrist_camera()
         self.data = mujoco.MjData(self.model)
         self.lock = threading.RLock()
         self.command_lock = threading.RLock()
@@ -236,6 +241,14 @@ class World:
         self.grasp_eq = {int(self.model.body(n).id): int(self.model.equality(f"grasp_{n}").id) for n in movable}
         """Movable-object body id -> id of its grasp-assist weld."""
         self.reset()
+
+    def _mount_wrist_camera(self) -> None:
+        """Move the MuJoCo wrist camera (a child of the hand) to :attr:`T_ee_cam_true`."""
+        T_hand_ee = make_T(np.eye(3), [0.0, 0.0, HAND_TCP_OFFSET_M])
+        T_hand_cam = T_hand_ee @ self.T_ee_cam_true
+        cam = self.model.camera("wrist_cam").id
+        self.model.cam_pos[cam] = T_hand_cam[:3, 3]
+        self.model.cam_quat[cam] = mat_to_quat(T_hand_cam[:3, :3] @ R_OPT_MJCAM)
 
     def reset(self) -> None:
         """Put the arm at :data:`Q_HOME`, fingers open, objects at their seeded poses, time 0."""
