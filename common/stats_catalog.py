@@ -15,6 +15,8 @@ COUNTERS: Mapping[str, Mapping[str, str]] = {
         "scenes": "scene graphs published",
         "stale_frames": "camera reads that found no frame younger than --max-frame-age-ms",
         "device_errors": "camera or robot errors the edge loop survived",
+        "scene_camera_frames": "frames of the fixed scene camera folded in before a wrist frame (0 without one)",
+        "scene_camera_stale": "folds that found no scene-camera frame younger than --max-frame-age-ms",
         "frames": "camera frames perception folded into the scene graph",
         "bad_frames": "frames perception rejected (the scene graph keeps its last state)",
         "bad_frame.<error>": "the same, by the BadFrameError class that rejected them",

@@ -8,6 +8,10 @@ Frames are spelled in names: ``T_base_ee`` maps end-effector coordinates to the
 robot base, ``T_ee_cam`` maps camera (optical, z forward) coordinates to the
 end-effector frame. So a pixel ``(u, v)`` with depth ``d`` lands at
 ``p_base = T_base_ee @ T_ee_cam @ [d * K^-1 [u v 1]^T; 1]``.
+
+A camera fixed in the base frame (a scene camera in the cell) keeps that one formula: its frame
+carries its calibrated ``T_base_cam`` and the ``T_base_ee`` sampled with it, and ``T_ee_cam`` is
+``inv(T_base_ee) @ T_base_cam`` for that instant (:func:`fixed_camera_pose`).
 """
 
 from __future__ import annotations
@@ -32,8 +36,9 @@ class RGBDFrame:
     the sensor has no return; ``mask`` is (H, W) int32 instance ids (0 = none) or
     None when the camera has no segmenter. Ids are class-agnostic: they say which
     pixels belong together, never what they are.
-    ``T_base_ee`` is the end-effector pose at ``stamp_ns`` when the camera is on the
-    wrist and the robot state was sampled with the frame, else None.
+    ``T_base_ee`` is the end-effector pose at ``stamp_ns`` when the robot state was
+    sampled with the frame, else None. ``T_base_cam`` is set only by a camera fixed in
+    the base frame: its pose there; ``T_ee_cam`` is then derived from it and ``T_base_ee``.
     """
 
     rgb: npt.NDArray[np.uint8]
@@ -44,6 +49,12 @@ class RGBDFrame:
     seq: int
     mask: npt.NDArray[np.int32] | None = None
     T_base_ee: FloatArray | None = None
+    T_base_cam: FloatArray | None = None
+
+    @property
+    def fixed(self) -> bool:
+        """The camera is fixed in the base frame (not on the wrist)."""
+        return self.T_base_cam is not None
 
     @property
     def height(self) -> int:
@@ -52,6 +63,16 @@ class RGBDFrame:
     @property
     def width(self) -> int:
         return int(self.depth_m.shape[1])
+
+
+def fixed_camera_pose(T_base_cam: FloatArray, T_base_ee: FloatArray) -> FloatArray:
+    """``T_ee_cam`` of a camera fixed at ``T_base_cam`` while the end effector is at ``T_base_ee``
+    (so ``T_base_ee @ T_ee_cam == T_base_cam``)."""
+    R, p = T_base_ee[:3, :3], T_base_ee[:3, 3]
+    T_ee_base = np.eye(4)
+    T_ee_base[:3, :3], T_ee_base[:3, 3] = R.T, -R.T @ p
+    out: FloatArray = T_ee_base @ T_base_cam
+    return out
 
 
 class _Device(abc.ABC):

@@ -2,6 +2,7 @@
 
     progvlm edge --robot sim --task connector-docking --seed 3 --connect tcp/127.0.0.1:7447
     progvlm edge --robot franky --robot-arg host=172.16.0.2 --camera realsense --config deploy/edge.json5
+    progvlm edge --robot sim --task truss-assembly --scene-camera sim-fixed --connect tcp/127.0.0.1:7447
 
 Backends come from the string-keyed registries in :mod:`progvlm.edge.interfaces` (imported
 lazily); the node's I/O contract is in :mod:`progvlm.edge.node`, its two clocks in
@@ -16,6 +17,7 @@ import signal
 import sys
 import threading
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-arg", action="append", default=[], metavar="K=V", help="robot backend option (repeatable)")
     p.add_argument("--camera-arg", action="append", default=[], metavar="K=V",
                    help="camera backend option (repeatable), e.g. T_ee_cam='1 0 0 0.05 ...' for realsense")
+    p.add_argument("--scene-camera", default=None, metavar="NAME",
+                   help="a camera fixed in the base frame whose frames are folded in beside --camera's, e.g. "
+                        "sim-fixed (default: none)")
+    p.add_argument("--scene-camera-arg", action="append", default=[], metavar="K=V",
+                   help="scene camera backend option (repeatable)")
     p.add_argument("--task", default=None, help="sim backend: task name (shorthand for --robot-arg task=...)")
     p.add_argument("--seed", type=int, default=None, help="sim backend: seed (shorthand for --robot-arg seed=...)")
     p.add_argument("--name", default="fr3", help="robot name in the key expressions (default fr3)")
@@ -90,6 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=args.log_level, format="%(asctime)s edge %(levelname)s %(message)s")
     robot = ROBOTS.resolve(args.robot)(**_backend_kwargs(args))
     camera = CAMERAS.resolve(args.camera or args.robot)(**_options(args.camera_arg))
+    scene_camera = (CAMERAS.resolve(args.scene_camera)(**_options(args.scene_camera_arg))
+                    if args.scene_camera else None)
     instruction = args.instruction or str(getattr(robot, "instruction", "") or "")
     lockstep = args.clock == "lockstep" or (args.clock == "auto" and robot.time_in_commands_only)
     if lockstep and not robot.time_in_commands_only:
@@ -100,13 +109,13 @@ def main(argv: list[str] | None = None) -> int:
     deadline = time.monotonic() + args.duration if args.duration > 0 else None
     # Compile or load the perception kernels now, not on the first frame the control loop waits for.
     log.info("spatial kernels ready in %.1f s", warm_up())
-    with robot, camera, Bus(session_settings(args), clock=camera.now_ns) as bus:
+    with robot, camera, scene_camera or nullcontext(), Bus(session_settings(args), clock=camera.now_ns) as bus:
         pipeline = SpatialPipeline(SpatialConfig(dual_layer=not args.no_dual_layer, mask=args.mask),
                                    instruction=instruction)
         control = at_dynamics(args.dynamics_factor) if args.dynamics_factor else None
         node = EdgeNode(bus, args.name, robot, camera, pipeline, Executor(robot, control),
                         instruction=instruction, inline_goals=lockstep,
-                        memory_dir=args.memory_dir).start()
+                        memory_dir=args.memory_dir, scene_camera=scene_camera).start()
         loop = LockstepLoop(node) if lockstep else WallClockLoop(node)
         log.info("edge up: robot=%s camera=%s clock=%s keys=%s", args.robot, args.camera or args.robot,
                  "lockstep" if lockstep else "wall", node.keys.all)

@@ -159,6 +159,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -181,7 +182,7 @@ from progvlm.common.messages import (
 )
 from progvlm.edge.control.executor import Executor
 from progvlm.edge.control.server import ActionServer
-from progvlm.edge.interfaces import Camera, RGBDFrame, Robot, RobotState
+from progvlm.edge.interfaces import Camera, RGBDFrame, Robot, RobotState, fixed_camera_pose
 from progvlm.edge.owner_lease import OwnerLease
 from progvlm.edge.spatial.frame_points import frame_points
 from progvlm.edge.spatial.pipeline import SpatialPipeline
@@ -224,9 +225,13 @@ class EdgeNode:
     def __init__(self, bus: Bus, robot_name: str, robot: Robot, camera: Camera, pipeline: SpatialPipeline,
                  executor: Executor, *, max_frame_age_ms: float = 500.0, state_hz: float = 30.0,
                  preview_hz: float = 1.0, instruction: str = "", inline_goals: bool = False,
-                 memory_dir: Path | None = None) -> None:
+                 memory_dir: Path | None = None, scene_camera: Camera | None = None) -> None:
         self.bus, self.keys = bus, K.RobotKeys(robot_name)
         self.robot, self.camera, self.pipeline, self.executor = robot, camera, pipeline, executor
+        self.scene_camera = scene_camera
+        """A camera fixed in the base frame beside the wrist camera, or None: each fold first folds its newest
+        frame into the same pipeline (perception only), then the wrist frame, whose scene is published."""
+        self._scene_camera_seq = -1
         self.max_frame_age_ms, self.state_period, self.preview_period = max_frame_age_ms, 1 / state_hz, 1 / preview_hz
         self.server = ActionServer(bus, self.keys, executor, inline=inline_goals)
         self.lease = OwnerLease(bus, robot_name, memory_dir)
@@ -251,7 +256,8 @@ class EdgeNode:
         self.timings: dict[str, float] = {"perception_s": 0.0, "seeing_in_goals_s": 0.0}
         """Wall seconds this node spent in perception (the pipeline's update), and the part of
         goals' time spent reading and folding frames (an ``observe`` call's still frames, lockstep)."""
-        self.counters: dict[str, int] = {"scenes": 0, "stale_frames": 0, "device_errors": 0}
+        self.counters: dict[str, int] = {"scenes": 0, "stale_frames": 0, "device_errors": 0,
+                                         "scene_camera_frames": 0, "scene_camera_stale": 0}
         self._bad_streak = 0
         self._stale_streak = 0
         self._fixed_instruction = instruction
@@ -361,6 +367,7 @@ class EdgeNode:
         held = self.executor.held
         self.pipeline.set_held(held.object_id if held else None, held.T_base_tcp_grasp if held else None)
         t0 = time.perf_counter()
+        self._fold_scene_camera()
         graph = self.pipeline.update(frame, self.robot.state())
         self.timings["perception_s"] += time.perf_counter() - t0
         if self.pipeline.last_bad_frame:  # counted by the pipeline (bad_frames, bad_frame.<class>)
@@ -379,6 +386,26 @@ class EdgeNode:
             self._n_folded += 1
             self._folded.notify_all()
         return scene
+
+    def _fold_scene_camera(self) -> None:
+        """Fold the scene camera's newest frame, if there is one not yet folded; its graph is not published (the
+        wrist frame folded next makes the scene), and a frame perception cannot use is only counted."""
+        if self.scene_camera is None:
+            return
+        try:
+            frame = self.scene_camera.read_latest(self.max_frame_age_ms)
+        except StaleFrameError:
+            self.counters["scene_camera_stale"] += 1
+            return
+        if frame.seq == self._scene_camera_seq:
+            return
+        self._scene_camera_seq = frame.seq
+        state = self.robot.state()
+        if frame.T_base_cam is not None and frame.T_base_ee is None:  # a camera that cannot sample the robot
+            frame = replace(frame, T_base_ee=state.T_base_ee, T_ee_cam=fixed_camera_pose(frame.T_base_cam,
+                                                                                          state.T_base_ee))
+        self.pipeline.update(frame, state)
+        self.counters["scene_camera_frames"] += 1
 
     @property
     def focus_pending(self) -> bool:

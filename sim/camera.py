@@ -1,4 +1,5 @@
-"""``SimCamera``: the wrist RGB-D camera as a :class:`~progvlm.edge.interfaces.Camera`.
+"""``SimCamera``: the wrist RGB-D camera as a :class:`~progvlm.edge.interfaces.Camera`; ``SimFixedCamera``: the
+scene camera fixed in the base frame, the same way.
 
 ``SimCamera(world=robot.world)`` shares the robot's world. Frames exist at camera
 ticks of ``1 / rate_hz`` in sim time; ``read_latest`` renders lazily, at most once per
@@ -27,14 +28,14 @@ import time
 
 import numpy as np
 import numpy.typing as npt
-from progvlm.common.errors import NotConnectedError, StaleFrameError
-from progvlm.edge.interfaces import Camera, RGBDFrame
+from progvlm.common.errors import ConfigError, NotConnectedError, StaleFrameError
+from progvlm.edge.interfaces import Camera, FloatArray, RGBDFrame, fixed_camera_pose
 from progvlm.sim.depth_noise import DepthNoiseConfig, apply_depth_noise
 from progvlm.sim.faults import corrupt_depth, perturb_pose
 from progvlm.sim.render import CameraRenderer
 from progvlm.sim.sensor_faults import add_flying_pixels
 from progvlm.sim.shared import shared_world
-from progvlm.sim.world import T_EE_CAM, CameraConfig, World
+from progvlm.sim.world import T_EE_CAM, CameraConfig, FixedCameraConfig, World
 
 
 def instance_id_lut(world: World) -> npt.NDArray[np.int32]:
@@ -52,6 +53,11 @@ def instance_id_lut(world: World) -> npt.NDArray[np.int32]:
 
 class SimCamera(Camera):
     name = "sim"
+    mj_camera = "wrist_cam"
+    """The MuJoCo camera rendered."""
+    stream_key: tuple[int, ...] = ()
+    """Appended to the keys of every seeded draw (frame drops, noise, faults), so two cameras of one world
+    draw independently; empty for the wrist camera."""
 
     def __init__(
         self,
@@ -81,7 +87,7 @@ class SimCamera(Camera):
 
     def connect(self) -> None:
         if self._renderer is None:
-            self._renderer = CameraRenderer(self.world.model, "wrist_cam", self.config.width, self.config.height)
+            self._renderer = CameraRenderer(self.world.model, self.mj_camera, self.config.width, self.config.height)
         self._connected = True
 
     def disconnect(self) -> None:
@@ -114,7 +120,7 @@ class SimCamera(Camera):
         if tick > self._tick:
             self._tick = tick
             faults = self.world.faults
-            drop = np.random.default_rng([self.world.seed, 0xD5, int(tick)]).random() < faults.drop_frame_prob
+            drop = np.random.default_rng([self.world.seed, 0xD5, int(tick), *self.stream_key]).random() < faults.drop_frame_prob
             if not drop and not faults.frozen(self.now_ns() / 1e9):
                 self._frame = self.capture()
 
@@ -133,14 +139,41 @@ class SimCamera(Camera):
             depth, geoms = self._renderer.render_depth_geoms()
             stamp, T_base_ee = w.sim_time_ns, w.T_base_ee()
         self._seq += 1
-        rng = np.random.default_rng([w.seed, 0xDE, self._seq])
-        fault_rng = np.random.default_rng([w.seed, 0xFA, self._seq])
+        rng = np.random.default_rng([w.seed, 0xDE, self._seq, *self.stream_key])
+        fault_rng = np.random.default_rng([w.seed, 0xFA, self._seq, *self.stream_key])
         depth_m = apply_depth_noise(depth, self.noise, rng)
         depth_m = add_flying_pixels(depth_m, depth, w.faults.flying_pixel_frac, self.noise, fault_rng)
         depth_m = corrupt_depth(depth_m, w.faults, fault_rng)
-        frame = RGBDFrame(
-            rgb=rgb, depth_m=depth_m, K=self.K.copy(), T_ee_cam=self.T_ee_cam.copy(),
-            stamp_ns=stamp, seq=self._seq, mask=self._lut[geoms], T_base_ee=perturb_pose(T_base_ee, w.faults, fault_rng),
-        )
+        frame = RGBDFrame(rgb=rgb, depth_m=depth_m, K=self.K.copy(), stamp_ns=stamp, seq=self._seq,
+                          mask=self._lut[geoms], **self._pose(T_base_ee, fault_rng))
         self.render_s += time.perf_counter() - t0
         return frame
+
+    def _pose(self, T_base_ee: FloatArray, fault_rng: np.random.Generator) -> dict[str, FloatArray]:
+        """The frame's pose fields: the nominal hand-eye extrinsic and the (pose-noise) EE pose."""
+        return {"T_ee_cam": self.T_ee_cam.copy(), "T_base_ee": perturb_pose(T_base_ee, self.world.faults, fault_rng)}
+
+
+class SimFixedCamera(SimCamera):
+    """The scene camera fixed in the base frame (``fixed_cam``, pose ``WorldConfig.fixed_camera``), through the
+    same interface and with the same depth model and faults as the wrist camera (but the hand-eye error and
+    pose noise, which belong to the wrist). Its frames carry ``T_base_cam`` and the true ``T_base_ee`` sampled
+    with them, and ``T_ee_cam`` derived from both (:func:`~progvlm.edge.interfaces.fixed_camera_pose`).
+    ``SimFixedCamera(world=robot.world)``; without ``world=`` it attaches to the shared world."""
+
+    name = "sim-fixed"
+    mj_camera = "fixed_cam"
+    stream_key = (1,)
+
+    def __init__(self, world: World | None = None, *, config: FixedCameraConfig | None = None,
+                 noise: DepthNoiseConfig | None = None) -> None:
+        world = world if world is not None else shared_world()
+        if config is not None and config != world.config.fixed_camera:
+            raise ConfigError("the fixed camera's pose and optics are built into the world: pass "
+                              "WorldConfig(fixed_camera=...) to World(...), not config= here")
+        super().__init__(world, config=world.config.fixed_camera, noise=noise)
+        self.T_base_cam = world.config.fixed_camera.T_base_cam
+
+    def _pose(self, T_base_ee: FloatArray, fault_rng: np.random.Generator) -> dict[str, FloatArray]:
+        return {"T_ee_cam": fixed_camera_pose(self.T_base_cam, T_base_ee), "T_base_ee": T_base_ee.copy(),
+                "T_base_cam": self.T_base_cam.copy()}

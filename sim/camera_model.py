@@ -1,7 +1,9 @@
-"""The wrist RGB-D camera's model: intrinsics (D405-like) and its mount on the hand.
+"""The cameras' models: the wrist RGB-D camera (D405-like) and its mount on the hand, and a fixed scene
+camera whose pose is fixed in the robot base frame, as in cells with a static camera.
 
-``T_EE_CAM`` maps the camera's optical frame (x right, y down, z forward) into the EE
-(``tcp``) frame; ``CameraConfig.K`` is the pinhole matrix in pixel-index coordinates.
+``T_EE_CAM`` maps the wrist camera's optical frame (x right, y down, z forward) into the EE
+(``tcp``) frame; ``CameraConfig.K`` is the pinhole matrix in pixel-index coordinates;
+``FixedCameraConfig.T_base_cam`` is the fixed camera's optical frame in the base frame.
 """
 
 from __future__ import annotations
@@ -58,3 +60,36 @@ class CameraConfig(Config):
         """Pinhole intrinsics in pixel-index coordinates (pixel (0, 0) centre is at 0, 0)."""
         f = 0.5 * self.height / np.tan(np.deg2rad(self.fovy_deg) / 2.0)
         return np.array([[f, 0.0, (self.width - 1) / 2.0], [0.0, f, (self.height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+Vec3 = tuple[float, float, float]
+
+
+class FixedCameraConfig(CameraConfig):
+    """A camera fixed in the base frame, at ``eye_base_m`` looking at ``target_base_m`` (image up towards
+    base +z). The default stands 0.53 m in front of the workspace, 0.4 m up, looking back at the robot
+    49 deg down, so the table and parts are inside the range the edge finds a support plane at."""
+
+    eye_base_m: Vec3 = (0.80, 0.0, 0.40)
+    target_base_m: Vec3 = (0.45, 0.0, 0.0)
+
+    @model_validator(mode="after")
+    def _looks_somewhere(self) -> FixedCameraConfig:
+        view = np.subtract(self.target_base_m, self.eye_base_m)
+        if np.linalg.norm(view) < 0.05:
+            raise ValueError(f"target_base_m must be at least 0.05 m from eye_base_m, got {self.target_base_m} "
+                             f"and {self.eye_base_m}")
+        if np.linalg.norm(np.cross(view / np.linalg.norm(view), [0.0, 0.0, 1.0])) < 1e-3:
+            raise ValueError(f"the fixed camera must not look straight up or down (image up is base +z), got "
+                             f"eye_base_m={self.eye_base_m} and target_base_m={self.target_base_m}")
+        return self
+
+    @property
+    def T_base_cam(self) -> FloatArray:
+        """Optical frame (x right, y down, z forward) in the base frame."""
+        eye = np.asarray(self.eye_base_m, dtype=float)
+        z = np.asarray(self.target_base_m, dtype=float) - eye
+        z /= np.linalg.norm(z)
+        x = np.cross(z, [0.0, 0.0, 1.0])
+        x /= np.linalg.norm(x)
+        return make_T(np.column_stack([x, np.cross(z, x), z]), eye)

@@ -10,6 +10,7 @@ Two ways to build a robot and a camera that share one world::
     from progvlm.edge.interfaces import CAMERAS, ROBOTS     # through the registries
     robot = ROBOTS.resolve("sim")()        # SimRobot(): connector-docking, seed 0
     camera = CAMERAS.resolve("sim")()      # SimCamera(): attaches to that robot's world
+    scene = CAMERAS.resolve("sim-fixed")() # SimFixedCamera(): the scene camera fixed in the base frame
 
 ``SimCamera()`` without ``world=`` attaches to :func:`shared_world`: the world of the
 most recently constructed ``SimRobot`` (or a default connector-docking world, seed 0,
@@ -27,7 +28,7 @@ for scoring is :mod:`progvlm.sim.scoring`, never for the edge.
 
 from __future__ import annotations
 
-from progvlm.sim.camera import SimCamera
+from progvlm.sim.camera import SimCamera, SimFixedCamera
 from progvlm.sim.depth_noise import DepthNoiseConfig
 from progvlm.sim.faults import FaultConfig
 from progvlm.sim.robot import SimRobot
@@ -51,4 +52,5 @@ def make_sim(
     return SimRobot(world=world, grasp_assist=grasp_assist), SimCamera(world=world, noise=noise)
 
 
-__all__ = ["CameraConfig", "DepthNoiseConfig", "FaultConfig", "SimCamera", "SimRobot", "World", "make_sim", "shared_world"]
+__all__ = ["CameraConfig", "DepthNoiseConfig", "FaultConfig", "SimCamera", "SimFixedCamera", "SimRobot", "World",
+           "make_sim", "shared_world"]

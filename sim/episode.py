@@ -33,6 +33,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,7 +52,7 @@ from progvlm.edge.node import EdgeNode
 from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 from progvlm.sim import scoring
-from progvlm.sim.devices import make_sim
+from progvlm.sim.devices import SimFixedCamera, make_sim
 from progvlm.sim.faults import FaultConfig
 from progvlm.sim.render import CameraRenderer
 
@@ -79,6 +80,8 @@ class EpisodeSpec:
     lease_ms: int = 10_000
     """Zenoh link lease of every session of the episode. A loaded host can starve a process past the
     1 s default, which drops its link and the messages in flight; one host needs no fast loss detection."""
+    scene_camera: bool = False
+    """The edge folds a fixed scene camera's frames (``SimFixedCamera``) in beside the wrist camera's."""
     cloud_grace_s: float = CLOUD_GRACE_S
     """With no cloud alive this long (after one was seen) and no goal running, the episode ends as
     ``cloud_gone``. A campaign that restarts the cloud on purpose sets it above a restart's time."""
@@ -255,11 +258,12 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
             cloud_gone.set()
 
     settings = SessionSettings(**{"listen" if listen else "connect": [endpoint]}, lease_ms=spec.lease_ms)
-    with robot, camera, Bus(settings, clock=camera.now_ns) as bus:
+    scene_camera = SimFixedCamera(world=world) if spec.scene_camera else None
+    with robot, camera, scene_camera or nullcontext(), Bus(settings, clock=camera.now_ns) as bus:
         pipeline = SpatialPipeline(SpatialConfig(dual_layer=spec.dual_layer, mask=spec.mask), instruction=instruction)
         executor = Executor(robot, at_dynamics(spec.dynamics_factor))
         node = EdgeNode(bus, spec.robot_name, robot, camera, pipeline, executor,
-                        instruction=instruction, inline_goals=spec.lockstep).start()
+                        instruction=instruction, inline_goals=spec.lockstep, scene_camera=scene_camera).start()
         loop = LockstepLoop(node) if spec.lockstep else WallClockLoop(node)
         slpc = _SlpcRecorder(world)
         node.on_scene = slpc.on_scene
@@ -341,7 +345,8 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
         "sim_time_s": world.sim_time_ns / 1e9,
         "robot_time": node.server.robot_time.summary(),
         "wall_time_s": wall_s,
-        **_stage_times(wall_s, camera.render_s + (frames.render_s if frames else 0.0), node, robot,
+        **_stage_times(wall_s, camera.render_s + (scene_camera.render_s if scene_camera else 0.0)
+                       + (frames.render_s if frames else 0.0), node, robot,
                        cloud_stats.latest, (seen_at[0] - t0) if seen_at else 0.0),
         "edge_counters": dict(node.counters),
         "perception_s": {k: float(v) for k, v in node.pipeline.timings.items()},

@@ -184,6 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mask", default=SpatialConfig().mask, choices=SEGMENTERS.names(),
                    help="the edge's instance masks: rgbd (made from colour and depth) or oracle (the renderer's "
                         "segmentation: an ablation, no robot has it); default %(default)s")
+    p.add_argument("--scene-camera", action="store_true",
+                   help="the edge also folds the frames of a scene camera fixed in the base frame (WorldConfig."
+                        "fixed_camera) beside the wrist camera's; default wrist only")
     for a in ABLATIONS:
         p.add_argument(f"--{a}", action="store_true", help=f"ablation: {a.replace('-', ' ')}")
     p.add_argument("--wall-clock", action="store_true",
@@ -220,7 +223,7 @@ def episode_specs(args: argparse.Namespace) -> list[EpisodeSpec]:
                         keyframes=not args.no_keyframes, gif=not args.no_keyframes, lockstep=not args.wall_clock,
                         lease_ms=args.lease_ms or (1000 if args.wall_clock else 10_000),
                         dual_layer=not args.no_dual_layer, dynamics_factor=args.dynamics_factor,
-                        mask=args.mask)
+                        mask=args.mask, scene_camera=args.scene_camera)
             for k in range(args.episodes)]
 
 

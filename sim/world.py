@@ -12,6 +12,8 @@ loaded from the installed package (no download), then this module adds
 * ``wrist_cam``: a RealSense-D405-like RGB-D camera rigidly mounted on the hand,
   pose :data:`T_EE_CAM` (OpenCV optical frame: x right, y down, z forward);
 * ``scene_cam``: a fixed camera for pictures;
+* ``fixed_cam``: a fixed RGB-D scene camera the edge can use beside the wrist camera
+  (:class:`~progvlm.sim.camera.SimFixedCamera`), pose ``WorldConfig.fixed_camera``;
 * ``ft_site`` + ``ft_force``/``ft_torque`` sensors: a wrist F/T sensor at the flange;
 * one inactive weld equality ``grasp_<object>`` per movable object for grasp assist
   (see :mod:`progvlm.sim.grasp`);
@@ -40,6 +42,7 @@ from progvlm.sim.camera_model import (
     R_OPT_MJCAM,
     T_EE_CAM,
     CameraConfig,
+    FixedCameraConfig,
     R_hand_optical,
 )
 from progvlm.sim.faults import FaultConfig
@@ -64,6 +67,8 @@ class WorldConfig(Config):
 
     timestep_s: float = Field(0.001, gt=0.0, le=0.002)
     camera: CameraConfig = CameraConfig()
+    fixed_camera: FixedCameraConfig = FixedCameraConfig()
+    """The scene camera fixed in the base frame (``fixed_cam``); rendered only when a ``SimFixedCamera`` is used."""
 
 
 def load_fr3_spec() -> mujoco.MjSpec:
@@ -107,8 +112,8 @@ def _add_environment(spec: mujoco.MjSpec, config: WorldConfig) -> None:
     spec.stat.extent = 1.5
     spec.visual.map.znear = 0.01 / 1.5
     spec.visual.map.zfar = 6.0 / 1.5
-    spec.visual.global_.offwidth = max(1280, config.camera.width)
-    spec.visual.global_.offheight = max(960, config.camera.height)
+    spec.visual.global_.offwidth = max(1280, config.camera.width, config.fixed_camera.width)
+    spec.visual.global_.offheight = max(960, config.camera.height, config.fixed_camera.height)
     spec.visual.quality.offsamples = 0
     spec.visual.quality.shadowsize = 2048
     spec.visual.headlight.ambient = [0.25, 0.25, 0.25]
@@ -142,6 +147,9 @@ def _add_environment(spec: mujoco.MjSpec, config: WorldConfig) -> None:
     x_mj /= np.linalg.norm(x_mj)
     R = np.column_stack([x_mj, np.cross(z_mj, x_mj), z_mj])
     world.add_camera(name="scene_cam", pos=eye, quat=mat_to_quat(R), fovy=50.0)
+    T_base_fixed = config.fixed_camera.T_base_cam
+    world.add_camera(name="fixed_cam", pos=T_base_fixed[:3, 3], quat=mat_to_quat(T_base_fixed[:3, :3] @ R_OPT_MJCAM),
+                     fovy=config.fixed_camera.fovy_deg)
 
     hand = spec.body("hand")
     hand.add_site(name="tcp", pos=[0, 0, HAND_TCP_OFFSET_M], size=[0.002, 0, 0], group=4)
@@ -304,6 +312,6 @@ class World:
 
 
 __all__ = [
-    "ARM_JOINTS", "CameraConfig", "HAND_TCP_OFFSET_M", "Q_HOME", "T_EE_CAM", "World", "WorldConfig",
+    "ARM_JOINTS", "CameraConfig", "FixedCameraConfig", "HAND_TCP_OFFSET_M", "Q_HOME", "T_EE_CAM", "World", "WorldConfig",
     "build_spec", "load_fr3_spec",
 ]

@@ -123,6 +123,7 @@ MODULES: dict[str, Kind] = {
     "sim/test_sim_local_llm.py": "integration",
     "sim/test_sim_oracle.py": "integration",
     "sim/test_sim_robot.py": "unit",
+    "sim/test_sim_scene_camera.py": "integration",
     "sim/test_sim_sensing_faults.py": "unit",
     "sim/test_sim_scoring.py": "unit",
     "sim/test_sim_transforms.py": "unit",

@@ -7,7 +7,9 @@ float32 metres (0 = no return). RealSense cameras have no instance segmenter:
 ``T_ee_cam`` is the hand-eye calibration, camera optical frame (z forward) in the
 end-effector frame. Pass it as a 16-number row-major string or a 4x4 array; the
 default is the identity, which is only right for bench tests, so the edge logs a
-warning. Stamps are the host's monotonic clock at arrival, like ``RobotState``'s.
+warning. A camera fixed in the cell instead gets ``T_base_cam`` (its optical frame in the robot base frame,
+the same formats): its frames then carry it, and the edge derives ``T_ee_cam`` from the robot state it folds
+them with. Stamps are the host's monotonic clock at arrival, like ``RobotState``'s.
 """
 
 from __future__ import annotations
@@ -24,15 +26,15 @@ from progvlm.edge.interfaces import Camera, FloatArray, RGBDFrame
 log = logging.getLogger(__name__)
 
 
-def parse_T(value: Any) -> FloatArray:
+def parse_T(value: Any, name: str = "T_ee_cam") -> FloatArray:
     """A 4x4 homogeneous transform from an array or a string of 16 numbers."""
     arr = np.asarray([float(x) for x in str(value).replace(",", " ").split()] if isinstance(value, str) else value,
                      dtype=np.float64)
     if arr.size != 16:
-        raise DeviceError(f"T_ee_cam needs 16 numbers, got {arr.size}")
+        raise DeviceError(f"{name} needs 16 numbers, got {arr.size}")
     T = arr.reshape(4, 4)
     if not np.allclose(T[3], [0, 0, 0, 1]) or not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6):
-        raise DeviceError("T_ee_cam must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
+        raise DeviceError(f"{name} must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
     return T
 
 
@@ -40,9 +42,10 @@ class RealSenseCamera(Camera):
     name = "realsense"
 
     def __init__(self, serial: str = "", width: int = 640, height: int = 480, fps: int = 30,
-                 T_ee_cam: Any = None) -> None:
+                 T_ee_cam: Any = None, T_base_cam: Any = None) -> None:
         self.serial, self.width, self.height, self.fps = serial, int(width), int(height), int(fps)
-        if T_ee_cam is None:
+        self.T_base_cam = parse_T(T_base_cam, "T_base_cam") if T_base_cam is not None else None
+        if T_ee_cam is None and T_base_cam is None:
             log.warning("RealSenseCamera without T_ee_cam: using identity; calibrate hand-eye before real use")
         self.T_ee_cam = parse_T(T_ee_cam) if T_ee_cam is not None else np.eye(4)
         self._pipe: Any = None
@@ -97,4 +100,5 @@ class RealSenseCamera(Camera):
             depth_m = np.asanyarray(depth.get_data()).astype(np.float32) * np.float32(self._depth_scale)
             rgb = np.asanyarray(color.get_data()).copy()
         return RGBDFrame(rgb=rgb, depth_m=depth_m, K=self._K.copy(), T_ee_cam=self.T_ee_cam.copy(), stamp_ns=stamp,
-                         seq=self._seq, mask=None)
+                         seq=self._seq, mask=None,
+                         T_base_cam=self.T_base_cam.copy() if self.T_base_cam is not None else None)

@@ -131,7 +131,9 @@ class SpatialPipeline:
         self._last: SceneGraph | None = None
         self.last_bad_frame = ""
         """Why the latest frame was not folded (``ErrorClass: reason``), or "" if it was."""
-        self._last_seq = -1
+        self._last_in: dict[bool, tuple[int, int]] = {}
+        """Per camera stream (fixed in the base frame or not), the seq and stamp of its last folded frame: each
+        stream must move forward, and a fixed camera's frame may share a stamp with the wrist frame after it."""
         self._last_stamp = -1
         self._seq = 0
 
@@ -170,8 +172,9 @@ class SpatialPipeline:
             return self._last if self._last is not None else empty_scene_graph(
                 state.T_base_ee, state.gripper.width_m, state.stamp_ns, self.instruction)
         self.last_bad_frame = ""
-        dt_s = 0.0 if self._last_stamp < 0 else (frame.stamp_ns - self._last_stamp) * 1e-9
-        self._last_seq, self._last_stamp = frame.seq, frame.stamp_ns
+        dt_s = 0.0 if self._last_stamp < 0 else max(0, frame.stamp_ns - self._last_stamp) * 1e-9
+        self._last_in[frame.fixed] = (frame.seq, frame.stamp_ns)
+        self._last_stamp = max(self._last_stamp, frame.stamp_ns)
         self.counters["frames"] += 1
         self.network.predict(view.T_base_ee, state.gripper.is_grasped, self.held)
         labels = self._label(dets)
@@ -185,7 +188,7 @@ class SpatialPipeline:
 
     def _check(self, frame: RGBDFrame, state: RobotState) -> None:
         t = time.process_time()
-        check_frame(frame, state, self.config.frames, self._last_seq, self._last_stamp)
+        check_frame(frame, state, self.config.frames, *self._last_in.get(frame.fixed, (-1, -1)))
         self._tick("check", t)
 
     def _segments(self, frame: RGBDFrame, state: RobotState) -> _View:
