@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from progvlm.common.bus import Bus
+from progvlm.common.demo import free_port
 from progvlm.common.errors import ConfigError
 from progvlm.common.settings import SessionSettings
 from progvlm.edge.control.executor import Executor
@@ -90,22 +91,41 @@ def test_the_pipeline_finds_the_connector_parts_from_the_fixed_camera_alone() ->
             assert np.linalg.norm(objs[oid].mean - envelope_centre(robot.world, name)) <= 0.005, name
 
 
-def test_an_edge_node_folds_the_scene_cameras_frames_before_each_wrist_frame(port: int) -> None:
+class _UnsampledFixedCamera(SimFixedCamera):
+    """The same camera as a driver that cannot sample the robot gives it (a RealSense with ``T_base_cam``):
+    no ``T_base_ee``, and ``T_ee_cam`` left at the identity; the edge derives both from the robot state."""
+
+    def _pose(self, T_base_ee: np.ndarray, fault_rng: np.random.Generator) -> dict[str, np.ndarray]:
+        return {"T_ee_cam": np.eye(4), "T_base_cam": self.T_base_cam.copy()}
+
+
+def _first_scene(port: int, scene_camera_cls: type[SimFixedCamera]) -> tuple[EdgeNode, SpatialPipeline]:
     robot, camera = make_sim("connector-docking", 1)
     instruction = robot.world.scene.instruction
-    scene_camera = SimFixedCamera(world=robot.world)
+    scene_camera = scene_camera_cls(world=robot.world)
     with robot, camera, scene_camera, Bus(SessionSettings(listen=[f"tcp/127.0.0.1:{port}"]),
                                           clock=camera.now_ns) as bus:
         pipe = SpatialPipeline(instruction=instruction)
         node = EdgeNode(bus, "fr3", robot, camera, pipe, Executor(robot), instruction=instruction,
                         inline_goals=True, scene_camera=scene_camera).start()
         try:
-            loop = LockstepLoop(node)
-            loop.step()
-            assert node.latest_scene is not None and node.latest_frame is not None
-            assert node.counters["scene_camera_frames"] == 1
-            assert pipe.counters["frames"] == 2  # the fixed frame, then the wrist frame
-            assert not node.latest_frame.fixed  # the scene published is the wrist frame's fold
-            assert {o.label for o in node.latest_scene.objects if o.task_relevant} >= {"receptacle"}
+            LockstepLoop(node).step()
         finally:
             node.close()
+    return node, pipe
+
+
+def test_an_edge_node_folds_the_scene_cameras_frames_before_each_wrist_frame(port: int) -> None:
+    node, pipe = _first_scene(port, SimFixedCamera)
+    assert node.latest_scene is not None and node.latest_frame is not None
+    assert node.counters["scene_camera_frames"] == 1
+    assert pipe.counters["frames"] == 2  # the fixed frame, then the wrist frame
+    assert not node.latest_frame.fixed  # the scene published is the wrist frame's fold
+    assert {o.label for o in node.latest_scene.objects if o.task_relevant} >= {"receptacle"}
+    # A fixed camera whose frames carry no robot pose folds the same: the node fills it in.
+    other, _ = _first_scene(free_port(), _UnsampledFixedCamera)
+    assert other.latest_scene is not None and other.counters["scene_camera_frames"] == 1
+    a, b = node.latest_scene.objects, other.latest_scene.objects
+    assert [o.id for o in a] == [o.id for o in b]
+    for oa, ob in zip(a, b, strict=True):
+        np.testing.assert_allclose(oa.mean, ob.mean, atol=1e-9)
