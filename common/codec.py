@@ -138,6 +138,8 @@ def _ext_hook(code: int, data: bytes) -> Any:
 
 
 _BODY_EXCLUDE = {"seq", "stamp_ns"}
+_MAP5, _BODY_KEY = b"\x85", msgpack.packb("body")
+"""The envelope written around a forwarded body: a 5-key map whose first four keys msgspec packs, then "body"."""
 
 
 def encode(msg: Message | msgspec.Struct, seq: int | None = None, stamp_ns: int | None = None) -> bytes:
@@ -177,6 +179,13 @@ def _encode_view(view: msgspec.Struct, seq: int | None, stamp_ns: int | None) ->
         cls = compiled.message_of(type(view))
     except TypeError as exc:
         raise EncodeError(str(exc)) from None
+    raw = compiled.source_body(view)
+    if raw is not None:  # a received view, forwarded: its body bytes as they came, under a new header
+        header = _MSGSPEC.encode({
+            "schema": cls.SCHEMA, "version": cls.VERSION, "seq": view.seq if seq is None else seq,  # type: ignore[attr-defined]
+            "stamp_ns": view.stamp_ns if stamp_ns is None else stamp_ns,  # type: ignore[attr-defined]
+        })
+        return b"".join((_MAP5, header[1:], _BODY_KEY, raw))
     body = msgspec.to_builtins(view, builtin_types=(bytes,))
     own_seq, own_stamp = body.pop("seq", 0), body.pop("stamp_ns", 0)
     envelope = {

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import re
 import sys
+import weakref
 from functools import cache
 from typing import Annotated, Any, Literal, Union, cast
 
@@ -197,7 +198,7 @@ def _struct(cls: type[BaseModel]) -> type[msgspec.Struct]:
         fields.append((name, _type(inner, defs), default))
     view: type[msgspec.Struct] = msgspec.defstruct(
         f"{cls.__name__}View", fields, kw_only=True, frozen=True, forbid_unknown_fields=True, omit_defaults=True,
-        module=__name__,
+        module=__name__, weakref=header,  # a message's view can be tied to the body bytes it came from
     )
     _MODEL_OF[view] = cls
     return view
@@ -265,7 +266,34 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[Message] | None) -
         return None
     force_setattr(view, "seq", env.seq)
     force_setattr(view, "stamp_ns", env.stamp_ns)
+    _remember_body(view, _RAW_BODY.decode(payload).body)
     return view
+
+
+class _RawBody(msgspec.Struct):
+    body: msgspec.Raw
+
+
+_RAW_BODY = msgspec.msgpack.Decoder(_RawBody)
+"""The envelope's body as the bytes it arrived in (msgspec skips the other keys and points into the payload)."""
+_BODIES: dict[int, tuple[weakref.ref[Any], msgspec.Raw]] = {}
+
+
+def _remember_body(view: Any, body: msgspec.Raw) -> None:
+    key = id(view)
+    _BODIES[key] = (weakref.ref(view, lambda _r: _BODIES.pop(key, None)), body)
+
+
+def source_body(view: Any) -> msgspec.Raw | None:
+    """The body bytes a decoded message view came from, or None (a view built otherwise).
+
+    A view is frozen and was decoded from exactly these bytes, so re-sending them re-sends its values: the
+    codec forwards a received view without encoding it again. The bytes are the sender's: a body progvlm wrote
+    comes out byte for byte as :func:`~progvlm.common.codec.encode` would write it; a foreign one as it came
+    (fields equal to their default kept, float64 where progvlm would write float32), which decodes to the same
+    view."""
+    entry = _BODIES.get(id(view))
+    return entry[1] if entry is not None and entry[0]() is view else None
 
 
 def sym3(upper: tuple[float, ...]) -> Any:

@@ -83,6 +83,24 @@ def test_canonical_bytes_take_the_compiled_path_and_encode_back_the_same(cls: ty
     assert codec.encode(view) == raw
     assert codec.encode(compiled.view_of(msg)) == raw  # a view of the original (float64) model: the same bytes
     assert codec.encode(view, seq=5, stamp_ns=6) == codec.encode(msg, seq=5, stamp_ns=6)
+    copy = msgspec.structs.replace(view)  # not decoded: encoded from its values, not forwarded
+    assert compiled.source_body(copy) is None and codec.encode(copy, seq=5, stamp_ns=6) == codec.encode(msg, seq=5, stamp_ns=6)
+
+
+def test_a_forwarded_foreign_view_decodes_to_the_same_view() -> None:
+    # A foreign sender's scene graph: float64 where progvlm writes float32, a default field sent explicitly.
+    env = msgpack.unpackb(codec.encode(bench_transport.scene_2kb()))
+    env["body"]["objects"][0]["confidence"] = 0.123456789012345
+    env["body"]["objects"][1]["zone"] = "mid"
+    raw = msgpack.packb(env, use_single_float=False)
+    view = codec.decode_view(raw, m.SceneGraph)
+    assert compiled.source_body(view) is not None
+    forwarded = codec.encode(view, seq=9, stamp_ns=10)
+    again = codec.decode_view(forwarded, m.SceneGraph)
+    assert (again.seq, again.stamp_ns) == (9, 10)
+    assert msgspec.structs.replace(again, seq=view.seq, stamp_ns=view.stamp_ns) == view
+    assert again.objects[0].confidence == 0.123456789012345  # the value as received, not rounded to float32
+    assert codec.encode(codec.decode(forwarded, m.SceneGraph), 1, 1) == codec.encode(codec.decode(raw, m.SceneGraph), 1, 1)
 
 
 @pytest.mark.parametrize("cls", m.MESSAGE_TYPES, ids=lambda c: c.SCHEMA)
