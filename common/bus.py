@@ -23,6 +23,7 @@ replies take a model or a view.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import logging
 import threading
@@ -54,6 +55,12 @@ RobotLike = RobotKeys | str | None
 """A robot's keys or name (``None`` for a stream of no robot, such as cloud presence)."""
 At = str | tuple[str, ...]
 """The key's parameters (:attr:`~progvlm.common.streams.Stream.params`): one, or a tuple."""
+@functools.cache
+def _query_qos(qos: streams.QoS) -> dict[str, Any]:
+    # Once per stream, not per query: a query's own Python is a measurable part of a loopback round trip.
+    return zenoh_qos(qos, publisher=False)
+
+
 class Bus:
     """A Zenoh session plus the codec. ``with Bus(settings) as bus: ...``"""
 
@@ -285,15 +292,16 @@ class Bus:
         t0 = time.perf_counter()
         raw = codec.encode(request)
         t1 = time.perf_counter()
-        self.add_time(encode_s=t1 - t0)
+        encode_s = t1 - t0
         # No consolidation: every replier's reply arrives as it comes (the default keeps one per key, which would
         # let a stray queryable's reply hide the edge's).
         replies = self.session.get(key, payload=raw, timeout=timeout_s, target=zenoh.QueryTarget.ALL,
                                    consolidation=zenoh.ConsolidationMode.NONE, attachment=self._attachment,
-                                   **zenoh_qos(stream.qos, publisher=False))
+                                   **_query_qos(stream.qos))
         errors: list[str] = []
         for reply in replies:
-            self.add_time(zenoh_s=time.perf_counter() - t1)
+            self.add_time(encode_s=encode_s, zenoh_s=time.perf_counter() - t1)
+            encode_s = 0.0
             if reply.ok is None:
                 errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "error")
                 continue
@@ -325,7 +333,7 @@ class Bus:
         does not decode is answered with an error reply naming the error."""
         key = self._key(stream, robot, at, concrete=False)
         request_cls = stream.schema
-        qos = zenoh_qos(stream.qos, publisher=False)
+        qos = _query_qos(stream.qos)
         seqs = itertools.count(1)  # next() on a count is atomic under the GIL: no lock per reply
         decode = codec.decode_view if view else codec.decode_as
         # A key without wildcards is the reply key and the counter name of every query: built once, as a

@@ -266,7 +266,8 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[Message] | None) -
         return None
     force_setattr(view, "seq", env.seq)
     force_setattr(view, "stamp_ns", env.stamp_ns)
-    _remember_body(view, _RAW_BODY.decode(payload).body)
+    if type(payload) is bytes:  # immutable: still the view's bytes when it is forwarded
+        _remember_payload(view, payload)
     return view
 
 
@@ -276,12 +277,14 @@ class _RawBody(msgspec.Struct):
 
 _RAW_BODY = msgspec.msgpack.Decoder(_RawBody)
 """The envelope's body as the bytes it arrived in (msgspec skips the other keys and points into the payload)."""
-_BODIES: dict[int, tuple[weakref.ref[Any], msgspec.Raw]] = {}
+_PAYLOADS: dict[int, tuple[weakref.ref[Any], bytes]] = {}
 
 
-def _remember_body(view: Any, body: msgspec.Raw) -> None:
+def _remember_payload(view: Any, payload: bytes) -> None:
+    # Only the payload is kept here (its body is found again when the view is forwarded): most views are read,
+    # not forwarded. An id key with a weakref, as a frozen Struct that compares field by field hashes slowly.
     key = id(view)
-    _BODIES[key] = (weakref.ref(view, lambda _r: _BODIES.pop(key, None)), body)
+    _PAYLOADS[key] = (weakref.ref(view, lambda _r: _PAYLOADS.pop(key, None)), payload)
 
 
 def source_body(view: Any) -> msgspec.Raw | None:
@@ -292,8 +295,11 @@ def source_body(view: Any) -> msgspec.Raw | None:
     comes out byte for byte as :func:`~progvlm.common.codec.encode` would write it; a foreign one as it came
     (fields equal to their default kept, float64 where progvlm would write float32), which decodes to the same
     view."""
-    entry = _BODIES.get(id(view))
-    return entry[1] if entry is not None and entry[0]() is view else None
+    entry = _PAYLOADS.get(id(view))
+    if entry is None or entry[0]() is not view:
+        return None
+    body: msgspec.Raw = _RAW_BODY.decode(entry[1]).body
+    return body
 
 
 def sym3(upper: tuple[float, ...]) -> Any:
