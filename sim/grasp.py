@@ -37,21 +37,35 @@ def _contact_force_world(model: mujoco.MjModel, data: mujoco.MjData, i: int) -> 
 def tool_wrench(world: World, held_body: int | None) -> FloatArray:
     """(fx, fy, fz, tx, ty, tz): environment on tool, base frame, torque about the EE origin."""
     m, d = world.model, world.data
-    tool = set(world.tool_body_ids)
-    if held_body is not None:
-        tool.add(held_body)
-    p_ee = d.site_xpos[world.tcp_site]
     wrench = np.zeros(6)
-    for i in range(d.ncon):
-        c = d.contact[i]
-        b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
-        in1, in2 = b1 in tool, b2 in tool
-        if in1 == in2:
-            continue
-        f = _contact_force_world(m, d, i)
-        f_tool = f if in2 else -f
+    n = d.ncon
+    if n == 0:
+        return wrench
+    # Read once per call, as arrays: this runs every control period (each servo_joints returns a state), and
+    # a d.contact[i] wrapper plus np.cross per contact were most of the control loop's Python time.
+    con = d.contact
+    tool = world.tool_body_mask
+    if held_body is not None:
+        tool = tool.copy()
+        tool[held_body] = True
+    in1, in2 = tool[m.geom_bodyid[con.geom1]], tool[m.geom_bodyid[con.geom2]]
+    crossing = np.flatnonzero(in1 != in2)
+    if crossing.size == 0:
+        return wrench
+    frames, pos = con.frame, con.pos
+    px, py, pz = (float(v) for v in d.site_xpos[world.tcp_site])
+    f6 = np.zeros(6)
+    for i in crossing.tolist():
+        mujoco.mj_contactForce(m, d, i, f6)
+        f = frames[i].reshape(3, 3).T @ f6[:3]
+        f_tool = f if in2[i] else -f
         wrench[:3] += f_tool
-        wrench[3:] += np.cross(c.pos - p_ee, f_tool)
+        fx, fy, fz = float(f_tool[0]), float(f_tool[1]), float(f_tool[2])
+        rx, ry, rz = float(pos[i, 0]) - px, float(pos[i, 1]) - py, float(pos[i, 2]) - pz
+        # r x f written out (np.cross costs ~10 us on 3-vectors); the same float64 products and differences
+        wrench[3] += ry * fz - rz * fy
+        wrench[4] += rz * fx - rx * fz
+        wrench[5] += rx * fy - ry * fx
     return wrench
 
 

@@ -178,6 +178,8 @@ class SimRobot(Robot):
     def check_limits(self, q: npt.ArrayLike) -> FloatArray:
         """``q`` as a (..., 7) array, or ``JointLimitError`` naming the first violation (NaN included)."""
         qa = np.asarray(q, dtype=float)
+        if qa.shape == (7,) and (self._lower <= qa).all() and (qa <= self._upper).all():  # NaN fails both
+            return qa  # the common case, once per control period: no error text to build
         if qa.shape[-1:] != (7,):
             raise JointLimitError(f"joint targets must have last dimension 7, got shape {qa.shape}")
         why = joint_limit_violation(qa, self._lower, self._upper)

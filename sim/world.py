@@ -231,6 +231,9 @@ class World:
         self.tcp_site = int(self.model.site("tcp").id)
         self.hand_body = int(self.model.body("hand").id)
         self.tool_body_ids = frozenset(int(self.model.body(b).id) for b in TOOL_BODIES)
+        self.tool_body_mask = np.zeros(self.model.nbody, dtype=bool)
+        """``tool_body_ids`` as a mask over body ids (read every control period)."""
+        self.tool_body_mask[list(self.tool_body_ids)] = True
         movable = [o.name for o in self.scene.objects if o.movable]
         self.movable_body_ids = frozenset(int(self.model.body(n).id) for n in movable)
         self.grasp_eq = {int(self.model.body(n).id): int(self.model.equality(f"grasp_{n}").id) for n in movable}
