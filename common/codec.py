@@ -23,7 +23,9 @@ then the model's compiled validator. Python code runs once per array.
 into read-only Structs generated from the same models
 (:mod:`progvlm.common.compiled`), 5-10x faster than :func:`decode`, accepting
 the same payloads and raising the same errors. :func:`encode` takes a model or
-a view and writes the same bytes for both.
+a view and writes the same bytes for both; a view that was decoded from a payload
+is forwarded as that payload's body under a new header
+(:func:`~progvlm.common.compiled.source_body`), without encoding it again.
 """
 
 from __future__ import annotations
