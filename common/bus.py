@@ -175,7 +175,8 @@ class Bus:
         return TypedPublisher(self, key, stream.schema, handle, self.clock, self.epoch.wire,
                               self.sender if queued else None)
 
-    def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None, view: bool = False) -> Any:
+    def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None, view: bool = False,
+                       counter: str | None = None) -> Any:
         t0 = time.perf_counter()
         try:
             if view and cls is not None:
@@ -188,7 +189,7 @@ class Bus:
             log.warning("dropped bad payload on %s: %s: %s", key, type(exc).__name__, exc)
             return None
         self.add_time(decode_s=time.perf_counter() - t0)
-        self.counters[f"sub:{key}"] += 1
+        self.counters[counter or f"sub:{key}"] += 1
         return msg
 
     def subscribe(
@@ -232,10 +233,14 @@ class Bus:
 
     def _subscribe(self, key: str, callback: Callable[..., None], cls: type[Message] | None, history: int,
                    view: bool, tagged: bool = False) -> Any:
+        # A key without wildcards is every sample's key: its str and counter name are built once, not per sample.
+        fixed = None if WILDCARDS.intersection(key) else key
+        fixed_counter = f"sub:{key}" if fixed else None
+
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
-            k = str(sample.key_expr)
+            k = fixed or str(sample.key_expr)
             epoch: Epoch | None = None
             if tagged:
                 epoch, forged = epochs.of_sample(sample)
@@ -245,7 +250,7 @@ class Bus:
                     if n & (n - 1) == 0:  # the 1st, 2nd, 4th...: a flood of forgeries must not flood the log
                         log.warning("dropped a sample on %s whose epoch tag names another session (%d so far)", k, n)
                     return
-            msg = self._decode_sample(k, sample.payload.to_bytes(), cls, view)
+            msg = self._decode_sample(k, sample.payload.to_bytes(), cls, view, fixed_counter)
             if msg is not None:
                 try:
                     callback(k, msg, epoch) if tagged else callback(k, msg)
