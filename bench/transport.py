@@ -279,6 +279,9 @@ def run(runs: int, warmup: int = 50) -> dict[str, object]:
         if kind != "raw":  # scene_ratio, scene_compiled_ratio, ...: median over raw's median
             name = f"{what}_ratio" if kind == "progvlm" else f"{path}_ratio"
             out[name] = stats[path]["median_us"] / stats[f"{what}_raw"]["median_us"]
+    # The scene goal: views at both ends against the msgspec floor of the same run (no codec that decodes can
+    # go below that floor, see the module docstring).
+    out["scene_views_over_msgspec"] = stats["scene_compiled_views"]["median_us"] / stats["scene_msgspec"]["median_us"]
     out["judged_on"] = dict(JUDGED)
     return out
 
@@ -307,6 +310,7 @@ def main(argv: list[str] | None = None) -> int:
             mark = "   <- the 1.3x goal is judged here" if path == JUDGED[what] else ""
             print(f"    {LABELS[kind]:26s}: median {st['median_us']:8.1f} us   p99 {st['p99_us']:8.1f} us"  # type: ignore[index]
                   f"{ratio}{mark}")
+    print(f"  scene, views at both ends over the msgspec floor: {res['scene_views_over_msgspec']:.2f}")
     print("  the goal is judged on the compiled path with a pydantic sender: the edge builds and publishes pydantic\n"
           "  messages, and a receiver that only reads or forwards takes the compiled view.")
     if args.json:
