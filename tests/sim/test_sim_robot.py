@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 from ground_truth_oracle import R_DOWN, GroundTruthOracle, grasp_from_above
@@ -76,6 +77,28 @@ def test_wrench_is_the_environment_push_on_the_tool_in_base_frame() -> None:
         w = robot.state().wrench_ee
         assert w[2] > 10.0  # the table pushes the fingertips up (+z)
         assert np.linalg.norm(w[:2]) < 0.5 * w[2]
+        # the summed wrench is, to the bit, the per-contact force and r x f of each tool contact
+        assert np.array_equal(w, _reference_wrench(robot))
+        assert np.abs(w[3:]).max() > 0.0
+
+
+def _reference_wrench(robot: SimRobot) -> np.ndarray:
+    w = robot.world
+    m, d = w.model, w.data
+    tool = set(w.tool_body_ids)
+    out = np.zeros(6)
+    for i in range(d.ncon):
+        c = d.contact[i]
+        in1, in2 = int(m.geom_bodyid[c.geom1]) in tool, int(m.geom_bodyid[c.geom2]) in tool
+        if in1 == in2:
+            continue
+        f6 = np.zeros(6)
+        mujoco.mj_contactForce(m, d, i, f6)
+        f = c.frame.reshape(3, 3).T @ f6[:3]
+        f_tool = f if in2 else -f
+        out[:3] += f_tool
+        out[3:] += np.cross(c.pos - d.site_xpos[w.tcp_site], f_tool)
+    return out
 
 
 def test_gripper_move_and_empty_grasp() -> None:
