@@ -23,6 +23,7 @@ replies take a model or a view.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import logging
 import threading
@@ -54,6 +55,12 @@ RobotLike = RobotKeys | str | None
 """A robot's keys or name (``None`` for a stream of no robot, such as cloud presence)."""
 At = str | tuple[str, ...]
 """The key's parameters (:attr:`~progvlm.common.streams.Stream.params`): one, or a tuple."""
+@functools.cache
+def _query_qos(qos: streams.QoS) -> dict[str, Any]:
+    # Once per stream, not per query: a query's own Python is a measurable part of a loopback round trip.
+    return zenoh_qos(qos, publisher=False)
+
+
 class Bus:
     """A Zenoh session plus the codec. ``with Bus(settings) as bus: ...``"""
 
@@ -168,7 +175,8 @@ class Bus:
         return TypedPublisher(self, key, stream.schema, handle, self.clock, self.epoch.wire,
                               self.sender if queued else None)
 
-    def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None, view: bool = False) -> Any:
+    def _decode_sample(self, key: str, payload: bytes, cls: type[M] | None, view: bool = False,
+                       counter: str | None = None) -> Any:
         t0 = time.perf_counter()
         try:
             if view and cls is not None:
@@ -181,7 +189,7 @@ class Bus:
             log.warning("dropped bad payload on %s: %s: %s", key, type(exc).__name__, exc)
             return None
         self.add_time(decode_s=time.perf_counter() - t0)
-        self.counters[f"sub:{key}"] += 1
+        self.counters[counter or f"sub:{key}"] += 1
         return msg
 
     def subscribe(
@@ -225,10 +233,14 @@ class Bus:
 
     def _subscribe(self, key: str, callback: Callable[..., None], cls: type[Message] | None, history: int,
                    view: bool, tagged: bool = False) -> Any:
+        # A key without wildcards is every sample's key: its str and counter name are built once, not per sample.
+        fixed = None if WILDCARDS.intersection(key) else key
+        fixed_counter = f"sub:{key}" if fixed else None
+
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind != zenoh.SampleKind.PUT:
                 return
-            k = str(sample.key_expr)
+            k = fixed or str(sample.key_expr)
             epoch: Epoch | None = None
             if tagged:
                 epoch, forged = epochs.of_sample(sample)
@@ -238,7 +250,7 @@ class Bus:
                     if n & (n - 1) == 0:  # the 1st, 2nd, 4th...: a flood of forgeries must not flood the log
                         log.warning("dropped a sample on %s whose epoch tag names another session (%d so far)", k, n)
                     return
-            msg = self._decode_sample(k, sample.payload.to_bytes(), cls, view)
+            msg = self._decode_sample(k, sample.payload.to_bytes(), cls, view, fixed_counter)
             if msg is not None:
                 try:
                     callback(k, msg, epoch) if tagged else callback(k, msg)
@@ -285,15 +297,16 @@ class Bus:
         t0 = time.perf_counter()
         raw = codec.encode(request)
         t1 = time.perf_counter()
-        self.add_time(encode_s=t1 - t0)
+        encode_s = t1 - t0
         # No consolidation: every replier's reply arrives as it comes (the default keeps one per key, which would
         # let a stray queryable's reply hide the edge's).
         replies = self.session.get(key, payload=raw, timeout=timeout_s, target=zenoh.QueryTarget.ALL,
                                    consolidation=zenoh.ConsolidationMode.NONE, attachment=self._attachment,
-                                   **zenoh_qos(stream.qos, publisher=False))
+                                   **_query_qos(stream.qos))
         errors: list[str] = []
         for reply in replies:
-            self.add_time(zenoh_s=time.perf_counter() - t1)
+            self.add_time(encode_s=encode_s, zenoh_s=time.perf_counter() - t1)
+            encode_s = 0.0
             if reply.ok is None:
                 errors.append(reply.err.payload.to_bytes().decode("utf-8", "replace") if reply.err else "error")
                 continue
@@ -325,7 +338,7 @@ class Bus:
         does not decode is answered with an error reply naming the error."""
         key = self._key(stream, robot, at, concrete=False)
         request_cls = stream.schema
-        qos = zenoh_qos(stream.qos, publisher=False)
+        qos = _query_qos(stream.qos)
         seqs = itertools.count(1)  # next() on a count is atomic under the GIL: no lock per reply
         decode = codec.decode_view if view else codec.decode_as
         # A key without wildcards is the reply key and the counter name of every query: built once, as a
