@@ -15,6 +15,10 @@ asking and take it over within the session lease (1 s) plus :data:`~progvlm.clou
 after it dies, resuming from the task memory the edge keeps. ``--state-dir`` holds local working copies
 only; the memory is the edge's.
 
+Robots are shared among the workers: each holds at most ``ceil(robots seen / workers seen)`` leases
+(:mod:`~progvlm.cloud.fleet_share`). ``--processes P`` runs P such workers on this machine, supervised
+(:mod:`~progvlm.cloud.fleet_processes`), so planning is spread over P interpreters.
+
 The worker runs until SIGTERM/SIGINT; the last stdout line is a JSON summary per robot served.
 """
 
@@ -31,6 +35,8 @@ from pathlib import Path
 from typing import Any
 
 from progvlm.cloud.config import PlannerConfig
+from progvlm.cloud.fleet_processes import supervise
+from progvlm.cloud.fleet_share import FleetShare
 from progvlm.cloud.prompts import counting_method
 from progvlm.cloud.robot_desk import RobotDesk
 from progvlm.cloud.vlm.base import VLM
@@ -42,24 +48,35 @@ from progvlm.common.errors import ProgvlmError
 
 log = logging.getLogger("progvlm.cloud.fleet")
 
+MAX_PROCESSES = 64
+
 
 class FleetWorker:
     """One worker: a presence token, edge discovery, and one :class:`RobotDesk` per robot seen."""
 
     def __init__(self, bus: Bus, worker: str, state_dir: Path, make_vlm: Callable[[str], VLM],
-                 config: PlannerConfig | None = None, on_new_edge: str = "resume") -> None:
+                 config: PlannerConfig | None = None, on_new_edge: str = "resume",
+                 share: FleetShare | None = None) -> None:
         self.bus, self.worker, self.state_dir = bus, keys.chunk(worker, "worker id"), state_dir / worker
         self.make_vlm, self.config, self.on_new_edge = make_vlm, config or PlannerConfig(), on_new_edge
+        self.share = share or FleetShare()
         self.desks: dict[str, RobotDesk] = {}
         self._lock = threading.Lock()
 
     def start(self) -> FleetWorker:
+        self.bus.watch_liveliness(streams.CLOUD_ALIVE, None, self._on_worker)
         self.bus.declare_token(streams.CLOUD_ALIVE, None, at=self.worker)
         self.bus.watch_liveliness(streams.EDGE_ALIVE, keys.ANY, self._on_edge)
         return self
 
+    def _on_worker(self, key: str, alive: bool) -> None:
+        parts = key.split("/")
+        self.share.worker(parts[-2], parts[-1], alive)
+
     def _on_edge(self, key: str, alive: bool) -> None:
-        robot = key.split("/")[1]
+        parts = key.split("/")
+        robot = parts[1]
+        self.share.edge(robot, parts[-1], alive)
         if not alive:
             return  # the desk's link holds while its edge is away
         with self._lock:
@@ -67,7 +84,7 @@ class FleetWorker:
                 return
             log.info("%s: discovered robot %s", self.worker, robot)
             self.desks[robot] = RobotDesk(self.bus, robot, self.worker, self.state_dir, self.make_vlm, self.config,
-                                          self.on_new_edge).start()
+                                          self.on_new_edge, self.share).start()
 
     def stop(self) -> None:
         with self._lock:
@@ -110,6 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scene-timeout", type=float, default=10.0)
     p.add_argument("--reconcile-wait", type=float, default=2.0,
                    help="on taking a robot over, wait this long for the result of its goal in flight, s")
+    p.add_argument("--processes", type=int, default=1,
+                   help=f"worker processes to run and supervise (1-{MAX_PROCESSES}): each a worker <worker>-<k>, "
+                        "the robots shared among them")
+    p.add_argument("--expect-workers", type=int, default=1,
+                   help="workers starting together (set by --processes): none takes more than its share of "
+                        "the robots before it has seen this many")
     p.add_argument("--report", type=Path, default=None, help="write the summary as JSON here at exit")
     p.add_argument("--log-level", default="INFO")
     add_session_args(p)
@@ -123,7 +146,11 @@ def config_from_args(args: argparse.Namespace) -> PlannerConfig:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    for name, value in (("--processes", args.processes), ("--expect-workers", args.expect_workers)):
+        if not 1 <= value <= MAX_PROCESSES:
+            parser.error(f"{name} must be within [1, {MAX_PROCESSES}], got {value}")
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(name)s %(levelname)s %(message)s")
     options: dict[str, Any] = {}
     if args.vlm.startswith("litellm:"):
@@ -134,12 +161,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config_from_args(args)
         make_vlm(args.vlm, **options)  # a bad backend is a configuration error now, not one per robot later
+        if args.processes > 1:
+            return supervise(args.worker, args.processes, sys.argv[1:] if argv is None else argv, args.report)
         # The token counter's encoding costs ~2 s of CPU to load: paid here, before any robot is served, not
         # on the first statistics tick while every robot's planner wants the same core.
         counting_method()
         with Bus(session_settings(args)) as bus:
             worker = FleetWorker(bus, args.worker, args.state_dir, lambda _robot: make_vlm(args.vlm, **options),
-                                 config_from_args(args), args.on_new_edge).start()
+                                 config_from_args(args), args.on_new_edge,
+                                 FleetShare(expected_workers=args.expect_workers)).start()
             print(json.dumps({"worker": args.worker, "epoch": str(bus.epoch), "serving": True}), flush=True)
             stop.wait()
             worker.stop()

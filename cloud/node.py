@@ -60,9 +60,11 @@ alive/edge/<epoch>                watch             (token)                     
                                                                                     cloud; the cloud follows the
                                                                                     newest epoch and holds while its
                                                                                     token is gone
-progvlm/cloud/alive/<id>/<epoch>  token             (token)                         held while running; with none
+progvlm/cloud/alive/<id>/<epoch>  token, watch      (token)                         held while running; with none
                                                                                     alive (after one was seen) the
-                                                                                    edge holds and refuses goals
+                                                                                    edge holds and refuses goals;
+                                                                                    fleet workers count each other
+                                                                                    by it to share the robots
 task                              query, queryable  task_request -> task_reply      block, interactive-high; when a
                                                                                     person or a program submits,
                                                                                     cancels or asks; answered by the

@@ -24,6 +24,7 @@ from typing import Any
 import msgspec
 from progvlm.cloud.config import PlannerConfig
 from progvlm.cloud.decompose import RuleDecomposer
+from progvlm.cloud.fleet_share import FleetShare
 from progvlm.cloud.memory import TaskMemory
 from progvlm.cloud.planner import Planner
 from progvlm.cloud.stats_reporter import StatsReporter
@@ -95,8 +96,9 @@ class RobotDesk:
     """Serves one robot for one worker. ``make_vlm(robot)`` builds the robot's own backend."""
 
     def __init__(self, bus: Bus, robot: str, worker: str, state_dir: Path, make_vlm: Callable[[str], VLM],
-                 config: PlannerConfig, on_new_edge: str = "resume") -> None:
+                 config: PlannerConfig, on_new_edge: str = "resume", share: FleetShare | None = None) -> None:
         self.bus, self.robot, self.worker = bus, robot, worker
+        self.share = share or FleetShare()
         self.k = keys.RobotKeys(robot)
         self.state_dir = state_dir / robot
         self.make_vlm, self.config = make_vlm, config
@@ -144,6 +146,9 @@ class RobotDesk:
         """Ask for the lease until granted (the image) or stopped (None)."""
         req = LeaseRequest(worker=self.worker, epoch=str(self.bus.epoch))
         while not self._stop.is_set():
+            if not self.share.reserve(self.robot):
+                self._stop.wait(CLAIM_PERIOD_S)  # this worker holds its share: a sibling takes this robot
+                continue
             t0 = time.monotonic()
             try:
                 reply = self.bus.query(streams.LEASE, self.k, req, 1.0)
@@ -153,6 +158,7 @@ class RobotDesk:
             if reply is not None and reply.granted:
                 self._generation = reply.generation
                 return bytes(reply.image)
+            self.share.release(self.robot)
             self._stop.wait(CLAIM_PERIOD_S)
         return None
 
@@ -281,6 +287,7 @@ class RobotDesk:
                         continue
                 self._run(nxt)
             self.owned.clear()
+            self.share.release(self.robot)
             task_q.undeclare()  # (the bus's close then logs, at debug, that it was undeclared already)
 
     def _run(self, st: TaskStatus) -> None:

@@ -213,8 +213,9 @@ EDGE_ALIVE = Presence("edge_alive", "edge presence", lambda k, epoch: k.edge_ali
                            "and holds while its token is gone")
 CLOUD_ALIVE = Presence(
     "cloud_alive", "cloud presence", lambda _k, cloud_id, epoch: keys.cloud_alive(cloud_id, epoch), "cloud->edge",
-    "held while running", params=("id", "epoch"), readers=("edge",), robot_scoped=False,
-    note="with none alive (after one was seen) the edge holds and refuses goals",
+    "held while running", params=("id", "epoch"), readers=("edge", "cloud"), robot_scoped=False,
+    note="with none alive (after one was seen) the edge holds and refuses goals; fleet workers count each "
+         "other by it to share the robots",
 )
 
 TASK = Service(

@@ -71,7 +71,9 @@ alive/edge/<epoch>                token          (token)                        
                                                                                  gone
 progvlm/cloud/alive/<id>/<epoch>  watch          (token)                         held while running; with none alive
                                                                                  (after one was seen) the edge holds
-                                                                                 and refuses goals
+                                                                                 and refuses goals; fleet workers
+                                                                                 count each other by it to share the
+                                                                                 robots
 task                              query          task_request -> task_reply      block, interactive-high; when a
                                                                                  person or a program submits,
                                                                                  cancels or asks; answered by the

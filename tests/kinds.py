@@ -42,6 +42,8 @@ MODULES: dict[str, Kind] = {
     "cloud/test_cloud_node.py": "integration",
     "cloud/test_cloud_fleet.py": "integration",
     "cloud/test_cloud_fleet_netns.py": "integration",
+    "cloud/test_cloud_fleet_processes.py": "integration",
+    "cloud/test_fleet_share.py": "unit",
     "cloud/test_cloud_offline_keyed.py": "unit",
     "cloud/test_cloud_offline_survey.py": "unit",
     "cloud/test_cloud_parsing.py": "unit",
