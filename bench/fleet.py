@@ -1,19 +1,22 @@
-"""``progvlm bench fleet``: how many robots one ``progvlm cloud serve`` worker serves, and at what cost.
+"""``progvlm bench fleet``: how many robots ``progvlm cloud serve`` serves, and at what cost.
 
-    progvlm bench fleet --robots 1,4,10,20 --samples 60 [--goal-s 0.05] [--json]
+    progvlm bench fleet --robots 1,4,10,20 --samples 60 [--processes 1,2] [--goal-s 0.05] [--json]
 
-For each N in ``--robots``, rounds run until ``--samples`` plans were timed: a round starts N stub edges in
-this process (:class:`~progvlm.bench.stub_edge.StubFleet`: each robot's scene every 0.2 s and after each
-goal, a goal run in ``--goal-s``, 0.05 s by default, the real edge's lease) and a fresh worker subprocess
-with the offline backend, waits until the worker holds every robot's lease, submits one docking task per
-robot at once, and waits for every task to end. Measured per N:
+For each N in ``--robots`` and each P in ``--processes`` (side by side: every P at one N before the next
+N), rounds run until ``--samples`` plans were timed: a round starts N stub edges in this process
+(:class:`~progvlm.bench.stub_edge.StubFleet`: each robot's scene every 0.2 s and after each goal, a goal run
+in ``--goal-s``, 0.05 s by default, the real edge's lease) and a fresh ``progvlm cloud serve --processes P``
+subprocess with the offline backend (P = 1: one worker; more: a supervisor and P workers), waits until the
+workers hold every robot's lease, submits one docking task per robot at once, and waits for every task to
+end. Measured per (N, P), the processes' figures summed (supervisor and workers):
 
 * planning latency, from a scene handed to a robot's planner to its goal leaving (the worker's own
-  figures, pooled over every robot of every round): p50, p99, and p99 over the single-robot p99 when
-  N = 1 is in the list (the goal: at least 20 robots within 2x);
-* the worker's CPU seconds after start-up (imports and discovery are not the robots' cost), per
+  figures, pooled over every robot of every round): p50, p99, and p99 over the single-robot p99 at the
+  same P when N = 1 is in the list (the goal: at least 20 robots within 2x);
+* the workers' CPU seconds after start-up (imports and discovery are not the robots' cost), per
   robot-task and as a share of one core over the rounds' wall time;
-* the worker's peak RSS (VmHWM), and its growth per robot over the smallest N measured;
+* the peak RSS (VmHWM, summed over the processes), and its growth per robot over the smallest N at the
+  same P;
 * the scene backlog: scenes the worker received per second while it served (from holding every lease to
   its stop; every robot's, each decoded on arrival), and scenes it missed (gaps in each edge's scene seq:
   lost, or dropped by a subscriber that could not keep up).
@@ -32,11 +35,13 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from progvlm.bench.stub_edge import ENDED, StubFleet
+from progvlm.cloud.fleet import MAX_PROCESSES
 from progvlm.common.bus import Bus
 from progvlm.common.demo import free_port
 from progvlm.common.errors import ProgvlmError
@@ -66,6 +71,7 @@ class FleetFigure:
     """The figures for one N, over every round."""
 
     robots: int
+    processes: int
     rounds: int
     tasks_done: int
     tasks: int
@@ -89,36 +95,57 @@ def proc_cpu_rss(pid: int) -> tuple[float, float]:
     return cpu, hwm_kib / 1024
 
 
-def serve_cmd(port: int, state_dir: Path, report: Path) -> list[str]:
-    """The worker under test: ``progvlm cloud serve`` with the offline backend, connected to the stub edges."""
+def serve_cmd(port: int, state_dir: Path, report: Path, processes: int = 1) -> list[str]:
+    """The service under test: ``progvlm cloud serve`` with the offline backend, connected to the stub edges."""
     return [sys.executable, "-m", "progvlm.cloud.node", "serve", "--worker", "bench", "--vlm", "offline",
             "--state-dir", str(state_dir), "--mode", "peer", "--connect", f"tcp/127.0.0.1:{port}",
-            "--log-level", "WARNING", "--report", str(report)]
+            "--log-level", "WARNING", "--report", str(report), "--processes", str(processes)]
 
 
-def one_round(n: int, tmp: Path, goal_s: float = 0.05) -> Round:
+def _child_pids(proc: subprocess.Popen[str], pids: set[int]) -> None:
+    """The supervisor's stdout: a ``{"pid", "serving"}`` line per worker it started."""
+    assert proc.stdout is not None
+    for line in proc.stdout:
+        try:
+            msg = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(msg, dict) and msg.get("serving") and "pid" in msg:
+            pids.add(int(msg["pid"]))
+
+
+def cpu_rss(pids: set[int]) -> tuple[float, float]:
+    """CPU s and VmHWM MiB summed over ``pids``."""
+    figures = [proc_cpu_rss(pid) for pid in sorted(pids)]
+    return sum(c for c, _ in figures), sum(r for _, r in figures)
+
+
+def one_round(n: int, tmp: Path, goal_s: float = 0.05, processes: int = 1) -> Round:
     port = free_port()
     robots = [f"fr3-{k}" for k in range(n)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     with Bus(SessionSettings(mode="peer", listen=[f"tcp/127.0.0.1:{port}"])) as bus:
         fleet = StubFleet(bus, robots, exec_s=goal_s)
-        worker = subprocess.Popen(serve_cmd(port, tmp / "state", tmp / "report.json"), stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL, env=env)
+        worker = subprocess.Popen(serve_cmd(port, tmp / "state", tmp / "report.json", processes),
+                                  stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, text=True)
+        pids = {worker.pid}
+        threading.Thread(target=_child_pids, args=(worker, pids), daemon=True).start()
         born = time.monotonic()
         try:
             deadline = time.monotonic() + START_TIMEOUT_S
-            while not fleet.owned():
+            while not fleet.owned() or (processes > 1 and len(pids) < processes + 1):
                 if worker.poll() is not None or time.monotonic() > deadline:
-                    raise ProgvlmError(f"the worker did not take all {n} robots (exit code {worker.poll()})")
+                    raise ProgvlmError(f"the workers did not take all {n} robots (exit code {worker.poll()})")
                 time.sleep(0.05)  # polling the leases
-            cpu0, _ = proc_cpu_rss(worker.pid)
+            pids = set(pids)  # the workers serving now: a restarted one would be a failure, not a cost
+            cpu0, _ = cpu_rss(pids)
             t0 = time.monotonic()
             born = t0  # serving from here (its desks subscribed while they claimed: their few scenes count too)
             for r in robots:
                 fleet.submit(r, "t", timeout_s=START_TIMEOUT_S)
             states: list[str] = [fleet.wait_state(r, "t", ENDED, TASK_TIMEOUT_S).state for r in robots]
             wall = time.monotonic() - t0
-            cpu, rss = proc_cpu_rss(worker.pid)
+            cpu, rss = cpu_rss(pids)
         finally:
             life = time.monotonic() - born
             worker.send_signal(signal.SIGTERM)
@@ -141,17 +168,18 @@ def quantile(sorted_xs: list[float], f: float) -> float:
     return sorted_xs[min(len(sorted_xs) - 1, int(f * len(sorted_xs)))]
 
 
-def measure(n: int, samples: int, goal_s: float = 0.05) -> FleetFigure:
-    """Rounds of N robots until ``samples`` plans were timed (at least one round)."""
+def measure(n: int, samples: int, goal_s: float = 0.05, processes: int = 1) -> FleetFigure:
+    """Rounds of N robots on P processes until ``samples`` plans were timed (at least one round)."""
     rounds: list[Round] = []
     while not rounds or sum(len(r.plan_s) for r in rounds) < samples:
         with tempfile.TemporaryDirectory(prefix="progvlm-fleet-") as d:
-            rounds.append(one_round(n, Path(d), goal_s))
+            rounds.append(one_round(n, Path(d), goal_s, processes))
     lat = sorted(x for r in rounds for x in r.plan_s)
     tasks = n * len(rounds)
     cpu, wall = sum(r.cpu_s for r in rounds), sum(r.wall_s for r in rounds)
     return FleetFigure(
-        robots=n, rounds=len(rounds), tasks_done=sum(s == "done" for r in rounds for s in r.states), tasks=tasks,
+        robots=n, processes=processes, rounds=len(rounds),
+        tasks_done=sum(s == "done" for r in rounds for s in r.states), tasks=tasks,
         plans=len(lat), plan_p50_s=round(quantile(lat, 0.5), 4) if lat else None,
         plan_p99_s=round(quantile(lat, 0.99), 4) if lat else None,
         worker_cpu_s_per_robot_task=round(cpu / tasks, 3), worker_cpu_share=round(cpu / wall, 3),
@@ -161,17 +189,24 @@ def measure(n: int, samples: int, goal_s: float = 0.05) -> FleetFigure:
 
 
 def summarise(figures: list[FleetFigure], samples: int) -> dict[str, object]:
-    """The JSON object: every N's figures, p99 over the single-robot p99 (when N = 1 was measured) and the peak
-    RSS growth per robot over the smallest N."""
+    """The JSON object: every (N, P)'s figures and, per P (the outer key), each N's p99 over the single-robot
+    p99 (when N = 1 was measured) and its peak RSS growth per robot over the smallest N."""
     out: dict[str, object] = {"samples": samples, "fleet": [asdict(f) for f in figures]}
-    single = next((f for f in figures if f.robots == 1), None)
-    if single is not None and single.plan_p99_s:
-        out["p99_over_single"] = {str(f.robots): round(f.plan_p99_s / single.plan_p99_s, 2)
-                                  for f in figures if f.plan_p99_s is not None}
-    smallest = min(figures, key=lambda f: f.robots)
-    out["rss_mib_per_robot"] = {str(f.robots): round((f.worker_peak_rss_mib - smallest.worker_peak_rss_mib)
-                                                     / (f.robots - smallest.robots), 2)
-                                for f in figures if f.robots > smallest.robots}
+    ratios: dict[str, dict[str, float]] = {}
+    per_robot: dict[str, dict[str, float]] = {}
+    for procs in sorted({f.processes for f in figures}):
+        at_p = [f for f in figures if f.processes == procs]
+        single = next((f for f in at_p if f.robots == 1), None)
+        if single is not None and single.plan_p99_s:
+            ratios[str(procs)] = {str(f.robots): round(f.plan_p99_s / single.plan_p99_s, 2)
+                                  for f in at_p if f.plan_p99_s is not None}
+        smallest = min(at_p, key=lambda f: f.robots)
+        per_robot[str(procs)] = {str(f.robots): round((f.worker_peak_rss_mib - smallest.worker_peak_rss_mib)
+                                                      / (f.robots - smallest.robots), 2)
+                                 for f in at_p if f.robots > smallest.robots}
+    if ratios:
+        out["p99_over_single"] = ratios
+    out["rss_mib_per_robot"] = per_robot
     return out
 
 
@@ -193,10 +228,23 @@ def parse_robots(text: str) -> list[int]:
     return counts
 
 
+def parse_processes(text: str) -> list[int]:
+    try:
+        counts = [int(x) for x in text.split(",")]
+    except ValueError:
+        counts = []
+    if not counts or min(counts) < 1 or max(counts) > MAX_PROCESSES:
+        raise argparse.ArgumentTypeError(f"--processes must be counts within [1, {MAX_PROCESSES}] like 1,2, "
+                                         f"got {text!r}")
+    return counts
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="progvlm bench fleet", description=__doc__.split("\n\n")[0])
     p.add_argument("--robots", type=parse_robots, default=[1, 4, 10, 20], help="robot counts, comma-separated")
     p.add_argument("--samples", type=int, default=60, help="plans timed per robot count (whole rounds, at least one)")
+    p.add_argument("--processes", type=parse_processes, default=[1],
+                   help="worker process counts (progvlm cloud serve --processes), comma-separated")
     p.add_argument("--goal-s", type=float, default=0.05, help="how long each stub edge takes to run a goal, s")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     args = p.parse_args(argv)
@@ -206,21 +254,22 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--goal-s must be within [0, 60] s, got {args.goal_s}")
     # Every round ends by stopping its worker, so each edge's "owner is gone: the lease is free" is expected.
     logging.getLogger("progvlm.edge.lease").setLevel(logging.ERROR)
-    figures = [measure(n, args.samples, args.goal_s) for n in args.robots]
+    figures = [measure(n, args.samples, args.goal_s, procs) for n in args.robots for procs in args.processes]
     res = summarise(figures, args.samples)
-    ratio: dict[str, float] = res.get("p99_over_single", {})  # type: ignore[assignment]
-    per_robot: dict[str, float] = res["rss_mib_per_robot"]  # type: ignore[assignment]
-    print(f"one progvlm cloud serve worker (offline backend), N stub edges (goals of {args.goal_s:g} s), "
+    ratio: dict[str, dict[str, float]] = res.get("p99_over_single", {})  # type: ignore[assignment]
+    per_robot: dict[str, dict[str, float]] = res["rss_mib_per_robot"]  # type: ignore[assignment]
+    print(f"progvlm cloud serve --processes P (offline backend), N stub edges (goals of {args.goal_s:g} s), "
           "one docking task per robot at once;")
-    print("plan latency = scene handed to a robot's planner -> its goal sent, pooled over robots and rounds")
-    print(f"  {'robots':>6} {'tasks done':>10} {'plans':>5} {'p50 ms':>6} {'p99 ms':>6} {'p99/1':>5} "
+    print("plan latency = scene handed to a robot's planner -> its goal sent, pooled over robots and rounds; "
+          "CPU and RSS summed over the processes")
+    print(f"  {'robots':>6} {'P':>2} {'tasks done':>10} {'plans':>5} {'p50 ms':>6} {'p99 ms':>6} {'p99/1':>5} "
           f"{'CPU s/task':>10} {'CPU share':>9} {'RSS MiB':>7} {'MiB/robot':>9} {'scenes/s':>8} {'missed':>6} {'load':>5}")
     for f in figures:
-        n = str(f.robots)
-        print(f"  {f.robots:>6} {f'{f.tasks_done}/{f.tasks}':>10} {f.plans:>5} {_ms(f.plan_p50_s):>6} "
-              f"{_ms(f.plan_p99_s):>6} {_num(ratio.get(n)):>5} {f.worker_cpu_s_per_robot_task:>10.2f} "
-              f"{f.worker_cpu_share:>9.2f} {f.worker_peak_rss_mib:>7.0f} {_num(per_robot.get(n)):>9} {f.scenes_per_s:>8.1f} "
-              f"{f.scenes_missed:>6} {f.load:>5.1f}")
+        n, procs = str(f.robots), str(f.processes)
+        print(f"  {f.robots:>6} {f.processes:>2} {f'{f.tasks_done}/{f.tasks}':>10} {f.plans:>5} "
+              f"{_ms(f.plan_p50_s):>6} {_ms(f.plan_p99_s):>6} {_num(ratio.get(procs, {}).get(n)):>5} "
+              f"{f.worker_cpu_s_per_robot_task:>10.2f} {f.worker_cpu_share:>9.2f} {f.worker_peak_rss_mib:>7.0f} "
+              f"{_num(per_robot.get(procs, {}).get(n)):>9} {f.scenes_per_s:>8.1f} {f.scenes_missed:>6} {f.load:>5.1f}")
     print("  goal: >= 20 robots with p99 within 2x the single-robot p99 and every task done")
     if args.json:
         print(json.dumps(res))

@@ -41,7 +41,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "record": ("progvlm.bench.record:main", "recorder overhead: messages/s and CPU with and without it, MCAP size"),
     "masks": ("progvlm.bench.masks:main", "the edge's own instance masks: IoU to the renderer's, cost vs the oracle"),
     "prompts": ("progvlm.bench.prompts:main", "recorded planner prompts replayed to models: parse, within limits, agree"),
-    "fleet": ("progvlm.bench.fleet:main", "robots one cloud worker serves: plan latency vs N, CPU and memory per robot"),
+    "fleet": ("progvlm.bench.fleet:main", "robots cloud serve (P processes) serves: plan latency vs N, CPU and memory per robot"),
 }
 
 
