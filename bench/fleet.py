@@ -17,6 +17,7 @@ end. Measured per (N, P), the processes' figures summed (supervisor and workers)
   robot-task and as a share of one core over the rounds' wall time;
 * the peak RSS (VmHWM, summed over the processes), and its growth per robot over the smallest N at the
   same P;
+* the spread: the most robots one worker process planned for (N / P when they are shared evenly);
 * the scene backlog: scenes the worker received per second while it served (from holding every lease to
   its stop; every robot's, each decoded on arrival), and scenes it missed (gaps in each edge's scene seq:
   lost, or dropped by a subscriber that could not keep up).
@@ -37,6 +38,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -64,6 +66,8 @@ class Round:
     scenes_received: int
     scenes_missed: int
     life_s: float
+    most_per_process: int
+    """The most robots one worker process planned for."""
 
 
 @dataclass(frozen=True)
@@ -83,6 +87,7 @@ class FleetFigure:
     worker_peak_rss_mib: float
     scenes_per_s: float
     scenes_missed: int
+    most_robots_per_process: int
     load: float
 
 
@@ -157,10 +162,12 @@ def one_round(n: int, tmp: Path, goal_s: float = 0.05, processes: int = 1) -> Ro
             fleet.stop()
     report = json.loads((tmp / "report.json").read_text())
     served = report["robots"].values()
+    per_worker = Counter(str(r.get("worker", "bench")) for r in served if r["plans"])
     plan_s = [float(x) for r in served for x in r["plan_s"]]
     return Round(states=states, wall_s=wall, cpu_s=cpu - cpu0, rss_mib=rss, plan_s=plan_s,
                  scenes_received=sum(int(r["scenes_received"]) for r in served),
-                 scenes_missed=sum(int(r["scenes_missed"]) for r in served), life_s=life)
+                 scenes_missed=sum(int(r["scenes_missed"]) for r in served), life_s=life,
+                 most_per_process=max(per_worker.values(), default=0))
 
 
 def quantile(sorted_xs: list[float], f: float) -> float:
@@ -185,7 +192,8 @@ def measure(n: int, samples: int, goal_s: float = 0.05, processes: int = 1) -> F
         worker_cpu_s_per_robot_task=round(cpu / tasks, 3), worker_cpu_share=round(cpu / wall, 3),
         worker_peak_rss_mib=round(max(r.rss_mib for r in rounds), 1),
         scenes_per_s=round(sum(r.scenes_received for r in rounds) / sum(r.life_s for r in rounds), 1),
-        scenes_missed=sum(r.scenes_missed for r in rounds), load=round(os.getloadavg()[0], 1))
+        scenes_missed=sum(r.scenes_missed for r in rounds),
+        most_robots_per_process=max(r.most_per_process for r in rounds), load=round(os.getloadavg()[0], 1))
 
 
 def summarise(figures: list[FleetFigure], samples: int) -> dict[str, object]:
@@ -263,13 +271,15 @@ def main(argv: list[str] | None = None) -> int:
     print("plan latency = scene handed to a robot's planner -> its goal sent, pooled over robots and rounds; "
           "CPU and RSS summed over the processes")
     print(f"  {'robots':>6} {'P':>2} {'tasks done':>10} {'plans':>5} {'p50 ms':>6} {'p99 ms':>6} {'p99/1':>5} "
-          f"{'CPU s/task':>10} {'CPU share':>9} {'RSS MiB':>7} {'MiB/robot':>9} {'scenes/s':>8} {'missed':>6} {'load':>5}")
+          f"{'CPU s/task':>10} {'CPU share':>9} {'RSS MiB':>7} {'MiB/robot':>9} {'scenes/s':>8} "
+          f"{'missed':>6} {'most/P':>6} {'load':>5}")
     for f in figures:
         n, procs = str(f.robots), str(f.processes)
         print(f"  {f.robots:>6} {f.processes:>2} {f'{f.tasks_done}/{f.tasks}':>10} {f.plans:>5} "
               f"{_ms(f.plan_p50_s):>6} {_ms(f.plan_p99_s):>6} {_num(ratio.get(procs, {}).get(n)):>5} "
               f"{f.worker_cpu_s_per_robot_task:>10.2f} {f.worker_cpu_share:>9.2f} {f.worker_peak_rss_mib:>7.0f} "
-              f"{_num(per_robot.get(procs, {}).get(n)):>9} {f.scenes_per_s:>8.1f} {f.scenes_missed:>6} {f.load:>5.1f}")
+              f"{_num(per_robot.get(procs, {}).get(n)):>9} {f.scenes_per_s:>8.1f} {f.scenes_missed:>6} "
+              f"{f.most_robots_per_process:>6} {f.load:>5.1f}")
     print("  goal: >= 20 robots with p99 within 2x the single-robot p99 and every task done")
     if args.json:
         print(json.dumps(res))

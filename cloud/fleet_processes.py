@@ -158,8 +158,8 @@ class Supervisor:
                 proc.wait(10)
 
     def summary(self, worker: str) -> dict[str, Any]:
-        """Every child's report merged: a robot served by two children (a takeover) is the owning one's entry,
-        with both children's plan latencies."""
+        """Every child's report merged: a robot is the entry of the child that planned most for it (with its
+        ``worker``), carrying every child's plan latencies for it (a takeover splits them)."""
         robots: dict[str, Any] = {}
         workers: list[str] = []
         for c in self.children:
@@ -168,11 +168,13 @@ class Supervisor:
             report = json.loads(c.report.read_text())
             workers.append(c.worker)
             for robot, entry in report["robots"].items():
+                entry["worker"] = c.worker
                 prev = robots.get(robot)
                 if prev is None:
                     robots[robot] = entry
                     continue
-                keep, other = (entry, prev) if entry["owned"] and not prev["owned"] else (prev, entry)
+                # Every child has a desk for every robot it sees; the one that planned most served it.
+                keep, other = (entry, prev) if entry["plans"] > prev["plans"] else (prev, entry)
                 keep["plan_s"] = [*other["plan_s"], *keep["plan_s"]]
                 keep["plans"] = len(keep["plan_s"])
                 robots[robot] = keep

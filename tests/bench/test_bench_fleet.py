@@ -35,6 +35,7 @@ def test_bench_fleet_measures_two_processes_with_every_process_s_cost(capsys: py
     assert sorted(fleet) == [1, 2]
     for f in fleet.values():
         assert f["tasks_done"] == 2 and f["plans"] >= 2 and f["worker_cpu_s_per_robot_task"] > 0, f
+    assert fleet[1]["most_robots_per_process"] == 2 and fleet[2]["most_robots_per_process"] == 1
     # a supervisor and two workers hold more memory than one worker: their RSS is summed, not one process's
     assert fleet[2]["worker_peak_rss_mib"] > fleet[1]["worker_peak_rss_mib"]
 
