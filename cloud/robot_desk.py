@@ -264,11 +264,14 @@ class RobotDesk:
     # --- the desk thread ----------------------------------------------------------------------------
     def _serve(self) -> None:
         """Claim, serve until the lease is lost (a new edge run knows no owner, or a cut ended it), claim again."""
-        self._link = ZenohEdgeLink(self.bus, self.robot, on_new_edge=self._on_new_edge)  # type: ignore[arg-type]
         while not self._stop.is_set():
             raw = self._claim()
             if raw is None:
                 return
+            if self._link is None:
+                # Made on the first grant, not before: a worker sees every robot of the fleet, and following
+                # the scenes of robots a sibling holds would decode them all in every worker process.
+                self._link = ZenohEdgeLink(self.bus, self.robot, on_new_edge=self._on_new_edge)  # type: ignore[arg-type]
             with self._cond:
                 self.tasks.clear()
                 self.lost = False
