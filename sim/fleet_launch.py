@@ -85,6 +85,7 @@ def run_fleet(base: EpisodeSpec, n_robots: int, n_workers: int, out: Path, vlm: 
         workers = [subprocess.Popen([*cloud_cmd, "serve", "--worker", f"w{j}", "--vlm", vlm, "--state-dir",
                                      str(out / "fleet-state"), "--connect", endpoint, "--lease-ms", str(base.lease_ms),
                                      "--report", str(out / f"worker-w{j}.json"), "--on-new-edge", "exit",
+                                     "--expect-workers", str(n_workers),  # so the first to connect takes its share
                                      "--log-level", "WARNING", *worker_args], stdout=subprocess.DEVNULL)
                    for j in range(n_workers)]
         submitted: dict[str, bool] = {}
