@@ -16,6 +16,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import pytest
 from progvlm.bench.stub_edge import ENDED, StubFleet
 from progvlm.common.bus import Bus
 from progvlm.common.settings import SessionSettings
@@ -48,6 +49,7 @@ def _wait(cond: Any, timeout_s: float, what: str) -> None:
         time.sleep(0.05)  # deliberate: polling the stub edges' leases and goal logs
 
 
+@pytest.mark.slow  # ~35 s: a supervisor, two workers, a SIGKILL and a restart; keeps the default run under 8 min
 def test_two_processes_share_the_robots_and_a_killed_child_s_robots_are_taken_over(tmp_path: Path) -> None:
     port = free_port()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
