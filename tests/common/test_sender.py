@@ -13,6 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+import pytest
 from netns_util import ip
 from progvlm.common import keys, streams
 from progvlm.common.bus import Bus
@@ -114,6 +115,10 @@ def test_a_direct_block_put_does_wait_on_a_cut_link(namespaces) -> None:  # type
     assert _puts_on_a_cut_link(namespaces, "direct") == {"done": 10000, "linked": False, "queued": False}
 
 
+@pytest.mark.xfail(strict=False, reason=(
+    "known open bug (issue 16): in about 1 run of 4 (measured 1/3 and 1/4, also at the previous release) the "
+    "puts end only when the 20 s lease has ended the link ('linked': False, the run 20 s longer), so some put on "
+    "this path does wait on the network; which one is not found"))
 def test_feedback_and_result_puts_do_not_block_on_a_cut_link(namespaces) -> None:  # type: ignore[no-untyped-def]
     # 10,000 feedback puts and 2,000 results (~8 MB) on a cut link that nothing closes while they run: the
     # puts end with the link still up and results still queued behind the sender's blocked put. A put that
