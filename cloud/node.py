@@ -15,12 +15,15 @@ scene                             sub (history)     scene_graph                 
                                                                                     checks and runs goals against
                                                                                     the scenes it made, in process,
                                                                                     never against this stream
-state                             sub               robot_state                     drop, data; --state-hz (30 Hz)
+state                             sub               robot_state                     drop, data-high; --state-hz (30
+                                                                                    Hz)
 camera/<camera>/jpeg              sub               camera_preview                  drop, data; --preview-hz (1 Hz);
                                                                                     in lockstep one per scene, just
-                                                                                    before it; the cloud reads it
-                                                                                    with --camera and attaches it
-                                                                                    with --image
+                                                                                    before it; sent from the edge's
+                                                                                    sender thread, in order with its
+                                                                                    scenes; the cloud reads it with
+                                                                                    --camera and attaches it with
+                                                                                    --image
 action/goal                       query             action_goal -> goal_reply       block, interactive-high; one per
                                                                                     plan step; answered at once:
                                                                                     accepted, or refused with a
@@ -51,9 +54,9 @@ memory                            put               task_memory                 
                                                                                     the edge takes the task
                                                                                     instruction from it when given
                                                                                     none
-stats/cloud                       put               stats                           drop, data; 1 Hz; the cloud once
-                                                                                    more at the end; counters and
-                                                                                    gauges, each described under
+stats/cloud                       put               stats                           drop, data-high; 1 Hz; the cloud
+                                                                                    once more at the end; counters
+                                                                                    and gauges, each described under
                                                                                     Statistics in docs/wire.md
 alive/edge/<epoch>                watch             (token)                         held while running; the launcher
                                                                                     waits on it before starting the

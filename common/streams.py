@@ -8,9 +8,13 @@ holds them equal. Keys are built in :mod:`progvlm.common.keys` only; each entry 
     bus.subscribe(streams.CAMERA, robot_keys, on_image, "wrist")
     reply = bus.query(streams.GOAL, robot_keys, goal, timeout_s=2.0)
 
-Every put stream of the edge shares one priority (``data``): Zenoh keeps the order of samples between two
-sessions only within a priority, and the cloud relies on that order (a result before the scene that follows
-it; in lockstep, a camera preview before the scene it was taken with).
+The edge's ordered put streams (scene, result, goal log, camera preview) share one priority (``data``) and
+leave from the bus's sender thread: Zenoh keeps the order of samples between two sessions only within a
+priority, and the cloud relies on that order (a result before the scene that follows it; in lockstep, a camera
+preview before the scene it was taken with). The latest-only streams put from the caller's thread (state,
+feedback, statistics) go on ``data-high``, where no ``block`` put ever waits: Zenoh serialises the puts of one
+priority under one lock, and a ``block`` put holds that lock while it waits for room in the transmission
+queue (on a cut link, until Zenoh closes the link), so a ``drop`` put on the same priority would wait behind it.
 """
 
 from __future__ import annotations
@@ -147,7 +151,14 @@ class Presence(Stream):
     kind: ClassVar[Literal["put", "query", "liveliness"]] = "liveliness"
 
 
-_LATEST = QoS(congestion="drop")
+_LATEST = QoS(congestion="drop", priority="data-high")
+"""Latest-only, put from the caller's thread (the edge's control loop): on a priority that no ``block`` put or
+reply uses, as a ``drop`` put waits for the lock of its priority's transmission queue, which a waiting
+``block`` put holds (see the module docstring); a full queue then costs a ``drop`` put at most Zenoh's
+``wait_before_drop`` (1 ms)."""
+_LATEST_IN_ORDER = QoS(congestion="drop")
+"""Latest-only but ordered with the edge's ``block`` streams (a camera preview before its scene): on their
+priority, so the edge puts it from the bus's sender thread with them (``queued=True``)."""
 _QUERY = QoS(priority="interactive-high")
 
 SCENE = Topic(
@@ -160,8 +171,10 @@ STATE = Topic("state", "robot state", lambda k: k.state, "edge->cloud", "--state
               schema=RobotStateMsg, readers=("cloud",))
 CAMERA = Topic(
     "camera", "camera preview", lambda k, camera: k.camera_jpeg(camera), "edge->cloud",
-    "--preview-hz (1 Hz); in lockstep one per scene, just before it", _LATEST, ("camera",),
-    schema=CameraPreview, readers=("cloud",), note="the cloud reads it with --camera and attaches it with --image",
+    "--preview-hz (1 Hz); in lockstep one per scene, just before it", _LATEST_IN_ORDER, ("camera",),
+    schema=CameraPreview, readers=("cloud",),
+    note="sent from the edge's sender thread, in order with its scenes; the cloud reads it with --camera and "
+         "attaches it with --image",
 )
 GOAL = Service(
     "goal", "action goal", lambda k: k.action_goal, "cloud->edge", "one per plan step", _QUERY,
@@ -174,7 +187,7 @@ CANCEL = Service(
 )
 FEEDBACK = Topic("feedback", "action feedback", lambda k: k.action_feedback, "edge->cloud",
                  "about 20 Hz while a goal runs", _LATEST, schema=ActionFeedback,
-                 note="drop: a put from the control loop never waits on the network")
+                 note="drop, on a priority no block put uses: a put from the control loop never waits on the network")
 RESULT = Topic("result", "action result", lambda k: k.action_result, "edge->cloud",
                "once per goal, refusals included", schema=ActionResult, readers=("cloud",),
                note="every result is followed by a fresh scene; sent from the edge's sender thread, and kept in "

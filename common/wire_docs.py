@@ -191,10 +191,13 @@ def wire_md() -> str:
     lines += ["", *(f"- **{s.title}**: {s.note}." for s in streams.STREAMS if s.note), ""]
     lines += [
         "QoS is `reliability, congestion control, priority`. `block` makes a writer wait for room in the",
-        "transmission queue; `drop` drops the sample instead, for latest-only streams. The edge's streams share",
-        "one priority because Zenoh keeps the order of samples between two sessions only within a priority, and",
-        "the cloud relies on it (a result before the scene that follows it). Queries target all queryables and",
-        "take the first valid reply; the querier always gives a timeout. The reply goes with the query's QoS.",
+        "transmission queue; `drop` drops the sample instead, for latest-only streams. The edge's ordered streams",
+        "share one priority and leave from its sender thread, because Zenoh keeps the order of samples between",
+        "two sessions only within a priority, and the cloud relies on it (a result before the scene that follows",
+        "it). The latest-only streams put from the control loop use `data-high`, where no `block` put waits:",
+        "Zenoh serialises the puts of one priority under one lock, which a waiting `block` put holds. Queries",
+        "target all queryables and take the first valid reply; the querier always gives a timeout. The reply goes",
+        "with the query's QoS.",
         "",
         "## Envelope",
         "",

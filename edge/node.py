@@ -12,20 +12,22 @@ scene                             put            scene_graph                    
                                                                                  goals against the scenes it made,
                                                                                  in process, never against this
                                                                                  stream
-state                             put            robot_state                     drop, data; --state-hz (30 Hz)
+state                             put            robot_state                     drop, data-high; --state-hz (30 Hz)
 camera/<camera>/jpeg              put            camera_preview                  drop, data; --preview-hz (1 Hz); in
                                                                                  lockstep one per scene, just before
-                                                                                 it; the cloud reads it with
-                                                                                 --camera and attaches it with
-                                                                                 --image
+                                                                                 it; sent from the edge's sender
+                                                                                 thread, in order with its scenes;
+                                                                                 the cloud reads it with --camera
+                                                                                 and attaches it with --image
 action/goal                       queryable      action_goal -> goal_reply       block, interactive-high; one per
                                                                                  plan step; answered at once:
                                                                                  accepted, or refused with a reason
                                                                                  code; timeout --goal-timeout
 action/cancel                     queryable      cancel_request -> cancel_reply  block, interactive-high; when a
                                                                                  result is overdue
-action/feedback                   put            action_feedback                 drop, data; about 20 Hz while a
-                                                                                 goal runs; drop: a put from the
+action/feedback                   put            action_feedback                 drop, data-high; about 20 Hz while
+                                                                                 a goal runs; drop, on a priority no
+                                                                                 block put uses: a put from the
                                                                                  control loop never waits on the
                                                                                  network
 action/result                     put            action_result                   block, data; once per goal,
@@ -60,8 +62,8 @@ action/log                        put            goal_log                       
 memory                            sub (history)  task_memory                     block, data; on every change; the
                                                                                  edge takes the task instruction
                                                                                  from it when given none
-stats/edge                        put            stats                           drop, data; 1 Hz; the cloud once
-                                                                                 more at the end; counters and
+stats/edge                        put            stats                           drop, data-high; 1 Hz; the cloud
+                                                                                 once more at the end; counters and
                                                                                  gauges, each described under
                                                                                  Statistics in docs/wire.md
 alive/edge/<epoch>                token          (token)                         held while running; the launcher
@@ -232,7 +234,8 @@ class EdgeNode:
         # same order), and the loop that folded it never waits on the network.
         self.pub_scene = self.bus.publisher(streams.SCENE, self.keys, queued=True)
         self.pub_state = self.bus.publisher(streams.STATE, self.keys)
-        self.pub_preview = self.bus.publisher(streams.CAMERA, self.keys, at="wrist")
+        # Queued: on the scenes' priority, from their thread, so a preview goes before its scene (common/streams.py).
+        self.pub_preview = self.bus.publisher(streams.CAMERA, self.keys, at="wrist", queued=True)
         self.pub_stats = self.bus.publisher(streams.STATS, self.keys, at="edge")
         self.bus.subscribe(streams.MEMORY, self.keys, self._on_memory)
         self.bus.queryable(streams.SCENE_REQUEST, self.keys, self._on_scene_request)

@@ -13,7 +13,6 @@ import time
 from collections import Counter
 from pathlib import Path
 
-import pytest
 from netns_util import ip
 from progvlm.common import keys, streams
 from progvlm.common.bus import Bus
@@ -72,14 +71,16 @@ def test_a_full_sender_drops_its_oldest_put_and_counts_it() -> None:
     assert ran == [2, 3, 4]
 
 
-def _puts_on_a_cut_link(namespaces: tuple[str, str, str], mode: str) -> dict[str, object]:
-    """The probe's answer after its puts on a cut link (``mode``: queued or direct results)."""
+def _puts_on_a_cut_link(namespaces: tuple[str, str, str], mode: str, tmp: Path) -> tuple[dict[str, object], str]:
+    """The probe's answer after its puts on a cut link (``mode``: queued or direct results), and what the edge
+    probe wrote to stderr (the stacks of a put that waited, for the failure message)."""
     edge_ns, cloud_ns, veth_e = namespaces
     procs: list[subprocess.Popen[str]] = []
 
     def run(ns: str, *args: str) -> subprocess.Popen[str]:
-        p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, str(HERE / "netns_put_probe.py"), *args],
-                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        with open(tmp / f"{args[0]}.stderr", "w") as err:
+            p = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, str(HERE / "netns_put_probe.py"), *args],
+                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=err, text=True)
         procs.append(p)
         return p
 
@@ -101,26 +102,32 @@ def _puts_on_a_cut_link(namespaces: tuple[str, str, str], mode: str) -> dict[str
         ip("-n", edge_ns, "link", "set", veth_e, "down")
         edge.stdin.write("go\n")
         edge.stdin.flush()
-        return line(edge, 120)  # past the 20 s lease that ends a blocked put
+        answer = line(edge, 120)  # past the 20 s lease that ends a blocked put
     finally:
         for p in procs:
             p.kill()
             p.wait(5)
+    return answer, (tmp / "edge.stderr").read_text()
 
 
-def test_a_direct_block_put_does_wait_on_a_cut_link(namespaces) -> None:  # type: ignore[no-untyped-def]
+def _outcome(answer: dict[str, object]) -> dict[str, object]:
+    return {k: answer.get(k) for k in ("done", "linked", "queued")}
+
+
+def test_a_direct_block_put_does_wait_on_a_cut_link(namespaces, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     # The control for the test below: the same puts, results put on the caller's thread, do wait. The 8 MB
     # of results fill every buffer, and the blocked put returns only when the lease has ended the link. So the
     # load below is enough to block a publisher that waits on the network.
-    assert _puts_on_a_cut_link(namespaces, "direct") == {"done": 10000, "linked": False, "queued": False}
+    answer, _ = _puts_on_a_cut_link(namespaces, "direct", tmp_path)
+    assert _outcome(answer) == {"done": 10000, "linked": False, "queued": False}, answer
+    assert answer["slowest"] == "result"
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known open bug (issue 16): in about 1 run of 4 (measured 1/3 and 1/4, also at the previous release) the "
-    "puts end only when the 20 s lease has ended the link ('linked': False, the run 20 s longer), so some put on "
-    "this path does wait on the network; which one is not found"))
-def test_feedback_and_result_puts_do_not_block_on_a_cut_link(namespaces) -> None:  # type: ignore[no-untyped-def]
-    # 10,000 feedback puts and 2,000 results (~8 MB) on a cut link that nothing closes while they run: the
-    # puts end with the link still up and results still queued behind the sender's blocked put. A put that
-    # waited on the network could not end before the link did (the control above).
-    assert _puts_on_a_cut_link(namespaces, "queued") == {"done": 10000, "linked": True, "queued": True}
+def test_feedback_state_and_result_puts_do_not_block_on_a_cut_link(namespaces, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    # 10,000 feedback puts, 2,000 state puts and 2,000 results (~8 MB) on a cut link that nothing closes while
+    # they run: the puts end with the link still up and results still queued behind the sender's blocked put. A
+    # put that waited on the network could not end before the link did (the control above). Feedback and state
+    # are on a priority no block put uses: on the results' priority, a drop put waits for the transmission
+    # queue's lock that the sender's blocked result put holds (common/streams.py).
+    answer, stacks = _puts_on_a_cut_link(namespaces, "queued", tmp_path)
+    assert _outcome(answer) == {"done": 10000, "linked": True, "queued": True}, f"{answer}\n{stacks}"
