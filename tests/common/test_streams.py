@@ -40,6 +40,18 @@ def test_stream_names_are_unique_and_every_priority_maps_to_zenoh() -> None:
     assert streams.by_name("scene") is streams.SCENE
 
 
+def test_latest_only_streams_of_the_control_loop_share_no_priority_with_a_block_put() -> None:
+    # Zenoh takes one lock per priority for every put, and a block put waiting for room keeps it: a drop put on
+    # that priority would wait as long (common/streams.py; the cut-link test in test_sender.py shows it).
+    blocking = {s.qos.priority for s in streams.STREAMS
+                if s.kind == "query" or (s.kind == "put" and s.qos.congestion == "block")}
+    assert "data" in blocking
+    for s in (streams.STATE, streams.FEEDBACK, streams.STATS):
+        assert s.qos.congestion == "drop" and s.qos.priority not in blocking, s.name
+    # The camera preview keeps its scene's priority (one order); the edge queues it with the scenes.
+    assert streams.CAMERA.qos.priority == streams.SCENE.qos.priority
+
+
 def test_writers_need_every_parameter_and_no_wildcard_and_queries_their_schema() -> None:
     with Bus(SessionSettings()) as bus:
         with pytest.raises(KeyExprError, match="camera"):
