@@ -158,23 +158,32 @@ def test_a_sigkilled_worker_s_robots_are_taken_over_and_resumed_with_no_motion_r
     a = subprocess.Popen(serve_cmd(port, tmp_path / "a", "wa"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, env=env)
     b: subprocess.Popen[str] | None = None
+    # Mid-task, by construction: each stub edge holds its second goal's result (executed, not yet published)
+    # until the worker is dead, so work is left for the new owner however fast the old one ran.
+    release = threading.Event()
+    held = {r: threading.Event() for r in e.worlds}
+
+    def hold_second(robot: str) -> Any:
+        def on_goal(_goal: Any, phase: str) -> None:
+            if phase == "executed" and len(e.worlds[robot].log) == 2:
+                held[robot].set()
+                release.wait(60)
+        return on_goal
+
+    for robot, stub in e.stubs.items():
+        stub.on_goal = hold_second(robot)
     try:
         for robot in e.leases:
             e.submit(robot, "t1", timeout_s=60)
         assert all(lease.owner is not None and lease.owner[0] == "wa" for lease in e.leases.values())
         b = subprocess.Popen(serve_cmd(port, tmp_path / "b", "wb"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True, env=env)
-        goals = threading.Event()
-        deadline = time.monotonic() + 60
-        while not goals.is_set() and time.monotonic() < deadline:
-            if all(len(w.log) >= 2 for w in e.worlds.values()):
-                goals.set()
-            time.sleep(0.05)  # deliberate: polling the stub worlds' goal logs for "mid-task"
-        assert goals.is_set(), "the robots never got going"
+        assert all(h.wait(60) for h in held.values()), "the robots never got going"
         t_kill = time.monotonic()
         a.send_signal(signal.SIGKILL)
         a.wait(10)
         ran_before = {r: len(w.log) for r, w in e.worlds.items()}
+        release.set()
         assert all(e.status[(r, "t1")].state == "running" for r in e.leases), "killed after the tasks ended"
         for robot, lease in e.leases.items():
             assert e.wait_state(robot, "t1", ENDED, 120).state == "done", robot
@@ -191,6 +200,7 @@ def test_a_sigkilled_worker_s_robots_are_taken_over_and_resumed_with_no_motion_r
             assert images_keep_the_running_task_s_memory(lease), robot
         assert e.status[("fr3-0", "t1")].worker == "wb"
     finally:
+        release.set()
         for p in (a, b):
             if p is not None and p.poll() is None:
                 p.send_signal(signal.SIGTERM)
