@@ -1,14 +1,19 @@
 """``progvlm bench fleet``: how many robots ``progvlm cloud serve`` serves, and at what cost.
 
-    progvlm bench fleet --robots 1,4,10,20 --samples 60 [--processes 1,2] [--goal-s 0.05] [--json]
+    progvlm bench fleet --robots 1,4,10,20 --samples 60 [--processes 1,2] [--goal-s 1.0] [--json]
 
 For each N in ``--robots`` and each P in ``--processes`` (side by side: every P at one N before the next
 N), rounds run until ``--samples`` plans were timed: a round starts N stub edges in this process
 (:class:`~progvlm.bench.stub_edge.StubFleet`: each robot's scene every 0.2 s and after each goal, a goal run
-in ``--goal-s``, 0.05 s by default, the real edge's lease) and a fresh ``progvlm cloud serve --processes P``
+in ``--goal-s``, the real edge's lease) and a fresh ``progvlm cloud serve --processes P``
 subprocess with the offline backend (P = 1: one worker; more: a supervisor and P workers), waits until the
 workers hold every robot's lease, submits one docking task per robot at once, and waits for every task to
-end. Measured per (N, P), the processes' figures summed (supervisor and workers):
+end. A goal takes 1 s by default: faster than any the simulated robot runs (its goals take 2.8-6.6 s of
+robot time, median 4.5 s on truss and 5.1 s on connector seeds 100-119), so the robots plan at least as
+often as real ones would. ``--goal-s 0.05`` is the stress case: the robots then plan 100 times as often as
+the simulated ones, all in step, and one worker's interpreter is what limits them.
+
+Measured per (N, P), the processes' figures summed (supervisor and workers):
 
 * planning latency, from a scene handed to a robot's planner to its goal leaving (the worker's own
   figures, pooled over every robot of every round): p50, p99, and p99 over the single-robot p99 at the
@@ -125,7 +130,11 @@ def cpu_rss(pids: set[int]) -> tuple[float, float]:
     return sum(c for c, _ in figures), sum(r for _, r in figures)
 
 
-def one_round(n: int, tmp: Path, goal_s: float = 0.05, processes: int = 1) -> Round:
+GOAL_S = 1.0
+"""The stub edges' default goal duration, s (see the module docstring)."""
+
+
+def one_round(n: int, tmp: Path, goal_s: float = GOAL_S, processes: int = 1) -> Round:
     port = free_port()
     robots = [f"fr3-{k}" for k in range(n)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -175,7 +184,7 @@ def quantile(sorted_xs: list[float], f: float) -> float:
     return sorted_xs[min(len(sorted_xs) - 1, int(f * len(sorted_xs)))]
 
 
-def measure(n: int, samples: int, goal_s: float = 0.05, processes: int = 1) -> FleetFigure:
+def measure(n: int, samples: int, goal_s: float = GOAL_S, processes: int = 1) -> FleetFigure:
     """Rounds of N robots on P processes until ``samples`` plans were timed (at least one round)."""
     rounds: list[Round] = []
     while not rounds or sum(len(r.plan_s) for r in rounds) < samples:
@@ -253,7 +262,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--samples", type=int, default=60, help="plans timed per robot count (whole rounds, at least one)")
     p.add_argument("--processes", type=parse_processes, default=[1],
                    help="worker process counts (progvlm cloud serve --processes), comma-separated")
-    p.add_argument("--goal-s", type=float, default=0.05, help="how long each stub edge takes to run a goal, s")
+    p.add_argument("--goal-s", type=float, default=GOAL_S,
+                   help=f"how long each stub edge takes to run a goal, s (default {GOAL_S:g}; 0.05: the stress case)")
     p.add_argument("--json", action="store_true", help="print one JSON object as the last line")
     args = p.parse_args(argv)
     if args.samples < 1:

@@ -10,7 +10,7 @@ from progvlm.bench.fleet import main, parse_processes, parse_robots
 
 
 def test_bench_fleet_serves_one_and_two_robots_and_reports_every_figure(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["--robots", "1,2", "--samples", "1", "--json"]) == 0
+    assert main(["--robots", "1,2", "--samples", "1", "--goal-s", "0.05", "--json"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     res = json.loads(out[-1])
     fleet = {f["robots"]: f for f in res["fleet"]}
@@ -29,7 +29,7 @@ def test_bench_fleet_serves_one_and_two_robots_and_reports_every_figure(capsys: 
 
 
 def test_bench_fleet_measures_two_processes_with_every_process_s_cost(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["--robots", "2", "--processes", "1,2", "--samples", "1", "--json"]) == 0
+    assert main(["--robots", "2", "--processes", "1,2", "--samples", "1", "--goal-s", "0.05", "--json"]) == 0
     res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     fleet = {f["processes"]: f for f in res["fleet"]}
     assert sorted(fleet) == [1, 2]
