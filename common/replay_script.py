@@ -23,7 +23,7 @@ from typing import Any
 
 from progvlm.common import codec, keys, streams
 from progvlm.common.errors import RecordingError
-from progvlm.common.messages import ActionGoal, GoalReply, TaskMemorySnapshot
+from progvlm.common.messages import ActionGoal, GoalReply, SceneGraph, TaskMemorySnapshot
 from progvlm.common.recording import Entry, read_entries, read_metadata
 
 PLAYED: tuple[streams.Topic[Any], ...] = (streams.SCENE, streams.STATE, streams.CAMERA, streams.FEEDBACK,
@@ -127,10 +127,33 @@ def build_script(path: Path) -> Script:
                 break
         goals.append(RecordedGoal(q.raw, goal, reply))
         cuts.append(max(cut, cuts[-1]) if cuts else cut)
+    step_of = [bisect.bisect_left(cuts, i) for i, _ in puts]
+    _planned_on_before_its_goal(puts, step_of, goals)
     steps: list[list[Put]] = [[] for _ in range(len(goals) + 1)]
-    for i, put in puts:
-        steps[bisect.bisect_left(cuts, i)].append(put)
+    for (_, put), k in zip(puts, step_of, strict=True):
+        steps[k].append(put)
     return Script(robot, steps, goals, task_id, metadata)
+
+
+ORDERED: tuple[streams.Topic[Any], ...] = (streams.SCENE, streams.RESULT, streams.CAMERA)
+"""The edge's puts that leave in order on one priority (a result, then the scene that follows it)."""
+
+
+def _planned_on_before_its_goal(puts: list[tuple[int, Put]], step_of: list[int], goals: list[RecordedGoal]) -> None:
+    """Move into step ``k`` the scene goal ``k`` was planned on (its ``scene_seq``) and the ordered puts the
+    edge made before it, when the recorder received that scene after the goal. A goal is a query, on another
+    Zenoh priority than the edge's puts, and nothing orders the two: under load the recorder can see a goal
+    before the result and scene that caused it, and played after the goal they would be missing when the
+    replayed cloud plans it."""
+    for k, goal in enumerate(goals):
+        if any(step_of[n] == k and put.stream is streams.SCENE
+               and codec.decode_as(put.raw, SceneGraph).seq == goal.goal.scene_seq for n, (_, put) in enumerate(puts)):
+            continue  # received before its goal, as usual
+        nxt = [n for n, (_, put) in enumerate(puts) if step_of[n] == k + 1 and put.stream in ORDERED]
+        hit = next((i for i, n in enumerate(nxt) if puts[n][1].stream is streams.SCENE
+                    and codec.decode_as(puts[n][1].raw, SceneGraph).seq == goal.goal.scene_seq), None)
+        for n in nxt[: (hit + 1) if hit is not None else 0]:
+            step_of[n] = k
 
 
 @dataclass

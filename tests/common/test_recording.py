@@ -158,3 +158,23 @@ def test_a_goal_recorded_after_its_own_reply_still_gets_it_and_cuts_the_script_t
     script = build_script(path)
     assert script.goals[0].reply is not None and script.goals[0].reply.goal_id == "g1"
     assert [[p.stream.name for p in step] for step in script.steps] == [["scene"], ["feedback", "result"]]
+
+
+def test_a_goal_recorded_before_the_scene_it_was_planned_on_gets_that_scene_in_its_step(tmp_path: Path) -> None:
+    """A goal is a query on another priority than the edge's puts: the recorder can see goal 2 before the result
+    and the scene it was planned on. The script still plays them before goal 2, as the cloud had them."""
+    path = tmp_path / "ep.mcap"
+    with RecordingWriter(path, {"robot": "fr3"}) as rec:
+        rec.write(K.scene, "put", _scene(1))
+        rec.write(K.action_goal, "query", _goal("g1", 1))
+        rec.write(K.action_goal, "reply", _reply("g1"))
+        rec.write(K.action_goal, "query", _goal("g2", 2))
+        rec.write(K.action_result, "put", _result("g1", 1))
+        rec.write(K.scene, "put", _scene(2))
+        rec.write(K.action_goal, "reply", _reply("g2"))
+        rec.write(K.action_result, "put", _result("g2", 2))
+        rec.write(K.scene, "put", _scene(3))
+    script = build_script(path)
+    assert [[p.stream.name for p in step] for step in script.steps] == [["scene"], ["result", "scene"],
+                                                                         ["result", "scene"]]
+    assert script.steps[1][1].raw == _scene(2) and script.steps[2][1].raw == _scene(3)
