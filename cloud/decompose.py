@@ -11,7 +11,10 @@ it into target B. A placement becomes two subtasks in one group::
 asks a VLM for the placements as JSON. Both resolve references against the
 current scene graph, so every id in the TTP is one the edge published.
 
-Object references: an explicit id ("object 3", "#3", "slot 2"), a category
+Object references: the referring phrase itself, when the edge labelled an object with it (the
+edge's labeler matched the instruction's phrases to what it measured, so "the brown cylindrical
+plug" resolves to the object labelled "brown cylindrical plug"; :mod:`progvlm.common.phrases`
+reads both sides the same way); else an explicit id ("object 3", "#3", "slot 2"), a category
 word (plug, connector, receptacle, socket, bar, truss, slot), a colour (red,
 green, blue, yellow, ...), a side (left = +y, right = -y, near = -x, far = +x),
 or a letter label (A, B, ...) naming the n-th candidate by id (bar A: the first truss bar;
@@ -21,6 +24,7 @@ a bare A: the first graspable object, a bare target B: the second target).
 from __future__ import annotations
 
 import json
+import math
 import re
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -30,18 +34,16 @@ from progvlm.cloud.state import SubtaskRow
 from progvlm.cloud.vlm.base import VLM
 from progvlm.common.errors import DecompositionError, VLMError
 from progvlm.common.messages import SceneGraph, SceneObject
+from progvlm.common.phrases import VERBS, normalise
+from progvlm.common.vocabulary import COLOUR_LAB, srgb_to_lab
 
 SYNONYMS: dict[str, str] = {
     "plug": "plug", "connector": "plug", "receptacle": "receptacle", "socket": "receptacle", "jack": "receptacle",
     "bar": "truss_bar", "truss": "truss_bar", "truss_bar": "truss_bar", "beam": "truss_bar", "rod": "truss_bar",
     "slot": "slot", "funnel": "slot", "groove": "slot",
 }
-COLOURS: dict[str, tuple[int, int, int]] = {
-    "red": (200, 30, 30), "green": (30, 170, 60), "blue": (30, 60, 200), "yellow": (220, 200, 30),
-    "orange": (240, 140, 20), "black": (20, 20, 20), "white": (235, 235, 235), "grey": (128, 128, 128),
-    "gray": (128, 128, 128),
-}
-_CLAUSE = re.compile(r"^(?:please\s+)?(?:dock|insert|put|place|plug|mount)\s+(?P<a>.+?)\s+(?:into|in|onto)\s+(?P<b>.+)$", re.I)
+_CLAUSE = re.compile(rf"^(?:please\s+)?(?:{'|'.join(VERBS)})\s+(?P<a>.+?)\s+(?:into|onto|over|in)\s+(?P<b>.+)$", re.I)
+_FILLER = re.compile(r"^(?:(?:first|finally|then|next|now|and)\s+)+", re.I)
 _MANNER = re.compile(r"^(?:\w+ing|with|so that|making sure|while)\b", re.I)
 _SPLIT = re.compile(r"\s*(?:,\s*and then|,\s*then|,\s*and|;|,|\band then\b|\bthen\b|\band\b)\s*", re.I)
 
@@ -102,6 +104,10 @@ def resolve_reference(
     ``role`` ("held" or "target") narrows a bare reference such as "A" to graspable objects or targets;
     ``letter_rank`` maps a letter label to its rank among the labels of that role (A, C -> 0, 1)."""
     exclude = exclude or set()
+    said = normalise(ref)
+    named = [o for o in objects if o.label and normalise(o.label) == said and o.id not in exclude]
+    if named:  # the edge matched this very phrase to an object
+        return max(named, key=lambda o: o.confidence).id
     text = ref.lower().strip().rstrip(".")
     words = [w for w in re.findall(r"[a-z_]+|\d+", text) if w not in {"the", "an"}]
     cands = [o for o in objects if o.category != "distractor"]
@@ -111,7 +117,7 @@ def resolve_reference(
     else:
         want_target = role == "target"
         cands = [o for o in cands if (o.category in TARGET_CATEGORIES) == want_target]
-    m = re.search(r"\b(\d+)\b", text)
+    m = re.search(r"(?<![\w-])(\d+)(?![\w-])", text)  # an id, not the 4 of "4-pin"
     if m:
         oid = int(m.group(1))
         if not any(o.id == oid for o in cands):
@@ -125,11 +131,11 @@ def resolve_reference(
             raise DecompositionError(f"{ref!r}: label {letters[-1].upper()} but only {len(by_id)} candidates")
         return by_id[k].id
     cands = [o for o in cands if o.id not in exclude] or cands
-    colour = next((COLOURS[w] for w in words if w in COLOURS), None)
-    if colour is not None:
+    colour = next((COLOUR_LAB[w] for w in words if w in COLOUR_LAB), None)
+    if colour is not None:  # nearest in CIELAB to the colour name's survey colour
         coloured = [o for o in cands if o.color_rgb is not None]
         if coloured:
-            return min(coloured, key=lambda o: sum((a - b) ** 2 for a, b in zip(o.color_rgb or [], colour, strict=True))).id
+            return min(coloured, key=lambda o: math.dist(srgb_to_lab(_rgb(o.color_rgb or [0, 0, 0])), colour)).id
     side = {"left": (1, 1.0), "right": (1, -1.0), "far": (0, 1.0), "near": (0, -1.0)}
     for w in words:
         if w in side and cands:
@@ -142,6 +148,10 @@ def resolve_reference(
     raise DecompositionError(f"{ref!r} is ambiguous: candidates {[(o.id, o.category) for o in cands]}")
 
 
+def _rgb(c: list[int]) -> tuple[float, float, float]:
+    return float(c[0]), float(c[1]), float(c[2])
+
+
 class RuleDecomposer(Decomposer):
     """Offline decomposer for "dock X into Y" and "insert A into slot B and C into slot D"."""
 
@@ -152,6 +162,7 @@ class RuleDecomposer(Decomposer):
         clauses: list[tuple[str, str]] = []
         verb = "insert"
         for part in _SPLIT.split(text):
+            part = _FILLER.sub("", part) if part else part
             if not part or _MANNER.match(part):
                 continue  # "..., aligning its key with the keyway" says how, not what
             if not _CLAUSE.match(part):
@@ -162,6 +173,12 @@ class RuleDecomposer(Decomposer):
             verb = part.split()[1] if part.lower().startswith("please ") else part.split()[0]
             clauses.append((m.group("a"), m.group("b")))
         ranks = [_letter_ranks([c[k] for c in clauses]) for k in (0, 1)]
+        labels = {normalise(o.label) for o in scene.objects if o.label}
+        said = [normalise(ref) for c in clauses for ref in c]
+        if labels & set(said):  # the edge labels objects by this instruction's phrases
+            missing = [ref for ref in said if ref not in labels]
+            if missing:  # not seen yet: say so (the planner looks again) rather than guess by category
+                raise DecompositionError(f"no object is labelled {missing[0]!r} yet; labels: {sorted(labels)}")
         out: list[Placement] = []
         used: set[int] = set()
         for a, b in clauses:
@@ -194,7 +211,7 @@ DECOMPOSE_SCHEMA: dict[str, Any] = {
 
 
 def decompose_messages(instruction: str, scene: SceneGraph) -> list[dict[str, Any]]:
-    objects = [{"id": o.id, "category": o.category, "color_rgb": o.color_rgb,
+    objects = [{"id": o.id, "category": o.category, "label": o.label, "color_rgb": o.color_rgb,
                 "p_base": [round(float(v), 3) for v in o.mean]} for o in scene.objects]
     system = ("You decompose robot assembly instructions into placements (pick object `held`, insert it into "
               "object `target`), in execution order, using only object ids from the scene. Answer with one JSON "

@@ -21,9 +21,13 @@ import numpy as np
 from progvlm.cloud import sections as sec
 from progvlm.cloud.memory import Outcome
 from progvlm.cloud.state import InflightRow, Progress, SubtaskRow
+from progvlm.common import geometry
 from progvlm.common.messages import ActionResult, SceneGraph, SubtaskStatus
 
 OPEN_GRIPPER_M = 0.07
+HELD_REACH_M = 0.06
+"""How far below the tool a held part may reach with ``insert_height_m`` still between where the
+coarse approach (6 cm over the entry plus the part) and the fine align (1 cm) leave the tool."""
 
 
 def evaluate(sub: SubtaskRow, inflight: InflightRow, res: ActionResult, *, slip_mm_max: float,
@@ -86,10 +90,28 @@ def observed_progress(sub: SubtaskRow, scene: SceneGraph) -> Progress | None:
 
 
 def target_point(sub: SubtaskRow, scene: SceneGraph, pick_height_m: float, insert_height_m: float) -> np.ndarray | None:
+    """Where the tool is when the coarse phase has brought it to the subtask's object: ``pick_height_m``
+    over a part's top (``approach`` stands off from the top, so a tall part's centre is no measure: a
+    10 cm plug's centre is 5 cm below where the tool stops), ``insert_height_m`` over a target's entry,
+    and higher by as much as a held part reaches below the tool beyond :data:`HELD_REACH_M` (the tool
+    carrying a 12 cm peg stops that much higher over the entry, and the insert stayed coarse)."""
     objs = {o.id: o for o in scene.objects}
     held, target = sec.subtask_ids(sub)
     if sub.kind == "pick":
         o = objs.get(held)
-        return None if o is None else np.asarray(o.mean) + np.array([0.0, 0.0, pick_height_m])
+        if o is None:
+            return None
+        if not geometry.is_refined(o):
+            over_mean: np.ndarray = np.asarray(o.mean, dtype=np.float64) + np.array([0.0, 0.0, pick_height_m])
+            return over_mean
+        box = geometry.extent(o)
+        return np.array([box.center_base[0], box.center_base[1], box.top_z + pick_height_m])
     t = objs.get(target) if target is not None else None
-    return None if t is None else sec.entry_point(t) + np.array([0.0, 0.0, insert_height_m])
+    if t is None:
+        return None
+    h = objs.get(held)
+    ee_z = float(np.asarray(scene.T_base_ee)[2, 3])
+    below = (ee_z - geometry.extent(h).bottom_z
+             if h is not None and h.state == "grasped" and geometry.is_refined(h) else 0.0)
+    over_entry: np.ndarray = sec.entry_point(t) + np.array([0.0, 0.0, insert_height_m + max(0.0, below - HELD_REACH_M)])
+    return over_entry

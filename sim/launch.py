@@ -88,9 +88,11 @@ class Progress:
 def lockstep_cloud_timeouts(episode_timeout_s: float) -> list[str]:
     """The cloud's wall-clock timeouts for a lockstep episode. A goal's wall time there is only how fast
     this host simulates it (a fine insert took 60 s at load 7 and the 60 s result timeout canceled it),
-    and nothing moves while the cloud waits: so wait as long as the episode may last."""
+    and nothing moves while the cloud waits: so wait as long as the episode may last. The same holds
+    for a scene: the first one took over 60 s at load 20 (the edge's first frames), and the cloud then
+    gave up on an episode that had not begun."""
     t = f"{episode_timeout_s:g}"
-    return ["--goal-timeout", "30", "--result-timeout", t, "--scene-timeout", "60"]
+    return ["--goal-timeout", "30", "--result-timeout", t, "--scene-timeout", t]
 
 
 def run_episode(spec: EpisodeSpec, out: Path, vlm: str, cloud_args: list[str], quiet: bool = False,

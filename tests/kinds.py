@@ -21,6 +21,7 @@ Kind = Literal["unit", "integration"]
 MODULES: dict[str, Kind] = {
     "test_habits.py": "unit",
     "test_install_roles.py": "unit",
+    "test_no_task_constants.py": "unit",
     "bench/test_bench_control.py": "integration",
     "bench/test_bench_faults.py": "integration",
     "bench/test_bench_faults_spoof.py": "integration",

@@ -115,6 +115,27 @@ def _keyed(obj: dict[str, Any]) -> bool:
     return any(isinstance(c, dict) and c.get("key_dir") is not None for c in obj.get("components") or [])
 
 
+FLOOR_AGREEMENT_M = 0.001
+"""Two jams inside the entry this close in depth, the second pushed harder, are the opening's floor."""
+
+
+def _floor_depth(p: dict[str, Any], sub: dict[str, Any]) -> float | None:
+    """The depth at which this subtask's last two inserts both jammed after entering (the bore's floor,
+    measured by feedback: the bore's depth is not in the scene), or None when they disagree."""
+    own = [m for m in p.get("MSH_similar") or [] if m.get("subtask") == sub.get("id")
+           and _args_of(m.get("calls") or [], "insert") is not None]
+    depths = []
+    for m in own[-2:]:
+        meas = flat_measured(m.get("measured") or {})
+        d = _num(meas, "achieved_depth_m")
+        if _error_code(m) != "jammed" or meas.get("entry_found") is not True or d is None or d <= 0.0:
+            return None
+        depths.append(d)
+    if len(depths) < 2 or abs(depths[0] - depths[1]) > FLOOR_AGREEMENT_M:
+        return None
+    return max(depths)
+
+
 def _args_of(calls: list[dict[str, Any]], name: str) -> dict[str, Any] | None:
     for c in reversed(calls):
         if isinstance(c, dict) and c.get("name") == name and isinstance(c.get("args"), dict):
@@ -381,6 +402,9 @@ class OfflineVLM(VLM):
                    or (_num(measured, "jams", 0.0) or 0.0) > 0)
             if jam:
                 st["max_force"] = float(st["max_force"]) + 5.0
+                floor = _floor_depth(p, sub)
+                if floor is not None:  # the part stops at the same depth however hard it is pushed
+                    st["depth"] = floor
             depth_done = _num(measured, "achieved_depth_m")
             if depth_done is not None and not jam and depth_done > 0.8 * float(st["depth"]):
                 st["depth"] = float(st["depth"]) * 1.2
@@ -403,7 +427,8 @@ class OfflineVLM(VLM):
         objs = []
         for o in p.get("objects", []):
             try:
-                objs.append(SceneObject(id=o["id"], category=o["category"], mean=o["p_base"],
+                objs.append(SceneObject(id=o["id"], category=o["category"], label=str(o.get("label") or ""),
+                                        mean=o["p_base"],
                                         cov=[[1e-4, 0, 0], [0, 1e-4, 0], [0, 0, 1e-4]], zone="mid",
                                         color_rgb=o.get("color_rgb")))
             except (KeyError, ValueError, TypeError):

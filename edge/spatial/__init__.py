@@ -7,8 +7,8 @@ Segmentation and Pixel Registration" and "Spatial Network Management").
 
 One module per stage: ``projection`` (pixel -> base), ``partition`` (zones and
 cubic elements), ``segments`` (instance masks, depth-clustering fallback),
-``instruction`` (noun phrases of the task), ``labeling`` (Labeler interface and the offline
-attribute labeler),
+``labeling`` (Labeler interface and the offline attribute labeler, which matches the
+instruction's referring phrases, read by :mod:`progvlm.common.phrases`, to measured attributes),
 ``registration`` (rays to elements, denoising), ``support`` (table plane),
 ``ellipsoid`` (Khachiyan MVEE), ``envelopes`` (Gaussian envelopes by zone),
 ``components`` (1 mm bores, keyways, slots), ``network`` (tracks over time),

@@ -2,31 +2,39 @@
 
 A :class:`Labeler` sees each segment's appearance and geometry and the task
 instruction, and returns one :class:`Label` per segment. The offline default,
-:class:`AttributeLabeler`, reads noun phrases from the instruction ("the long
-red truss bar", "the receptacle") and matches their attributes (colour word,
-size word, shape class) against each segment's colour statistics and envelope
-dimensions. A VLM labeler driven by the cloud plugs in through the same
-interface, registered in :data:`LABELERS`.
+:class:`AttributeLabeler`, reads the instruction's referring phrases
+(:mod:`progvlm.common.phrases`: "the small blue hex nut", "the round hole in the
+white block on the left") and matches what their words say against what is
+measured of each segment: colour in CIELAB against the colour name's survey
+colour, the footprint's cross-section (elongation, how much of its bounding box
+it fills), a hole open to the top, height against width, graspable width for a
+held part, and size and position relative to the other candidates. No size of
+any particular part is assumed: a noun outside the vocabulary still names the
+segment that best fits its other words. A VLM labeler driven by the cloud plugs
+in through the same interface, registered in :data:`LABELERS`.
 """
 
 from __future__ import annotations
 
 import abc
-import colorsys
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from progvlm.common.phrases import Phrase, instruction_phrases
 from progvlm.common.registry import Registry
-from progvlm.edge.spatial.instruction import COLOURS, Phrase, parsed_instruction
+from progvlm.common.vocabulary import COLOUR_LAB, srgb_to_lab
 from progvlm.edge.spatial.jit import njit
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial import ConvexHull, QhullError
 
 FloatArray = npt.NDArray[np.float64]
 
 DISTRACTOR = "distractor"
+LABEL_MAX_CHARS = 128
+"""``SceneObject.label``'s limit on the wire: a longer phrase is cut (it then resolves by its words)."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +54,15 @@ class SegmentFeatures:
     n_pixels: int
     truncated: bool = False
     """The segment touches the image border: its length is a lower bound."""
+    fill: float = -1.0
+    """The footprint's convex hull area over its smallest enclosing box: 1 for a square or rectangle,
+    pi/4 for a circle, about 0.75-0.87 for a hexagon or a D; -1 unknown."""
+    hole: float = -1.0
+    """0-1: how empty or sunk the middle of the footprint is below its top (a ring, a bored block);
+    -1 unknown."""
+    top_width: float = -1.0
+    """The top band's width over the footprint's (both across the footprint's minor axis): near 1
+    for a prism, small for a pin standing on a plate (a post); -1 unknown."""
 
     @property
     def elongation(self) -> float:
@@ -66,10 +83,64 @@ def describe(
     else:
         ext = np.zeros(2)
     centre = points.mean(axis=0) if len(points) else np.zeros(3)
+    fill, hole, top_width = footprint_form(points, up)
     return SegmentFeatures(
         index, mean_rgb, float(max(ext)), float(min(ext)), float(h.max()) if len(h) else 0.0,  # type: ignore[arg-type]
-        (float(centre[0]), float(centre[1]), float(centre[2])), n_pixels,
+        (float(centre[0]), float(centre[1]), float(centre[2])), n_pixels, fill=fill, hole=hole, top_width=top_width,
     )
+
+
+HOLE_CORE = 0.15
+"""Radius of the footprint's middle, as a fraction of its width, where :func:`footprint_form` looks
+for a hole (inside any bore a fixture's walls leave, for walls up to a third of its width)."""
+
+
+def footprint_form(points: FloatArray, up: FloatArray) -> tuple[float, float, float]:
+    """``(fill, hole, top_width)`` of one segment's points (see :class:`SegmentFeatures`): the
+    flattened footprint's convex hull against its smallest enclosing box; how few of the points in
+    its middle reach the top band, against how many a solid top of the same density would put
+    there; and the top band's width against the footprint's."""
+    if len(points) < 8:
+        return -1.0, -1.0, -1.0
+    h = points @ up
+    flat = points - np.outer(h, up)
+    centred = flat - flat.mean(axis=0)
+    _, vecs = np.linalg.eigh(centred.T @ centred)
+    uv = centred @ vecs[:, 1:]
+    try:
+        hull = ConvexHull(uv)
+    except QhullError:
+        return -1.0, -1.0, -1.0
+    area = float(hull.volume)  # 2-D hull: "volume" is the area
+    # The smallest box around the hull has a side along one of its edges (rotating calipers; the
+    # principal axes of a square or a hexagon are arbitrary, so they cannot give its box).
+    corners = uv[hull.vertices]
+    edges = np.diff(np.vstack([corners, corners[:1]]), axis=0)
+    dirs = edges / np.maximum(np.linalg.norm(edges, axis=1, keepdims=True), 1e-12)
+    along, across = corners @ dirs.T, corners @ np.column_stack([-dirs[:, 1], dirs[:, 0]]).T
+    areas = np.ptp(along, axis=0) * np.ptp(across, axis=0)
+    box = float(areas.min())
+    fill = min(area / box, 1.0) if box > 0 else -1.0
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    ext = hi - lo
+    mid = 0.5 * (lo + hi)
+    r = HOLE_CORE * float(ext.min())
+    core = np.sum((uv - mid) ** 2, axis=1) <= r * r
+    core_area = math.pi * r * r
+    top, span = float(h.max()), float(np.ptp(h))
+    high = h >= top - 0.25 * span
+    minor = int(np.argmin(ext))
+    top_width = float(np.ptp(uv[high, minor]) / max(float(ext[minor]), 1e-9)) if high.sum() >= 3 else -1.0
+    # A solid top would put this many of the top band's points in the middle disc: the band's own
+    # density over its own hull (a bore's rim or a post's tip may be a small part of the footprint).
+    try:
+        top_area = float(ConvexHull(uv[high]).volume) if high.sum() >= 3 else 0.0
+    except QhullError:
+        top_area = 0.0
+    expected = float(high.sum()) * core_area / max(top_area, core_area)
+    if expected < 3.0:
+        return fill, -1.0, top_width
+    return fill, float(np.clip(1.0 - float((core & high).sum()) / expected, 0.0, 1.0)), top_width
 
 
 def describe_segments(
@@ -85,9 +156,11 @@ def describe_segments(
         np.ascontiguousarray(bounds, dtype=np.intp), np.asarray(up, dtype=np.float64),
         0.0 if up_offset is None else float(up_offset), up_offset is not None))
     cut = [False] * len(length) if truncated is None else [bool(t) for t in truncated]
+    up_v = np.asarray(up, dtype=np.float64)
+    forms = [footprint_form(points[bounds[k]:bounds[k + 1]], up_v) for k in range(len(length))]
     return [
         SegmentFeatures(first_index + k, tuple(rgb_k), length[k], width[k], top[k], tuple(centre[k]),
-                        int(n_pixels[k]), cut[k])
+                        int(n_pixels[k]), cut[k], *forms[k])
         for k, rgb_k in enumerate(mean_rgb)
     ]
 
@@ -179,139 +252,152 @@ LABELERS.register("attributes", "progvlm.edge.spatial.labeling:AttributeLabeler"
 
 # --- segment attributes -------------------------------------------------------------
 
+MAX_GRASP_WIDTH_M = 0.08
+"""The gripper's widest opening (Franka Hand): a held part must be narrower somewhere."""
+ELONGATED = 2.0
+"""Length over width above which a footprint reads as long and narrow ("bar", "slot")."""
+RECT_ELONGATION = 1.35
+"""Length over width above which a cross-section reads as rectangular rather than square or round."""
+SQUARE_FILL = 0.9
+"""Hull fill above which a compact footprint reads as square (a circle fills pi/4 ~ 0.79)."""
 
-_SHAPES = {"bar": 0, "slot": 1, "receptacle": 2, "cylinder": 3, "box": 3}
-"""Shape class -> the kernel's code (any other: 4, an even 0.5)."""
+
+def _sig(x: FloatArray | float, edge: float, soft: float) -> FloatArray:
+    return 1.0 / (1.0 + np.exp(-np.clip((np.asarray(x, dtype=np.float64) - edge) / soft, -30.0, 30.0)))
+
+
+def _lab_table() -> tuple[list[str], FloatArray]:
+    names = sorted(COLOUR_LAB)
+    return names, np.array([COLOUR_LAB[n] for n in names])
+
+
+_NAMES, _NAME_LAB = _lab_table()
+COLOUR_SOFT = 8.0
+"""Colour distance (weighted CIELAB units, about one just-noticeable step per 2) by which a colour
+word may be worse than the best word for a segment's colour before its score falls by 1/e."""
 
 
 def colour_similarity(rgb: tuple[float, float, float], name: str) -> float:
-    """1 for a close match, towards 0 for a different hue or lightness (HSV comparison)."""
-    return float(_colour_score(*rgb, *_hsv(name)))
+    """How well a colour word names a 0-255 sRGB colour (0-1): 1 when it is the nearest of the
+    vocabulary's colour names in CIELAB (lightness weighted by half: shading moves it most),
+    falling with how much farther it is than the nearest."""
+    return float(_colour_scores(np.array([srgb_to_lab(rgb)]), name)[0])
 
 
-def shape_likelihood(f: SegmentFeatures, shape: str) -> float:
-    """How well the segment's footprint and height fit a shape class (0-1).
-
-    The priors are what the words mean for parts on a bench: a bar is long and
-    narrow; a slot or a receptacle is a low, wide fixture; a cylinder or a box is a
-    compact part about as long as it is wide.
-    """
-    return float(_shape_score(f.length_m, f.width_m, f.height_m, _SHAPES.get(shape, 4)))
+def _colour_scores(lab: FloatArray, name: str) -> FloatArray:
+    w = np.array([0.5, 1.0, 1.0])
+    d = np.linalg.norm((lab[:, None, :] - _NAME_LAB[None, :, :]) * w, axis=2)  # (segments, names)
+    mine = d[:, _NAMES.index(name)]
+    scores: FloatArray = np.exp(-(mine - d.min(axis=1)) / COLOUR_SOFT)
+    return scores
 
 
-def _hsv(name: str | None) -> tuple[float, float, float]:
-    """The colour word's HSV; hue −1 for no colour word."""
-    return colorsys.rgb_to_hsv(*COLOURS[name]) if name is not None else (-1.0, 0.0, 0.0)
-
-
-def _table(features: Sequence[SegmentFeatures]) -> FloatArray:
-    """The features the scores read, one row per segment: r, g, b (0-255), length, width, height, y, cut."""
-    return np.array([(*f.mean_rgb, f.length_m, f.width_m, f.height_m, f.center[1], float(f.truncated)) for f in features],
-                    dtype=np.float64).reshape(-1, 8)
-
-
-@njit
-def _above(x: float, edge: float, soft: float) -> float:
-    return 1.0 / (1.0 + math.exp(-(x - edge) / soft))
-
-
-@njit
-def _shape_score(length: float, width: float, height: float, shape: int) -> float:
-    e = length / max(width, 1e-4)
-    if shape == 0:  # bar: long and narrow
-        return _above(e, 2.5, 0.3) * (1.0 - _above(width, 0.03, 0.003))
-    if shape == 1:  # slot: a low, wide, elongated fixture
-        return _above(e, 1.8, 0.3) * _above(width, 0.026, 0.003) * (1.0 - _above(height, 0.03, 0.003))
-    if shape == 2:  # receptacle: a low, wide, compact fixture
-        return (1.0 - _above(e, 1.6, 0.15)) * _above(width, 0.025, 0.003) * (1.0 - _above(height, 0.035, 0.003))
-    if shape == 3:  # cylinder or box: a compact part about as long as it is wide
-        return (1.0 - _above(e, 1.6, 0.15)) * (1.0 - _above(length, 0.06, 0.005)) * _above(height, 0.012, 0.003)
-    return 0.5
-
-
-@njit
-def _colour_score(r: float, g: float, b: float, h2: float, s2: float, v2: float) -> float:
-    """HSV comparison of a 0-255 colour with a colour word's (h2, s2, v2); ``colorsys.rgb_to_hsv``'s formulas."""
-    r, g, b = r / 255.0, g / 255.0, b / 255.0
-    hi, lo = max(r, g, b), min(r, g, b)
-    h1, s1, v1 = 0.0, 0.0, hi
-    if hi != lo:
-        s1 = (hi - lo) / hi
-        rc, gc, bc = (hi - r) / (hi - lo), (hi - g) / (hi - lo), (hi - b) / (hi - lo)
-        h1 = bc - gc if r == hi else (2.0 + rc - bc if g == hi else 4.0 + gc - rc)
-        h1 = (h1 / 6.0) % 1.0
-    if s2 < 0.15 or s1 < 0.15:  # achromatic on either side: compare saturation and value only
-        d = abs(s1 - s2) * 1.5 + abs(v1 - v2)
-    else:
-        d = min(abs(h1 - h2), 1.0 - abs(h1 - h2)) * 6.0 + 0.5 * abs(s1 - s2)
-    return math.exp(-((d / 0.35) ** 2))
-
-
-@njit
-def _attribute_scores(table: FloatArray, shape: int, h2: float, s2: float, v2: float, size: int, side: int,
-                      min_score: float) -> FloatArray:
-    """One phrase's score for each segment (a row of :func:`_table`): shape class (code 4: any, 0.5),
-    colour word (``h2`` < 0: none), then "long"/"short" (``size``) and "left"/"right" (``side``) among
-    the plausible segments (score above ``min_score``).
-
-    Compiled: a phrase's score is ~40 numpy calls on arrays of ~10 segments.
-    """
-    n = len(table)
-    out = np.empty(n)
-    for k in range(n):
-        out[k] = _shape_score(table[k, 3], table[k, 4], table[k, 5], shape)
-        if h2 >= 0.0:
-            out[k] *= max(_colour_score(table[k, 0], table[k, 1], table[k, 2], h2, s2, v2), 0.01)
-    length, y, cut = table[:, 3], table[:, 6], table[:, 7] > 0.0
-    if size != 0 and n > 1:
-        # "long"/"short" compare the plausible parts in view; a part cut by the image border is
-        # at least as long as it looks, so it sets no reference and cannot look short.
-        plausible = out > min_score
-        whole = plausible & ~cut
-        if plausible.sum() > 1 and whole.any():
-            ref_len = np.median(length[whole])
-            for k in range(n):
-                rel = min(max(size * (length[k] - ref_len) / max(ref_len, 1e-3) * 4.0, -3.0), 3.0)
-                if cut[k]:
-                    rel = max(rel, 0.0) if size > 0 else min(rel, 0.0)
-                out[k] *= 1.0 / (1.0 + math.exp(-rel))
-    if side != 0:
-        # "left"/"right" (the robot's: base +y is left) compare the plausible parts in view; a
-        # lone one is judged by its own side of the robot, not promoted by having no rival.
-        plausible = out > min_score
-        many = plausible.sum() > 1
-        ref_y = np.median(y[plausible]) if many else 0.0
-        scale = 0.02 if many else 0.05
-        for k in range(n):
-            out[k] *= 1.0 / (1.0 + math.exp(-min(max(side * (y[k] - ref_y) / scale, -30.0), 30.0)))
-    return out
+def _shape_scores(elong: FloatArray, fill: FloatArray, shape: str) -> FloatArray:
+    known = fill >= 0.0
+    rect = _sig(elong, RECT_ELONGATION, 0.1)
+    if shape == "rectangular":
+        return rect
+    square = _sig(fill, SQUARE_FILL, 0.03)
+    if shape == "square":
+        return np.where(known, (1.0 - rect) * square, 1.0 - rect)
+    if shape in ("round", "hexagonal", "d-shaped", "keyed"):
+        return np.where(known, (1.0 - rect) * (1.0 - square), 1.0 - rect)
+    return np.ones_like(elong)
 
 
 class AttributeLabeler(Labeler):
-    """Offline labeler: instruction attributes against colour statistics and envelope dimensions."""
+    """Offline labeler: the instruction's referring phrases against measured segment attributes."""
 
     name = "attributes"
 
-    def __init__(self, min_score: float = 0.15) -> None:
+    def __init__(self, min_score: float = 0.15, floor: float = 0.1) -> None:
         self.min_score = min_score
+        self.floor = floor
+        """The least a single cue (a shape word, a noun's form) leaves of a score: each is measured
+        noisily, so no one cue rules a segment out alone."""
 
     def score(self, features: Sequence[SegmentFeatures], phrase: Phrase) -> FloatArray:
-        """The phrase's score (0-1) for each segment: shape class, colour, size and side words."""
-        return self._score(_table(features), phrase)
+        """The phrase's score (0-1) for each segment."""
+        return self._score(list(features), phrase)
 
-    def _score(self, table: FloatArray, phrase: Phrase) -> FloatArray:
-        return _attribute_scores(table, _SHAPES.get(phrase.shape, 4), *_hsv(phrase.colour), phrase.size, phrase.side,
-                                 float(self.min_score))
+    def _score(self, feats: list[SegmentFeatures], p: Phrase) -> FloatArray:
+        n = len(feats)
+        length = np.array([f.length_m for f in feats])
+        width = np.array([f.width_m for f in feats])
+        height = np.array([f.height_m for f in feats])
+        fill = np.array([f.fill for f in feats])
+        hole = np.array([f.hole for f in feats])
+        top_width = np.array([f.top_width for f in feats])
+        cut = np.array([f.truncated for f in feats], dtype=bool)
+        elong = length / np.maximum(width, 1e-4)
+        out = np.ones(n)
+
+        def cue(x: FloatArray) -> None:
+            out[:] *= self.floor + (1.0 - self.floor) * x
+
+        m = p.meaning
+        if p.colour is not None:
+            lab = np.array([srgb_to_lab(f.mean_rgb) for f in feats]).reshape(-1, 3)
+            out *= np.maximum(_colour_scores(lab, p.colour), 0.01)
+        if p.role == "part":  # a held part is narrower than the open gripper somewhere
+            out *= 1.0 - _sig(width, MAX_GRASP_WIDTH_M, 0.003)
+        if m is not None:
+            if m.hole is not None:
+                known = hole >= 0.0
+                cue(np.where(known, hole if m.hole else 1.0 - hole, 0.5))
+            if m.elongated:
+                cue(_sig(elong, ELONGATED, 0.3))
+            elif m.elongated is False or m.tall:
+                cue(1.0 - _sig(elong, ELONGATED, 0.3))
+            if m.tall:  # a pin standing up from its footprint (on a plate or alone)
+                spire = np.maximum(_sig(height / np.maximum(width, 1e-4), 1.0, 0.2),
+                                   np.where(top_width >= 0.0, 1.0 - _sig(top_width, 0.6, 0.08), 0.0))
+                cue(spire)
+            elif m.role == "part" and m.hole is False:  # a solid part's top is as wide as it is
+                cue(np.where(top_width >= 0.0, _sig(top_width, 0.6, 0.08), 1.0))
+        if p.shape is not None and not (m is not None and m.elongated):  # a bar's shape word is its section
+            cue(_shape_scores(elong, fill, p.shape))
+        plausible = out > self.min_score
+        if p.size != 0 and n > 1 and plausible.sum() > 1:
+            # "long"/"tall"/"small" compare the plausible parts in view; a part cut by the image
+            # border is at least as long as it looks, so it sets no reference and cannot look short.
+            tall = m is not None and bool(m.tall)
+            dim = height if tall else length
+            lower_bound = cut & (not tall)  # a cut part's length is a lower bound (its height is not)
+            whole = plausible & ~lower_bound
+            if whole.any():
+                # Each is compared with the other plausible whole ones: the one that is larger (or
+                # smaller) than all of them keeps its score, the others lose by how much they are not.
+                # The reference is the largest (smallest) other, not their median: with a long and a
+                # short bar and a barely plausible stub in view, the median of the short bar's rivals
+                # is about its own length, and it scored as long as the long one.
+                others = [whole & (np.arange(n) != k) for k in range(n)]
+                pick = np.max if p.size > 0 else np.min
+                refs = np.array([float(pick(dim[o])) if o.any() else float(dim[k]) for k, o in enumerate(others)])
+                rel = np.clip(p.size * (dim - refs) / np.maximum(refs, 1e-3) * 4.0, -3.0, 3.0)
+                rel = np.where(lower_bound, np.maximum(rel, 0.0) if p.size > 0 else np.minimum(rel, 0.0), rel)
+                out *= np.minimum(1.0, 2.0 / (1.0 + np.exp(-rel)))
+                plausible = out > self.min_score
+        if p.position is not None:
+            # "left"/"right"/"nearest" compare the plausible parts in view; a lone one is judged by its
+            # own side of the robot (x: its distance ahead of the base), not promoted by having no rival.
+            axis, sign = p.position
+            pos = np.array([f.center[axis] for f in feats])
+            many = plausible.sum() > 1
+            ref_pos = float(np.median(pos[plausible])) if many else (0.0 if axis == 1 else float(np.median(pos)))
+            scale = 0.02 if many else 0.05
+            out *= 1.0 / (1.0 + np.exp(-np.clip(sign * (pos - ref_pos) / scale, -30.0, 30.0)))
+        return out
 
     def label(self, features: Sequence[SegmentFeatures], instruction: str) -> list[Label]:
         labels = [Label(DISTRACTOR, False, 1.0) for _ in features]
-        phrases = parsed_instruction(instruction)
+        phrases = instruction_phrases(instruction)
         if not features or not phrases:
             return labels
+        feats = list(features)
         slots = [p for p in phrases for _ in range(p.count)]
-        table = _table(features)
-        by_phrase = {p.words: self._score(table, p) for p in phrases}  # a phrase's slots share its scores
-        scores = np.stack([by_phrase[p.words] for p in slots], axis=1)  # (segments, slots)
+        by_phrase = {p.text: self._score(feats, p) for p in phrases}  # a phrase's slots share its scores
+        scores = np.stack([by_phrase[p.text] for p in slots], axis=1)  # (segments, slots)
         # A segment cut by the image border is no evidence of being a distractor (its shape is not
         # all there): its "none of these" carries no confidence.
         labels = [Label(DISTRACTOR, False, 0.0 if f.truncated else float(1.0 - min(1.0, best)))
@@ -324,5 +410,5 @@ class AttributeLabeler(Labeler):
         rows, cols = linear_sum_assignment(cost)
         for r, c in zip(rows, cols, strict=True):
             if c < len(slots) and scores[r, c] >= self.min_score:
-                labels[r] = Label(slots[c].category, True, float(scores[r, c]))
+                labels[r] = Label(slots[c].category[:LABEL_MAX_CHARS], True, float(scores[r, c]))
         return labels

@@ -52,3 +52,36 @@ def test_vlm_decomposer_through_the_same_interface() -> None:
     assert [r.objects for r in rows] == [(0,), (0, 2), (1,), (1, 3)]
     with pytest.raises(DecompositionError, match="VLM decomposition failed"):
         VLMDecomposer(OfflineVLM()).decompose("sing a song", TRUSS)
+
+
+def _family_scene() -> SceneGraph:
+    from progvlm.common.messages import SceneObject
+    from progvlm.common.vocabulary import canonical_category
+
+    labels = ["distractor", "brown cylindrical plug", "distractor", "round hole in the white block on the left",
+              "small blue hex nut", "tall yellow post", "distractor", "green 4-pin connector", "blue header"]
+    eye = [[1e-4, 0, 0], [0, 1e-4, 0], [0, 0, 1e-4]]
+    objs = [SceneObject(id=k, category="plug" if lab == "distractor" else canonical_category(lab), label=lab,
+                        mean=[0.4 + 0.03 * k, 0.0, 0.02], cov=eye, zone="mid", task_relevant=lab != "distractor")
+            for k, lab in enumerate(labels)]
+    eye4 = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    return SceneGraph(focus=[0, 0, 0], T_base_ee=eye4, objects=objs)
+
+
+@pytest.mark.parametrize("vlm", [False, True])
+def test_family_instruction_resolves_by_the_phrases_the_edge_labelled(vlm: bool) -> None:
+    """Four objects are "plugs" to the category vocabulary; the phrase the edge matched names one."""
+    text = ("First fit the brown cylindrical plug into the round hole in the white block on the left, "
+            "then slide the small blue hex nut onto the tall yellow post, and finally the green 4-pin connector "
+            "into the blue header.")
+    scene = _family_scene()
+    dec = VLMDecomposer(OfflineVLM()) if vlm else RuleDecomposer()
+    assert dec.placements(text, scene) == [Placement(1, 3), Placement(4, 5), Placement(7, 8)]
+
+
+def test_a_phrase_no_object_carries_yet_is_not_guessed_by_category() -> None:
+    """The edge labels by the instruction's phrases; one of them on no object (not seen yet) is an
+    error the planner answers by looking again, not a guess among the other "plugs"."""
+    text = "Fit the red square plug into the round hole in the white block on the left."
+    with pytest.raises(DecompositionError, match="red square plug"):
+        RuleDecomposer().placements(text, _family_scene())

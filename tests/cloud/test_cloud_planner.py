@@ -324,3 +324,53 @@ def test_an_insert_seen_seated_is_active_in_memory_when_its_goal_is_sent(tmp_pat
         row = memory.get(insert.id)
     assert row.progress.seated
     assert statuses and set(statuses) == {"active"}, statuses
+
+
+@pytest.mark.parametrize("height_m", [0.02, 0.08, 0.15])
+def test_a_pick_goes_fine_where_approach_leaves_the_tool_over_a_part_of_any_height(height_m: float) -> None:
+    """``approach`` stops the tool a standoff over the part's top; the coarse/fine switch measures from
+    there, so a tall part (whose centre is far below the tool) does not keep the pick coarse."""
+    import numpy as np
+    from progvlm.cloud.state import SubtaskRow
+    from progvlm.common.messages import SceneGraph, SceneObject
+
+    half = np.array([0.01, 0.01, height_m / 2])
+    sigma = half / np.sqrt(3.0)  # a solid prism's envelope: half-extent = sqrt(3) sigma
+    part = SceneObject(id=0, category="plug", mean=[0.5, 0.0, height_m / 2], cov=np.diag(sigma**2).tolist(),
+                       zone="near")
+    T = np.eye(4)
+    T[:3, 3] = [0.5, 0.0, height_m + 0.05]  # where `approach(standoff=0.05)` leaves the tool
+    planner = Planner.__new__(Planner)
+    planner.config = PlannerConfig()
+    sub = SubtaskRow("g1.pick", "pick", (0,))
+    assert planner.choose_mode(sub, SceneGraph(focus=[0, 0, 0], T_base_ee=T.tolist(), objects=[part])) == "fine"
+    T[2, 3] += 0.1  # and 10 cm higher it is still coarse
+    assert planner.choose_mode(sub, SceneGraph(focus=[0, 0, 0], T_base_ee=T.tolist(), objects=[part])) == "coarse"
+
+
+@pytest.mark.parametrize("tip_m", [0.03, 0.10])
+def test_an_insert_goes_fine_where_approach_leaves_the_tool_with_a_long_part_in_hand(tip_m: float) -> None:
+    """Carrying a part that reaches ``tip_m`` below the tool, ``approach(standoff=0.06)`` stops the
+    tool that much higher over the entry: the switch allows for it (a 10 cm reach kept it coarse)."""
+    import numpy as np
+    from progvlm.cloud import sections
+    from progvlm.cloud.state import SubtaskRow
+    from progvlm.common.messages import SceneGraph, SceneObject
+
+    hole = SceneObject(id=1, category="receptacle", mean=[0.5, 0.0, 0.01], cov=np.diag([1e-4, 1e-4, 3e-5]).tolist(),
+                       zone="near")
+    entry = sections.entry_point(hole)
+    T = np.eye(4)
+    T[:3, 3] = entry + [0.0, 0.0, 0.06 + tip_m]
+    half_z = (tip_m + 0.01) / 2  # the part reaches tip_m below the tool and 1 cm above it
+    peg = SceneObject(id=0, category="plug", mean=[*entry[:2], T[2, 3] - tip_m + half_z],
+                      cov=np.diag([(0.005 / np.sqrt(3)) ** 2] * 2 + [(half_z / np.sqrt(3)) ** 2]).tolist(),
+                      zone="near", state="grasped")
+    planner = Planner.__new__(Planner)
+    planner.config = PlannerConfig()
+    sub = SubtaskRow("g1.insert", "insert", (0, 1))
+    scene = SceneGraph(focus=[0, 0, 0], T_base_ee=T.tolist(), objects=[peg, hole])
+    assert planner.choose_mode(sub, scene) == "fine"
+    T[2, 3] -= 0.05  # aligned 1 cm over the entry: still fine
+    peg.mean[2] -= 0.05
+    assert planner.choose_mode(sub, SceneGraph(focus=[0, 0, 0], T_base_ee=T.tolist(), objects=[peg, hole])) == "fine"

@@ -6,6 +6,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 from progvlm.cloud.answer_schema import SceneCheck
@@ -144,3 +145,27 @@ def test_offline_moves_on_when_a_pose_is_unreachable() -> None:
     assert nxt["yaw_offset_deg"] == -12.0 and nxt["search_radius"] == first["search_radius"]
     last["error"] = "TrajectoryError: the same, as an exception name"
     assert insert_args(OfflineVLM().complete(fine_insert_prompt(last)))["yaw_offset_deg"] == -12.0
+
+
+def test_two_jams_at_one_depth_inside_the_entry_set_the_insertion_depth_to_that_floor() -> None:
+    """A bore's depth is not in the scene: when two inserts in a row went in and stopped at the same
+    depth, the second pushed harder, that depth is the floor, and the next insert goes to it."""
+    sub = {"id": "g1.insert", "kind": "insert", "object_id": 0, "target_id": 2}
+
+    def attempt(force: float, achieved: float) -> dict[str, Any]:
+        calls = [{"name": "align", "args": {"target_id": 2, "standoff": 0.01}},
+                 {"name": "insert", "args": {"target_id": 2, "depth": 0.012, "max_force": force}}]
+        return {"subtask": "g1.insert", "mode": "fine", "status": "failed", "calls": calls,
+                "measured": {"1.entry_found": True, "1.jams": 4, "1.achieved_depth_m": achieved},
+                "error": f"jammed: jammed at {achieved * 1e3:.1f} mm of 12.0 mm after 3 back-offs"}
+
+    def depth_after(*history: dict[str, Any]) -> float:
+        last = history[-1]
+        p = {"S_local": {"target": {"id": 2, "category": "receptacle", "components": []}},
+             "MSH_similar": list(history), "D_t": {"last": last}}
+        insert = next(c for c in OfflineVLM()._fine_insert(p, sub) if c["name"] == "insert")  # noqa: SLF001
+        return float(insert["args"]["depth"])
+
+    assert depth_after(attempt(15.0, 0.0085)) == 0.012  # one jam: could be a snag, push harder
+    assert abs(depth_after(attempt(15.0, 0.0085), attempt(20.0, 0.0088)) - 0.0088) < 1e-4
+    assert depth_after(attempt(15.0, 0.004), attempt(20.0, 0.0088)) == 0.012  # moved on: not a floor

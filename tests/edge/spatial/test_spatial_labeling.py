@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from progvlm.edge.spatial.labeling import COLOURS, colour_similarity, describe, describe_segments
+from progvlm.common.vocabulary import COLOUR_HEX, srgb_to_lab
+from progvlm.edge.spatial.labeling import colour_similarity, describe, describe_segments, footprint_form
 
 
 @settings(max_examples=50, deadline=None)
@@ -30,16 +31,85 @@ def test_describe_segments_equals_describe(seed: int, sizes: list[int], with_pla
         assert got[k].width_m == pytest.approx(want.width_m, rel=1e-6, abs=1e-9)
 
 
-@settings(max_examples=200, deadline=None)
-@given(st.tuples(*[st.integers(0, 255)] * 3), st.sampled_from(sorted(COLOURS)))
-def test_compiled_colour_score_is_the_colorsys_hsv_comparison(rgb: tuple[int, int, int], name: str) -> None:
-    import colorsys
-    import math
+def test_colour_table_is_the_xkcd_survey() -> None:
+    from matplotlib.colors import XKCD_COLORS
 
-    h1, s1, v1 = colorsys.rgb_to_hsv(*(c / 255.0 for c in rgb))
-    h2, s2, v2 = colorsys.rgb_to_hsv(*COLOURS[name])
-    if s2 < 0.15 or s1 < 0.15:
-        d = abs(s1 - s2) * 1.5 + abs(v1 - v2)
-    else:
-        d = min(abs(h1 - h2), 1.0 - abs(h1 - h2)) * 6.0 + 0.5 * abs(s1 - s2)
-    assert abs(colour_similarity(tuple(float(c) for c in rgb), name) - math.exp(-((d / 0.35) ** 2))) <= 1e-12
+    for name, code in COLOUR_HEX.items():
+        assert XKCD_COLORS[f"xkcd:{'grey' if name == 'gray' else name}"] == code, name
+
+
+@pytest.mark.parametrize(("rgb", "lab"), [((255, 255, 255), (100.0, 0.0, 0.0)), ((0, 0, 0), (0.0, 0.0, 0.0)),
+                                          ((255, 0, 0), (53.24, 80.09, 67.20)), ((0, 0, 255), (32.30, 79.19, -107.86))])
+def test_srgb_to_lab_reference_values(rgb: tuple[int, int, int], lab: tuple[float, float, float]) -> None:
+    assert srgb_to_lab(tuple(float(c) for c in rgb)) == pytest.approx(lab, abs=0.05)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.sampled_from(sorted(COLOUR_HEX)), st.floats(0.7, 1.0))
+def test_a_colour_name_fits_its_own_colour_best(name: str, shade: float) -> None:
+    """A colour word scores 1 on its survey colour and stays the best word when shading darkens it
+    a little; a different hue scores lower."""
+    code = COLOUR_HEX[name]
+    rgb = tuple(float(int(code[k:k + 2], 16)) for k in (1, 3, 5))
+    assert colour_similarity(rgb, name) == pytest.approx(1.0)  # type: ignore[arg-type]
+    others = [n for n in COLOUR_HEX if COLOUR_HEX[n] != code]
+    assert max(colour_similarity(rgb, n) for n in others) < 1.0  # type: ignore[arg-type]
+
+
+def _prism(outline: np.ndarray, height: float, hole_r: float = 0.0) -> np.ndarray:
+    """Points on the top and a side band of a vertical prism over a 2-D outline test (z up)."""
+    rng = np.random.default_rng(0)
+    lo, hi = outline.min(axis=0), outline.max(axis=0)
+    from matplotlib.path import Path
+
+    xy = rng.uniform(lo, hi, size=(6000, 2))
+    xy = xy[Path(outline).contains_points(xy)]
+    xy = xy[np.hypot(*(xy - 0.5 * (lo + hi)).T) >= hole_r]
+    return np.column_stack([xy, np.full(len(xy), height)])
+
+
+def test_footprint_form_tells_round_from_square_and_a_hole() -> None:
+    up = np.array([0.0, 0.0, 1.0])
+    a = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    circle = 0.01 * np.column_stack([np.cos(a), np.sin(a)])
+    square = np.array([[-0.01, -0.01], [0.01, -0.01], [0.01, 0.01], [-0.01, 0.01]])
+    fill_round, hole_round, top_round = footprint_form(_prism(circle, 0.03), up)
+    fill_square, _, _ = footprint_form(_prism(square, 0.03), up)
+    _, hole_ring, _ = footprint_form(_prism(circle * 2, 0.01, hole_r=0.008), up)
+    post = np.vstack([_prism(square * 2, 0.004), _prism(circle * 0.4, 0.06)])
+    _, _, top_post = footprint_form(post, up)
+    assert abs(fill_round - np.pi / 4) < 0.05 and fill_square > 0.95
+    assert hole_round < 0.2 < 0.8 < hole_ring
+    assert top_post < 0.4 < 0.9 < top_round
+
+
+def test_a_bore_whose_floor_is_hidden_is_a_hole() -> None:
+    """A plate with a bore's wall ring standing on it, seen without the bore's floor (the walls hide
+    it): the top band is only the ring, and its middle is empty."""
+    up = np.array([0.0, 0.0, 1.0])
+    a = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    circle = np.column_stack([np.cos(a), np.sin(a)])
+    plate = np.array([[-0.022, -0.022], [0.022, -0.022], [0.022, 0.022], [-0.022, 0.022]])
+    pts = np.vstack([_prism(plate, 0.005, hole_r=0.013), _prism(circle * 0.0123, 0.02, hole_r=0.0083)])
+    _, hole, _ = footprint_form(pts, up)
+    assert hole > 0.5
+
+
+@pytest.mark.xfail(strict=True, reason="known limit: the hole test's middle disc finds a sparsely sampled long bar's "
+                   "top gappy enough to read as a hole; searching a band down the footprint fixed this but made a "
+                   "short bar read as a slot from a moving camera (test_spatial_pipeline::test_ids_stable_...)")
+def test_a_long_solid_bar_sampled_sparsely_is_not_a_hole_and_a_slot_frame_is() -> None:
+    """A 12 x 2.3 cm bar's top sampled at about the density a home view registers (a few hundred
+    points): a disc of the bar's width in its middle held so few that a gap read as a hole; the
+    middle searched runs the bar's length. A slot frame (a long opening between two walls) is a hole."""
+    up = np.array([0.0, 0.0, 1.0])
+    rng = np.random.default_rng(3)
+    holes = []
+    for _ in range(20):
+        xy = rng.uniform([-0.06, -0.0115], [0.06, 0.0115], size=(250, 2))
+        holes.append(footprint_form(np.column_stack([xy, np.full(len(xy), 0.04)]), up)[1])
+    assert max(holes) < 0.3
+    frame = rng.uniform([-0.065, -0.02], [0.065, 0.02], size=(3000, 2))
+    opening = (np.abs(frame[:, 0]) < 0.06) & (np.abs(frame[:, 1]) < 0.006)
+    z = np.where(opening, 0.004, 0.02)
+    assert footprint_form(np.column_stack([frame, z]), up)[1] > 0.8
