@@ -69,6 +69,24 @@ def finger_contacts(world: World) -> dict[int, set[str]]:
     return out
 
 
+def robot_contacts(world: World, held_body: int | None) -> dict[tuple[str, str], float]:
+    """``(robot body or held part, other task body) -> contact force (N)`` now: what the arm, hand,
+    fingers or the part in hand touch (the table and the held part's own fingers excluded).
+    Ground truth for diagnosis only: the edge never sees it."""
+    m, d = world.model, world.data
+    robot = set(world.arm_body_ids) | ({held_body} if held_body is not None else set())
+    task = world.task_body_ids
+    out: dict[tuple[str, str], float] = {}
+    for i in range(d.ncon):
+        c = d.contact[i]
+        b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
+        for rb, ob in ((b1, b2), (b2, b1)):
+            if rb in robot and ob in task and ob != held_body:
+                key = (m.body(rb).name, m.body(ob).name)
+                out[key] = out.get(key, 0.0) + float(np.linalg.norm(_contact_force_world(m, d, i)))
+    return out
+
+
 SLIP_AFTER_LIFT_M = 0.01
 
 

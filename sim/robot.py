@@ -21,6 +21,7 @@ raise ``NotConnectedError``).
 from __future__ import annotations
 
 import functools
+import logging
 import time
 from collections.abc import Callable
 from typing import Any, TypeVar, cast
@@ -31,7 +32,7 @@ import numpy.typing as npt
 from progvlm.common.errors import ConfigError, JointLimitError, NotConnectedError
 from progvlm.edge.interfaces import GripperState, Robot, RobotState, joint_limit_violation
 from progvlm.sim.faults import FaultConfig, FixtureNudge
-from progvlm.sim.grasp import GraspAssist, tool_wrench
+from progvlm.sim.grasp import GraspAssist, robot_contacts, tool_wrench
 from progvlm.sim.shared import set_shared_world
 from progvlm.sim.tasks import check_seeds
 from progvlm.sim.transforms import FloatArray
@@ -39,6 +40,9 @@ from progvlm.sim.world import ARM_JOINTS, World, WorldConfig
 from scipy.interpolate import CubicSpline
 
 _F = TypeVar("_F", bound=Callable[..., Any])
+log = logging.getLogger("progvlm.sim.robot")
+_CONTACT_EVERY = 10
+"""Ticks between looks at what the robot touches (for the diagnostic log only)."""
 
 
 def _command(method: _F) -> _F:
@@ -109,6 +113,7 @@ class SimRobot(Robot):
         self._stop = False
         self._last_servo: tuple[int, FloatArray] | None = None
         self._ticks = 0
+        self._touching: dict[tuple[str, str], float] = {}
         self._q_cmd: FloatArray = w.data.qpos[w.arm_q].copy()
         """The last joint target (without velocity feed-forward); holds use it."""
 
@@ -202,6 +207,20 @@ class SimRobot(Robot):
             mujoco.mj_step(w.model, d)
             self.physics_s += time.perf_counter() - t0
             self._ticks += 1
+            if self._ticks % _CONTACT_EVERY == 0:
+                self._log_new_contacts()
+
+    def _log_new_contacts(self) -> None:
+        """Log each contact of the robot (or the part it holds) with a task body when it starts, and its
+        peak force when it ends: ground truth of what collided with what, for reading episodes."""
+        now = robot_contacts(self.world, self._grasp.held_body)
+        for pair, f in now.items():
+            if pair not in self._touching:
+                log.info("contact begins: %s touches %s (%.1f N) at t=%.3f s", *pair, f, self.world.data.time)
+            self._touching[pair] = max(self._touching.get(pair, 0.0), f)
+        for pair in [p for p in self._touching if p not in now]:
+            log.info("contact ends: %s left %s (peak %.1f N) at t=%.3f s", *pair, self._touching.pop(pair),
+                     self.world.data.time)
 
     def _apply_nudge(self) -> None:
         w = self.world

@@ -231,6 +231,8 @@ class World:
         self.tcp_site = int(self.model.site("tcp").id)
         self.hand_body = int(self.model.body("hand").id)
         self.tool_body_ids = frozenset(int(self.model.body(b).id) for b in TOOL_BODIES)
+        self.arm_body_ids = frozenset(int(self.model.body(b).id) for b in ARM_BODIES)
+        self.task_body_ids = frozenset(int(self.model.body(o.name).id) for o in self.scene.objects)
         movable = [o.name for o in self.scene.objects if o.movable]
         self.movable_body_ids = frozenset(int(self.model.body(n).id) for n in movable)
         self.grasp_eq = {int(self.model.body(n).id): int(self.model.equality(f"grasp_{n}").id) for n in movable}
