@@ -99,6 +99,10 @@ class ControlConfig(Config):
     cartesian_jerk_mps3: float = Field(20.0, ge=0.1, le=4500.0)
     obstacle_clearance_m: float = Field(0.05, ge=0.0, le=0.5)
     """Via-points pass this high above obstacles."""
+    coarse_dip_tol_m: float = Field(0.02, ge=0.0, le=0.5)
+    """A joint-space coarse move whose tool point would sag more than this below the straight line
+    between its ends goes as a straight Cartesian line instead: the obstacle model reasons about
+    straight lines, and a wrist turning the long way round can sweep the fingers 10 cm down."""
     tcp_offset_m: float = Field(0.1034, ge=0.0, le=0.5)
     support_z_m: float | None = Field(0.0, ge=-1.0, le=1.0)
     """Work-surface height in the base frame. Objects stand on it: envelopes are clipped to it (None: do

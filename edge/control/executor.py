@@ -3,7 +3,9 @@
 Coarse calls (``move_to``, ``approach``) solve IK for the goal and follow a Ruckig joint
 trajectory; when the straight TCP path would pass through a distractor's envelope
 (grown by ``obstacle_clearance_m``), they go through via-points above it instead (lift,
-traverse, descend, each a straight Cartesian line). ``move_linear``, ``retreat`` and
+traverse, descend, each a straight Cartesian line). When IK puts the goal in another arm posture
+(joint 7 near a limit, say) and the joint path would carry the tool more than ``coarse_dip_tol_m``
+below the straight path, the move goes as a straight line too. ``move_linear``, ``retreat`` and
 ``align`` are straight Cartesian lines; ``insert`` is the force-guarded routine of
 :mod:`progvlm.edge.control.fine`; ``grasp`` descends, closes with a force, verifies by
 finger width and force, and lifts. Poses come only from the perceived scene graph
@@ -147,17 +149,41 @@ class Executor:
             for T in [*vias, T_goal]:
                 st = self.move_line(T, speed)
             return st
-        q_goal = self.kin.solve_ik(T_goal, st.q).q
+        traj = self._joint_move(st.q, T_goal, speed)
+        dip = self._tcp_dip_m(traj, st.T_base_ee[:3, 3], T_goal[:3, 3])
+        if dip > self.config.coarse_dip_tol_m:
+            # IK changed the arm's posture (redundancy, or joint 7 at its limit): interpolating joints
+            # would carry the tool below the straight path the obstacle model checked, into whatever is
+            # under it (the target included). A straight line keeps the tool on that path.
+            log.info("coarse move as a line: the joint path sags %.0f mm below the straight one", dip * 1e3)
+            try:
+                return self.move_line(T_goal, speed)
+            except UnreachableError as exc:
+                log.warning("no straight line to the coarse goal (%s): moving in joint space", exc)
+                traj = self._joint_move(self.robot.state().q, T_goal, speed)
+        return self.stream(traj, "coarse")
+
+    def _joint_move(self, q_from: FloatArray, T_goal: FloatArray, speed: float) -> JointTrajectory:
+        q_goal = self.kin.solve_ik(T_goal, q_from).q
         factor = min(self.config.dynamics_factor * speed / 0.5, self.config.caps.max_dynamics_factor)
         v_cap = speed * self.config.caps.max_speed_mps
-        traj = plan_joint_trajectory(st.q, q_goal, factor, self._dt)
+        traj = plan_joint_trajectory(q_from, q_goal, factor, self._dt)
         for _ in range(3):  # the TCP speed cap holds for joint moves too: re-time slower if it is exceeded
             peak = self._tcp_speed_peak(traj)
             if peak <= v_cap * 1.02:
                 break
             factor *= max(v_cap / peak, 0.05) * 0.95
-            traj = plan_joint_trajectory(st.q, q_goal, factor, self._dt)
-        return self.stream(traj, "coarse")
+            traj = plan_joint_trajectory(q_from, q_goal, factor, self._dt)
+        return traj
+
+    def _tcp_dip_m(self, traj: JointTrajectory, p_from: FloatArray, p_to: FloatArray, every: int = 10) -> float:
+        """How far the tool point of ``traj`` sinks below the straight segment ``p_from -> p_to`` (m, >= 0)."""
+        p = np.array([self.kin.forward(traj.q[k])[:3, 3] for k in range(0, len(traj.q), every)] +
+                     [self.kin.forward(traj.q[-1])[:3, 3]])
+        ab = p_to - p_from
+        s = np.clip((p - p_from) @ ab / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+        z_line = p_from[2] + s * ab[2]
+        return float(max(np.max(z_line - p[:, 2]), 0.0))
 
     def _tcp_speed_peak(self, traj: JointTrajectory, every: int = 10) -> float:
         idx = np.arange(0, len(traj.q), every)

@@ -22,6 +22,7 @@ from control_scene_standin import (
 from progvlm.common.actions import validate_call
 from progvlm.edge.control.executor import Executor, Progress
 from progvlm.edge.control.kinematics import pose_error
+from progvlm.edge.control.motion import plan_joint_trajectory
 from progvlm.edge.control.targets import tcp_down
 
 sim_devices = pytest.importorskip("progvlm.sim.devices", reason="needs the simulator (issue 3)")
@@ -224,3 +225,24 @@ def test_a_line_whose_short_wrist_turn_crosses_joint_7s_limit_turns_the_long_way
         assert dp < 1e-3 and math.degrees(dr) < 0.5, (dp, math.degrees(dr))
         assert q7_start - float(st.q[6]) > math.pi  # the long way: about 325 deg, not 35
         assert np.all(st.q >= ex.kin.q_lower) and np.all(st.q <= ex.kin.q_upper)
+
+
+def test_a_coarse_wrist_turn_that_changes_the_arms_posture_keeps_the_tool_up() -> None:
+    """From this posture (joint 7 near its lower limit, tool down 14 cm over the table) a 60 deg turn
+    of the tool about its axis has IK swing joints 1, 3, 5 and 7 to another posture; interpolating
+    joints there sweeps the fingers 10 cm down, into whatever stands under the tool. The coarse
+    move must keep the tool on its straight path instead."""
+    q_start = np.array([-0.44, 0.57, 0.89, -2.07, -0.62, 2.34, -2.56])
+    robot, _ = sim_devices.make_sim("connector-docking", seed=0)
+    with robot:
+        zs: list[float] = []
+        ex = Executor(robot, on_progress=lambda p: zs.append(float(p.state.T_base_ee[2, 3])), feedback_period_s=0.005)
+        ex.stream(plan_joint_trajectory(robot.state().q, q_start, 0.3, 0.001), "posture")
+        T_start = robot.state().T_base_ee.copy()
+        yaw = math.atan2(float(T_start[1, 0]), float(T_start[0, 0])) + math.radians(60.0)
+        T_goal = tcp_down(T_start[:3, 3], yaw)
+        zs.clear()
+        ex.move_coarse(T_goal, 0.3, None)
+        dp, dr = pose_error(robot.state().T_base_ee, T_goal)
+        assert dp < 1e-3 and math.degrees(dr) < 0.5, (dp, math.degrees(dr))
+        assert min(zs) >= T_start[2, 3] - ex.config.coarse_dip_tol_m, (min(zs), T_start[2, 3])
