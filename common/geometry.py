@@ -144,6 +144,14 @@ def extent(obj: SceneObject, floor_z: float | None = None) -> Extent:
     return Extent(center, half)
 
 
+def enclosing_top_z(obj: SceneObject) -> float:
+    """The highest point of the envelope's enclosing ellipsoid (``mu_z + ENCLOSING_SIGMA * sigma_z``): above
+    every point of the object, whatever its shape. The box top of :func:`extent` is exact for prisms
+    but low for a part whose top is narrower than its base (a post on a plate, a peg leaning in a
+    block): its points reach the ellipsoid's pole, up to ``3 / sqrt(3)`` times as far from the centre."""
+    return float(obj.mean[2]) + ENCLOSING_SIGMA * math.sqrt(max(float(cov_of(obj)[2, 2]), 0.0))
+
+
 def horizontal_axes(obj: SceneObject) -> HorizontalAxes:
     w, v = np.linalg.eigh(cov_of(obj)[:2, :2])
     minor = _fold(math.atan2(float(v[1, 0]), float(v[0, 0])))

@@ -4,6 +4,10 @@ An object is in the way when the straight TCP segment passes, horizontally, with
 envelope radius plus ``clearance`` of its centre while the tool tip (the held object's
 lowest point, or the TCP) is below the envelope's top plus ``clearance`` there. Then
 the move goes up to a safe height, across, and down: three straight lines.
+
+The top passed over is the enclosing ellipsoid's (:func:`~progvlm.common.geometry.enclosing_top_z`),
+not the box top grasps use: the box top of a tall peg or a post on a plate is 2-3 cm below its
+real top, which ate most of the clearance and put the fingers into a 113 mm plug.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from progvlm.common import geometry
 from progvlm.common.messages import SceneGraph
 from progvlm.edge.control.kinematics import FloatArray
 from progvlm.edge.control.targets import object_geometry
@@ -30,11 +35,12 @@ def via_poses(T_from: FloatArray, T_to: FloatArray, scene: SceneGraph | None, sk
         geo = object_geometry(obj, floor_z)
         if np.linalg.norm(geo.center - a) < 0.1 and geo.center[2] > a[2] - tip_below_tcp_m - 0.01:
             continue  # at the tool itself (a held part tracked under another id): not something to pass over
+        top_z = max(geo.top_z, geometry.enclosing_top_z(obj)) if geometry.is_refined(obj) else geo.top_z
         s = float(np.clip(np.dot(geo.center[:2] - a[:2], ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0))
         p = a + s * (b - a)  # closest approach to the envelope centre, horizontally
         if np.linalg.norm(p[:2] - geo.center[:2]) < geo.radius_xy + clearance and \
-                p[2] - tip_below_tcp_m < geo.top_z + clearance:
-            z_safe = max(z_safe, geo.top_z + clearance + tip_below_tcp_m)
+                p[2] - tip_below_tcp_m < top_z + clearance:
+            z_safe = max(z_safe, top_z + clearance + tip_below_tcp_m)
     if z_safe == -math.inf:
         return []
     z = max(z_safe, float(a[2]), float(b[2]))

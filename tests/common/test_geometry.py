@@ -130,3 +130,31 @@ def test_cloud_and_edge_take_the_same_entry(obj: SceneObject) -> None:
     cloud = sections.entry_point(obj)
     edge, _ = edge_entry_point(object_geometry(obj, floor_z=0.0))
     np.testing.assert_array_equal(cloud, edge)
+
+
+def _post_on_plate() -> tuple[SceneObject, float]:
+    """The envelope the edge publishes for a 71 mm post (6 mm radius) on a 58 x 58 x 10 mm plate:
+    the enclosing ellipsoid of its surface points as its 3-sigma surface. Returns it and the post top."""
+    from progvlm.edge.spatial.ellipsoid import khachiyan
+
+    g = np.linspace(-0.029, 0.029, 15)
+    plate = np.array([(x, y, z) for x in g for y in g for z in (0.0, 0.010)])
+    a = np.linspace(0.0, 2 * math.pi, 16, endpoint=False)
+    post = np.array([(0.006 * math.cos(t), 0.006 * math.sin(t), z) for t in a for z in np.linspace(0.010, 0.071, 12)])
+    pts = np.vstack([plate, post]) + np.array([0.5, 0.0, 0.0])
+    e = khachiyan(pts)
+    cov = e.shape / geometry.ENCLOSING_SIGMA**2
+    return SceneObject(id=3, category="receptacle", mean=list(e.center), cov=cov, zone="near"), 0.071  # type: ignore[arg-type]
+
+
+def test_enclosing_top_is_above_a_post_whose_box_top_is_low() -> None:
+    obj, top = _post_on_plate()
+    assert geometry.enclosing_top_z(obj) >= top - 1e-4
+    assert geometry.extent(obj).top_z < top - 0.01  # the prism rule puts the top 1 cm or more low here
+
+
+@settings(max_examples=40, deadline=None)
+@given(hx=size, hy=size, hz=size)
+def test_enclosing_top_is_never_below_the_box_top(hx: float, hy: float, hz: float) -> None:
+    obj = box((hx, hy, hz))
+    assert geometry.enclosing_top_z(obj) >= geometry.extent(obj).top_z - 1e-12

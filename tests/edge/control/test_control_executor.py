@@ -246,3 +246,24 @@ def test_a_coarse_wrist_turn_that_changes_the_arms_posture_keeps_the_tool_up() -
         dp, dr = pose_error(robot.state().T_base_ee, T_goal)
         assert dp < 1e-3 and math.degrees(dr) < 0.5, (dp, math.degrees(dr))
         assert min(zs) >= T_start[2, 3] - ex.config.coarse_dip_tol_m, (min(zs), T_start[2, 3])
+
+
+def test_via_points_clear_the_real_top_of_a_post_not_its_box_top() -> None:
+    """A post on a plate: its points reach the enclosing ellipsoid's pole, far above the box top that
+    the prism rule gives. A tool passing near it must be lifted clearance above the real top."""
+    from progvlm.common import geometry
+    from progvlm.common.messages import SceneGraph, SceneObject
+    from progvlm.edge.control.obstacles import via_poses
+    from progvlm.edge.spatial.ellipsoid import khachiyan
+
+    g = np.linspace(-0.029, 0.029, 15)
+    plate = np.array([(x, y, z) for x in g for y in g for z in (0.0, 0.010)])
+    a = np.linspace(0.0, 2 * math.pi, 16, endpoint=False)
+    post = np.array([(0.006 * math.cos(t), 0.006 * math.sin(t), z) for t in a for z in np.linspace(0.010, 0.104, 12)])
+    e = khachiyan(np.vstack([plate, post]) + np.array([0.55, 0.0, 0.0]))
+    obj = SceneObject(id=3, category="receptacle", mean=list(e.center), cov=e.shape / geometry.ENCLOSING_SIGMA**2,
+                      zone="near")  # type: ignore[arg-type]
+    scene = SceneGraph(seq=1, focus=[0.5, 0.0, 0.0], T_base_ee=np.eye(4), objects=[obj])  # type: ignore[arg-type]
+    T_from, T_to = tcp_down(np.array([0.45, 0.0, 0.12]), 0.0), tcp_down(np.array([0.65, 0.0, 0.12]), 0.0)
+    vias = via_poses(T_from, T_to, scene, set(), 0.0, 0.05, 0.0)
+    assert vias and all(T[2, 3] >= 0.104 + 0.05 - 1e-3 for T in vias), [T[2, 3] for T in vias]
