@@ -75,6 +75,7 @@ CONSTANTS: dict[tuple[str, str], str] = {
     ("edge/spatial/frames.py", "HAND_BOX_HALF_M"): "Franka Hand's bounding box in the flange frame",
     ("edge/spatial/labeling.py", "LABEL_MAX_CHARS"): "the wire's limit on a label",
     ("edge/spatial/labeling.py", "HOLE_CORE"): "fraction of a footprint's width searched for a hole: scale-free",
+    ("edge/spatial/labeling.py", "HOLE_EVIDENCE"): "expected points in the hole test's middle for a full-weight reading: a count",
     ("edge/spatial/labeling.py", "MAX_GRASP_WIDTH_M"): "Franka Hand maximum opening: what a held part must fit",
     ("edge/spatial/labeling.py", "ELONGATED"): "aspect ratio meant by 'long and narrow' (a word's meaning, scale-free)",
     ("edge/spatial/labeling.py", "RECT_ELONGATION"): "aspect ratio telling rectangular from square (scale-free)",

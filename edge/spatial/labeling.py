@@ -93,6 +93,8 @@ def describe(
 HOLE_CORE = 0.15
 """Radius of the footprint's middle, as a fraction of its width, where :func:`footprint_form` looks
 for a hole (inside any bore a fixture's walls leave, for walls up to a third of its width)."""
+HOLE_EVIDENCE = 3.0
+"""Points a solid top would put in that middle for the hole reading to count in full."""
 
 
 def footprint_form(points: FloatArray, up: FloatArray) -> tuple[float, float, float]:
@@ -138,9 +140,15 @@ def footprint_form(points: FloatArray, up: FloatArray) -> tuple[float, float, fl
     except QhullError:
         top_area = 0.0
     expected = float(high.sum()) * core_area / max(top_area, core_area)
-    if expected < 3.0:
+    if expected <= 0.0:
         return fill, -1.0, top_width
-    return fill, float(np.clip(1.0 - float((core & high).sum()) / expected, 0.0, 1.0)), top_width
+    hole = float(np.clip(1.0 - float((core & high).sum()) / expected, 0.0, 1.0))
+    # Fewer than HOLE_EVIDENCE points expected in the middle is weak evidence either way: the
+    # reading is pulled toward "no telling" (0.5) in proportion, rather than dropped. A small part
+    # seen from a home view (a 14 mm plug's top: ~2 points expected) still tells a solid top from an
+    # empty one, and one point more or less cannot flip it.
+    weight = min(1.0, expected / HOLE_EVIDENCE)
+    return fill, 0.5 + (hole - 0.5) * weight, top_width
 
 
 def describe_segments(
@@ -343,8 +351,11 @@ class AttributeLabeler(Labeler):
             out *= 1.0 - _sig(width, MAX_GRASP_WIDTH_M, 0.003)
         if m is not None:
             if m.hole is not None:
-                known = hole >= 0.0
-                cue(np.where(known, hole if m.hole else 1.0 - hole, 0.5))
+                # A footprint cut by the image border has its middle elsewhere than the part's: an
+                # empty middle there may be the border or an occluder (a held part seen between the
+                # fingers reads empty), so it is no evidence of a hole; a full one is still a solid top.
+                read = np.where(cut, np.minimum(hole, 0.5), hole)
+                cue(np.where(hole >= 0.0, read if m.hole else 1.0 - read, 0.5))
             if m.elongated:
                 cue(_sig(elong, ELONGATED, 0.3))
             elif m.elongated is False or m.tall:

@@ -83,6 +83,18 @@ def test_an_unknown_noun_goes_to_the_best_fitting_segment() -> None:
     assert got == ["orange gizmo", "white widget", DISTRACTOR]
 
 
+def test_an_empty_middle_cut_by_the_border_is_no_hole() -> None:
+    """Docking seed 0 over the receptacle with the plug held: the plug, seen between the fingers
+    and cut by the border, has an empty middle; the whole bored block beneath is the receptacle."""
+    held = SegmentFeatures(0, (79.0, 79.0, 82.0), 0.0153, 0.006, 0.21, (0.54, -0.11, 0.195), 11168, True,
+                           fill=0.74, hole=1.0, top_width=0.9)
+    block = SegmentFeatures(1, (63.0, 69.0, 90.0), 0.059, 0.058, 0.021, (0.55, -0.11, 0.008), 5216,
+                            fill=0.98, hole=0.74, top_width=0.41)
+    got = [lab.category for lab in AttributeLabeler().label(
+        [held, block], "Dock the aviation connector plug into the receptacle, aligning its key with the keyway.")]
+    assert got[1] == "receptacle" and got[0] != "receptacle"
+
+
 def test_a_ring_goes_onto_the_tall_post_not_into_a_hole() -> None:
     feats = [_part(0, WHITE, 0.03, 0.03, 0.008, 0.1, 0.80, 0.9),  # white ring (hole in the middle)
              _part(1, WHITE, 0.03, 0.03, 0.008, -0.1, 0.80, 0.0),  # white disc

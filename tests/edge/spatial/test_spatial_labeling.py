@@ -113,3 +113,25 @@ def test_a_long_solid_bar_sampled_sparsely_is_not_a_hole_and_a_slot_frame_is() -
     opening = (np.abs(frame[:, 0]) < 0.06) & (np.abs(frame[:, 1]) < 0.006)
     z = np.where(opening, 0.004, 0.02)
     assert footprint_form(np.column_stack([frame, z]), up)[1] > 0.8
+
+
+def test_a_small_top_sampled_sparsely_still_tells_solid_from_empty() -> None:
+    """A 14 mm plug's top at the density a home view registers (about 25 points): a solid top would
+    put about two of them in the middle disc. That is weak evidence, so the reading leans rather
+    than counting in full, but it leans the right way (it once read "no telling", and a plug alone
+    in view tied with the receptacle phrase)."""
+    up = np.array([0.0, 0.0, 1.0])
+    rng = np.random.default_rng(5)
+    solid, ring = [], []
+    for _ in range(20):
+        r = 0.007 * np.sqrt(rng.uniform(0.0, 1.0, 25))
+        a = rng.uniform(0.0, 2 * np.pi, 25)
+        disc = np.column_stack([r * np.cos(a), r * np.sin(a), np.full(25, 0.045)])
+        solid.append(footprint_form(disc, up)[1])
+        r_ring = np.sqrt(rng.uniform(0.004**2, 0.007**2, 25))
+        annulus = np.column_stack([r_ring * np.cos(a), r_ring * np.sin(a), np.full(25, 0.045)])
+        ring.append(footprint_form(annulus, up)[1])
+    assert min(solid + ring) >= 0.0  # never "unknown"
+    assert float(np.median(solid)) < 0.35
+    assert min(ring) > 0.7
+    assert max(solid) < 1.0  # a solid top that put no point in the middle still does not read as a sure hole
