@@ -76,6 +76,8 @@ CONSTANTS: dict[tuple[str, str], str] = {
     ("edge/spatial/labeling.py", "LABEL_MAX_CHARS"): "the wire's limit on a label",
     ("edge/spatial/labeling.py", "HOLE_CORE"): "fraction of a footprint's width searched for a hole: scale-free",
     ("edge/spatial/labeling.py", "HOLE_EVIDENCE"): "expected points in the hole test's middle for a full-weight reading: a count",
+    ("edge/spatial/labeling.py", "HOLE_STEP"): "a hole reading's even-odds point: half the middle empty, scale-free",
+    ("edge/spatial/labeling.py", "HOLE_SOFT"): "the softness of that step, in the same scale-free reading",
     ("edge/spatial/labeling.py", "MAX_GRASP_WIDTH_M"): "Franka Hand maximum opening: what a held part must fit",
     ("edge/spatial/labeling.py", "ELONGATED"): "aspect ratio meant by 'long and narrow' (a word's meaning, scale-free)",
     ("edge/spatial/labeling.py", "RECT_ELONGATION"): "aspect ratio telling rectangular from square (scale-free)",

@@ -127,8 +127,19 @@ def footprint_form(points: FloatArray, up: FloatArray) -> tuple[float, float, fl
     ext = hi - lo
     mid = 0.5 * (lo + hi)
     r = HOLE_CORE * float(ext.min())
-    core = np.sum((uv - mid) ** 2, axis=1) <= r * r
-    core_area = math.pi * r * r
+    # Along a long footprint the middle is searched at three discs, their counts pooled (three
+    # times the points a lone disc expects, so a sampling gap under one reads as no hole). The
+    # side discs stay inside any opening the walls leave (walls up to a third of the width at
+    # the ends too): a compact footprint is searched at its centre only.
+    major = 1 - int(np.argmin(ext))
+    reach = max(0.0, 0.5 * float(ext[major]) - float(ext.min()) / 3.0 - r)
+    step = np.zeros(2)
+    step[major] = 0.5 * reach
+    centres = [mid] if reach < 4.0 * r else [mid - step, mid, mid + step]  # apart: they do not overlap
+    core = np.zeros(len(uv), dtype=bool)
+    for c in centres:
+        core |= np.sum((uv - c) ** 2, axis=1) <= r * r
+    core_area = math.pi * r * r * len(centres)
     top, span = float(h.max()), float(np.ptp(h))
     high = h >= top - 0.25 * span
     minor = int(np.argmin(ext))
@@ -143,12 +154,16 @@ def footprint_form(points: FloatArray, up: FloatArray) -> tuple[float, float, fl
     if expected <= 0.0:
         return fill, -1.0, top_width
     hole = float(np.clip(1.0 - float((core & high).sum()) / expected, 0.0, 1.0))
-    # Fewer than HOLE_EVIDENCE points expected in the middle is weak evidence either way: the
-    # reading is pulled toward "no telling" (0.5) in proportion, rather than dropped. A small part
-    # seen from a home view (a 14 mm plug's top: ~2 points expected) still tells a solid top from an
-    # empty one, and one point more or less cannot flip it.
-    weight = min(1.0, expected / HOLE_EVIDENCE)
-    return fill, 0.5 + (hole - 0.5) * weight, top_width
+    if expected >= HOLE_EVIDENCE:
+        return fill, hole, top_width
+    # Fewer points expected in the middle than that: a sampling lattice (pixel strides, voxels)
+    # leaves so small a disc empty by chance, so an empty one says nothing (a 12 cm bar's top read
+    # as a hole from the home view), but it never fills one by chance: top points found there are
+    # evidence of a solid top, in proportion to how many were expected (a 14 mm plug's top seen
+    # from 20 cm: about two).
+    if hole >= 0.5:
+        return fill, -1.0, top_width
+    return fill, 0.5 + (hole - 0.5) * expected / HOLE_EVIDENCE, top_width
 
 
 def describe_segments(
@@ -270,6 +285,13 @@ SQUARE_FILL = 0.9
 """Hull fill above which a compact footprint reads as square (a circle fills pi/4 ~ 0.79)."""
 
 
+HOLE_STEP = 0.5
+"""Hole reading (the fraction of the footprint's middle found empty) at which "has a hole" and
+"solid" are equally likely."""
+HOLE_SOFT = 0.1
+"""How soft that step is: a reading 0.2 from it is 7:1 odds."""
+
+
 def _sig(x: FloatArray | float, edge: float, soft: float) -> FloatArray:
     return 1.0 / (1.0 + np.exp(-np.clip((np.asarray(x, dtype=np.float64) - edge) / soft, -30.0, 30.0)))
 
@@ -354,7 +376,10 @@ class AttributeLabeler(Labeler):
                 # A footprint cut by the image border has its middle elsewhere than the part's: an
                 # empty middle there may be the border or an occluder (a held part seen between the
                 # fingers reads empty), so it is no evidence of a hole; a full one is still a solid top.
-                read = np.where(cut, np.minimum(hole, 0.5), hole)
+                # The reading is a fraction of the middle found empty; sampling leaves a solid top
+                # 0.1-0.3 empty and an opening 0.6-1: the cue is a soft step between them, so a
+                # solid bar's 0.1 does not leave it a plausible slot.
+                read = _sig(np.where(cut, np.minimum(hole, 0.5), hole), HOLE_STEP, HOLE_SOFT)
                 cue(np.where(hole >= 0.0, read if m.hole else 1.0 - read, 0.5))
             if m.elongated:
                 cue(_sig(elong, ELONGATED, 0.3))

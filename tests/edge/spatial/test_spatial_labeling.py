@@ -117,9 +117,9 @@ def test_a_long_solid_bar_sampled_sparsely_is_not_a_hole_and_a_slot_frame_is() -
 
 def test_a_small_top_sampled_sparsely_still_tells_solid_from_empty() -> None:
     """A 14 mm plug's top at the density a home view registers (about 25 points): a solid top would
-    put about two of them in the middle disc. That is weak evidence, so the reading leans rather
-    than counting in full, but it leans the right way (it once read "no telling", and a plug alone
-    in view tied with the receptacle phrase)."""
+    put about two of them in the middle disc. Points found there lean the reading towards solid (it
+    once read "no telling", and a plug alone in view tied with the receptacle phrase); an empty
+    middle that sparse still says nothing."""
     up = np.array([0.0, 0.0, 1.0])
     rng = np.random.default_rng(5)
     solid, ring = [], []
@@ -131,7 +131,22 @@ def test_a_small_top_sampled_sparsely_still_tells_solid_from_empty() -> None:
         r_ring = np.sqrt(rng.uniform(0.004**2, 0.007**2, 25))
         annulus = np.column_stack([r_ring * np.cos(a), r_ring * np.sin(a), np.full(25, 0.045)])
         ring.append(footprint_form(annulus, up)[1])
-    assert min(solid + ring) >= 0.0  # never "unknown"
     assert float(np.median(solid)) < 0.35
-    assert min(ring) > 0.7
-    assert max(solid) < 1.0  # a solid top that put no point in the middle still does not read as a sure hole
+    assert all(h < 0.5 or h == -1.0 for h in solid)  # a solid top that put no point in the middle: no telling
+    assert all(h == -1.0 for h in ring)  # a lattice leaves so small a disc empty by chance: no telling
+
+
+def test_a_gap_under_a_long_bars_middle_is_not_a_hole_but_an_opening_along_it_is() -> None:
+    """A 12 x 2 cm bar's top on a 2.5 mm lattice with the points within 3 mm of its centre missing
+    (a sampling gap of the kind a home view leaves: truss seed 0's long bar read 0.76 and took the
+    slot phrase): the middle is searched along the bar, so one gap is no hole. A frame whose opening
+    runs its length still is one."""
+    up = np.array([0.0, 0.0, 1.0])
+    gx, gy = np.meshgrid(np.arange(-0.06, 0.06, 0.0025), np.arange(-0.01, 0.01, 0.0025))
+    xy = np.column_stack([gx.ravel(), gy.ravel()]) + 0.00125
+    bar = xy[np.hypot(xy[:, 0], xy[:, 1]) > 0.003]
+    assert footprint_form(np.column_stack([bar, np.full(len(bar), 0.04)]), up)[1] < 0.4
+    fx, fy = np.meshgrid(np.arange(-0.07, 0.07, 0.0025), np.arange(-0.02, 0.02, 0.0025))
+    frame = np.column_stack([fx.ravel(), fy.ravel()]) + 0.00125
+    opening = (np.abs(frame[:, 0]) < 0.06) & (np.abs(frame[:, 1]) < 0.007)
+    assert footprint_form(np.column_stack([frame, np.where(opening, 0.004, 0.02)]), up)[1] > 0.8
