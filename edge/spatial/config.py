@@ -96,6 +96,10 @@ class RegistrationConfig(Config):
     samples_per_element: float = Field(1.5, ge=0.5, le=16.0)
     """Pixels sampled per element edge: the pixel stride is l / (samples · pixel footprint)."""
     max_stride: int = Field(8, ge=1, le=32)
+    min_samples: int = Field(150, ge=1, le=100_000)
+    """A segment's stride is lowered until about this many of its pixels are sampled: at the far
+    zone's stride a 13 cm fixture 0.7 m away gave 40 samples, and 16 mm elements left 16 points of
+    them (the rest isolated), too few to measure its footprint (it read 5 cm long) for the labeler."""
     mad_k: float = Field(4.0, ge=1.0, le=20.0)
     """Depth outliers along the rays: beyond the median ± mad_k · 1.4826 · MAD ..."""
     depth_band_m: float = Field(0.03, ge=0.0, le=1.0)

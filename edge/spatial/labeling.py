@@ -93,8 +93,18 @@ def describe(
 HOLE_CORE = 0.15
 """Radius of the footprint's middle, as a fraction of its width, where :func:`footprint_form` looks
 for a hole (inside any bore a fixture's walls leave, for walls up to a third of its width)."""
-HOLE_EVIDENCE = 3.0
-"""Points a solid top would put in that middle for the hole reading to count in full."""
+HOLE_CORE_SPACINGS = 2.0
+"""... and at least this many sample spacings of the top band (the square root of its area per
+point): a disc a cell or two of the sampling lattice across holds 0-3 points by where the lattice
+falls (a 12 cm bar's solid top from the home view read 0.6 empty); at two spacings a lattice puts
+0.8-1.1 of the expected count in it, wherever it falls."""
+HOLE_CORE_MAX = 0.25
+"""... but never wider than this fraction of the footprint's width (inside a slot's opening between
+its walls); a disc held there by a coarse lattice expects few points and its reading is weighed as such."""
+HOLE_EVIDENCE = 8.0
+"""Points a solid top would put in that middle for the hole reading to count in full: randomly
+scattered samples leave a solid top's count at half of that or less about one time in ten, at
+half of 3 about one time in two."""
 
 
 def footprint_form(points: FloatArray, up: FloatArray) -> tuple[float, float, float]:
@@ -126,7 +136,16 @@ def footprint_form(points: FloatArray, up: FloatArray) -> tuple[float, float, fl
     lo, hi = uv.min(axis=0), uv.max(axis=0)
     ext = hi - lo
     mid = 0.5 * (lo + hi)
-    r = HOLE_CORE * float(ext.min())
+    top, span = float(h.max()), float(np.ptp(h))
+    high = h >= top - 0.25 * span
+    # A solid top would put this many of the top band's points in the middle disc: the band's own
+    # density over its own hull (a bore's rim or a post's tip may be a small part of the footprint).
+    try:
+        top_area = float(ConvexHull(uv[high]).volume) if high.sum() >= 3 else 0.0
+    except QhullError:
+        top_area = 0.0
+    spacing = math.sqrt(top_area / float(high.sum())) if top_area > 0.0 else 0.0
+    r = min(max(HOLE_CORE * float(ext.min()), HOLE_CORE_SPACINGS * spacing), HOLE_CORE_MAX * float(ext.min()))
     # Along a long footprint the middle is searched at three discs, their counts pooled (three
     # times the points a lone disc expects, so a sampling gap under one reads as no hole). The
     # side discs stay inside any opening the walls leave (walls up to a third of the width at
@@ -140,27 +159,18 @@ def footprint_form(points: FloatArray, up: FloatArray) -> tuple[float, float, fl
     for c in centres:
         core |= np.sum((uv - c) ** 2, axis=1) <= r * r
     core_area = math.pi * r * r * len(centres)
-    top, span = float(h.max()), float(np.ptp(h))
-    high = h >= top - 0.25 * span
     minor = int(np.argmin(ext))
     top_width = float(np.ptp(uv[high, minor]) / max(float(ext[minor]), 1e-9)) if high.sum() >= 3 else -1.0
-    # A solid top would put this many of the top band's points in the middle disc: the band's own
-    # density over its own hull (a bore's rim or a post's tip may be a small part of the footprint).
-    try:
-        top_area = float(ConvexHull(uv[high]).volume) if high.sum() >= 3 else 0.0
-    except QhullError:
-        top_area = 0.0
     expected = float(high.sum()) * core_area / max(top_area, core_area)
     if expected <= 0.0:
         return fill, -1.0, top_width
     hole = float(np.clip(1.0 - float((core & high).sum()) / expected, 0.0, 1.0))
     if expected >= HOLE_EVIDENCE:
         return fill, hole, top_width
-    # Fewer points expected in the middle than that: a sampling lattice (pixel strides, voxels)
-    # leaves so small a disc empty by chance, so an empty one says nothing (a 12 cm bar's top read
-    # as a hole from the home view), but it never fills one by chance: top points found there are
-    # evidence of a solid top, in proportion to how many were expected (a 14 mm plug's top seen
-    # from 20 cm: about two).
+    # Fewer points expected in the middle than that: sampling (pixel strides, voxels, scattered
+    # returns) leaves so small a count empty by chance, so an empty middle says nothing, but it
+    # never fills one by chance: top points found there are evidence of a solid top, in proportion
+    # to how many were expected (a 14 mm plug's top seen from 20 cm: about seven).
     if hole >= 0.5:
         return fill, -1.0, top_width
     return fill, 0.5 + (hole - 0.5) * expected / HOLE_EVIDENCE, top_width
@@ -307,16 +317,44 @@ COLOUR_SOFT = 8.0
 word may be worse than the best word for a segment's colour before its score falls by 1/e."""
 
 
+SHADE_RANGE = (0.6, 1.1)
+"""Cube roots of the light a surface may get against the colour name's (a fifth to 1.3 times):
+the range of shading over which a surface keeps a chromatic colour name."""
+ACHROMATIC_CHROMA = 10.0
+"""CIELAB chroma below which a colour name is achromatic (white, grey, silver, black): such names
+differ only in lightness, so they are taken as they are, with no shading."""
+_LAB_BLACK = np.array([-16.0, 0.0, 0.0])
+"""Where CIELAB's cube-root branch puts zero light: a surface under ``g`` times the light has
+``Lab - _LAB_BLACK`` scaled by the cube root of ``g``."""
+_LAB_WEIGHTS = np.array([0.5, 1.0, 1.0])
+"""Lightness weighted by half against the chromatic axes."""
+
+
 def colour_similarity(rgb: tuple[float, float, float], name: str) -> float:
     """How well a colour word names a 0-255 sRGB colour (0-1): 1 when it is the nearest of the
-    vocabulary's colour names in CIELAB (lightness weighted by half: shading moves it most),
-    falling with how much farther it is than the nearest."""
+    vocabulary's colour names in CIELAB, each name taken at the shading (within
+    :data:`SHADE_RANGE`) that brings it closest, falling with how much farther it is than the
+    nearest."""
     return float(_colour_scores(np.array([srgb_to_lab(rgb)]), name)[0])
 
 
+def _shaded_distances(lab: FloatArray) -> FloatArray:
+    """(segments, names): weighted CIELAB distance from each segment's colour to each colour name's
+    shading line (the name's colour under less or more light, :data:`SHADE_RANGE`). A segment's mean
+    colour takes in its shaded sides: a blue bar's read (24, 53, 147), nearer the survey's "indigo"
+    than its "blue" though of blue's hue; under a shade it is nearest "blue". Achromatic names are
+    not shaded (:data:`ACHROMATIC_CHROMA`)."""
+    x = (lab - _LAB_BLACK) * _LAB_WEIGHTS
+    n = (_NAME_LAB - _LAB_BLACK) * _LAB_WEIGHTS
+    chromatic = np.hypot(_NAME_LAB[:, 1], _NAME_LAB[:, 2]) >= ACHROMATIC_CHROMA
+    lo, hi = np.where(chromatic, SHADE_RANGE[0], 1.0), np.where(chromatic, SHADE_RANGE[1], 1.0)
+    s = np.clip((x @ n.T) / np.sum(n * n, axis=1)[None, :], lo, hi)  # the best shading per pair
+    d: FloatArray = np.linalg.norm(x[:, None, :] - s[:, :, None] * n[None, :, :], axis=2)
+    return d
+
+
 def _colour_scores(lab: FloatArray, name: str) -> FloatArray:
-    w = np.array([0.5, 1.0, 1.0])
-    d = np.linalg.norm((lab[:, None, :] - _NAME_LAB[None, :, :]) * w, axis=2)  # (segments, names)
+    d = _shaded_distances(lab)
     mine = d[:, _NAMES.index(name)]
     scores: FloatArray = np.exp(-(mine - d.min(axis=1)) / COLOUR_SOFT)
     return scores

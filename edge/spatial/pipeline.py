@@ -30,6 +30,7 @@ graph      :mod:`.scene_graph`: the graph as it goes on the wire
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from dataclasses import dataclass, replace
@@ -231,9 +232,11 @@ class SpatialPipeline:
         if not cfg.dual_layer:  # the paper's w/o-dual-layer ablation: every object is far
             zones[:] = Zone.FAR
         edge_list = edges(cfg.zones).tolist()  # Python scalars: numpy scalar indexing and compares cost µs each
+        reg_cfg = cfg.registration
         strides = [
-            cfg.registration.max_stride if zone == Zone.FAR else pixel_stride(d_c, fx, edge_list[zone], cfg.registration)
-            for d_c, zone in zip(depth_flat[c_idx].tolist(), zones.tolist(), strict=True)
+            min(reg_cfg.max_stride if zone == Zone.FAR else pixel_stride(d_c, fx, edge_list[zone], reg_cfg),
+                max(1, math.isqrt(s.n_pixels // reg_cfg.min_samples)))
+            for d_c, zone, s in zip(depth_flat[c_idx].tolist(), zones.tolist(), objects, strict=True)
         ]
         # Task pixels come from the instance mask before any projection, each segment at its zone's stride.
         pixels, owner = select_pixels(view.mask, objects, strides)
