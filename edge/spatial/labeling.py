@@ -94,7 +94,7 @@ HOLE_CORE = 0.15
 """Radius of the footprint's middle, as a fraction of its width, where :func:`footprint_form` looks
 for a hole (inside any bore a fixture's walls leave, for walls up to a third of its width)."""
 HOLE_CORE_SPACINGS = 2.0
-"""... and at least this many sample spacings of the top band (the square root of its area per
+"""... and at least this many sample spacings (the square root of the footprint's area per
 point): a disc a cell or two of the sampling lattice across holds 0-3 points by where the lattice
 falls (a 12 cm bar's solid top from the home view read 0.6 empty); at two spacings a lattice puts
 0.8-1.1 of the expected count in it, wherever it falls."""
@@ -144,7 +144,7 @@ def footprint_form(points: FloatArray, up: FloatArray) -> tuple[float, float, fl
         top_area = float(ConvexHull(uv[high]).volume) if high.sum() >= 3 else 0.0
     except QhullError:
         top_area = 0.0
-    spacing = math.sqrt(top_area / float(high.sum())) if top_area > 0.0 else 0.0
+    spacing = math.sqrt(area / len(uv))  # over the whole footprint: an opening in the top has floor points
     r = min(max(HOLE_CORE * float(ext.min()), HOLE_CORE_SPACINGS * spacing), HOLE_CORE_MAX * float(ext.min()))
     # Along a long footprint the middle is searched at three discs, their counts pooled (three
     # times the points a lone disc expects, so a sampling gap under one reads as no hole). The

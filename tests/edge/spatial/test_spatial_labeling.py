@@ -150,3 +150,43 @@ def test_a_gap_under_a_long_bars_middle_is_not_a_hole_but_an_opening_along_it_is
     frame = np.column_stack([fx.ravel(), fy.ravel()]) + 0.00125
     opening = (np.abs(frame[:, 0]) < 0.06) & (np.abs(frame[:, 1]) < 0.007)
     assert footprint_form(np.column_stack([frame, np.where(opening, 0.004, 0.02)]), up)[1] > 0.8
+
+
+def test_a_solid_top_on_a_row_lattice_reads_solid_wherever_the_lattice_falls() -> None:
+    """A 12 x 1.7 cm bar's top sampled as a home view samples it: rows 4.4 mm apart, 1.8 mm along a
+    row, a third of the returns gone and 0.7 mm of scatter, at any offset and heading. A middle disc
+    0.15 of the width across expects 2-3 points there and found 0-1 often enough to read the solid
+    top up to 0.64 empty (truss seed 2's long bar took the slot phrase); two sample spacings across,
+    it reads solid. An opening down the middle still reads as one on the same sampling."""
+    up = np.array([0.0, 0.0, 1.0])
+    rng = np.random.default_rng(11)
+    rows, cols = np.meshgrid(np.arange(-0.09, 0.09, 0.0044), np.arange(-0.09, 0.09, 0.0018))
+    lattice = np.column_stack([cols.ravel(), rows.ravel()])
+    solid, open_ = [], []
+    for _ in range(20):
+        a = rng.uniform(0.0, np.pi)
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        xy = (lattice + rng.uniform(0.0, 0.0044, 2)) @ R.T  # the bar lies along x; the lattice turns
+        kept = rng.uniform(size=len(xy)) > 1.0 / 3.0
+        xy = xy[kept] + rng.normal(0.0, 0.0007, size=(int(kept.sum()), 2))
+        bar = xy[(np.abs(xy[:, 0]) < 0.06) & (np.abs(xy[:, 1]) < 0.0085)]
+        solid.append(footprint_form(np.column_stack([bar, np.full(len(bar), 0.036)]), up)[1])
+        frame = xy[(np.abs(xy[:, 0]) < 0.065) & (np.abs(xy[:, 1]) < 0.02)]
+        opening = (np.abs(frame[:, 0]) < 0.06) & (np.abs(frame[:, 1]) < 0.0085)
+        open_.append(footprint_form(np.column_stack([frame, np.where(opening, 0.005, 0.019)]), up)[1])
+    assert max(solid) < 0.4, solid
+    assert min(open_) > 0.8, open_
+
+
+def test_a_shaded_surface_keeps_its_colour_name_and_greys_keep_their_lightness() -> None:
+    """A blue bar's mean colour takes in its shaded sides, (24, 53, 147): nearer the survey's
+    "indigo" than its "blue" as it stands, yet of blue's hue; a chromatic name is matched along
+    its shading line, so it is "blue" (truss seed 2's short blue bar lost its phrase to the long
+    blue one). Achromatic names differ only in lightness and are not shaded: grey stays grey."""
+    assert colour_similarity((24.0, 53.0, 147.0), "blue") == pytest.approx(1.0)
+    assert colour_similarity((24.0, 53.0, 147.0), "indigo") < 0.3
+    assert colour_similarity((155.0, 24.0, 19.0), "red") == pytest.approx(1.0)  # a red bar's, in shade
+    assert colour_similarity((125.0, 127.0, 130.0), "grey") == pytest.approx(1.0)
+    assert colour_similarity((125.0, 127.0, 130.0), "white") < 0.2
+    assert colour_similarity((237.0, 237.0, 235.0), "white") == pytest.approx(1.0)
+    assert colour_similarity((20.0, 20.0, 23.0), "black") == pytest.approx(1.0)

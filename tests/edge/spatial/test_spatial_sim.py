@@ -45,6 +45,25 @@ def test_slpc_and_mid_zone_centres(task: str) -> None:
         assert agree / total >= 0.95
 
 
+@pytest.mark.parametrize("seed", [2, 9, 14])
+def test_home_view_names_every_task_object_among_four_distractors(seed: int) -> None:
+    """The first frame, from the home view, among the 4 distractors: the cloud binds each phrase to
+    the track it names there. Truss seeds 2, 9 and 14 once named a blue bar "left slot" (the far slot
+    was sampled to 16 points and read 5 cm long), a solid red bar "right slot" (its top read half
+    empty), and the long blue bar "short blue truss bar" (the short one's shaded blue read as indigo)."""
+    robot, camera = make_sim("truss-assembly", seed, n_distractors=4)
+    with robot, camera:
+        pipe = SpatialPipeline(instruction=robot.world.scene.instruction)
+        graph = pipe.update(camera.capture(), robot.state())
+        ids = match_objects(robot.world, graph)  # scoring only: which track is which body
+    labels = {o.id: o.label for o in graph.objects if o.task_relevant}
+    for obj in robot.world.scene.objects:
+        if obj.role == "distractor":
+            assert labels.get(ids.get(obj.name, -1)) is None, (obj.name, labels)
+        else:
+            assert labels.get(ids[obj.name]) == obj.label, (obj.name, labels)
+
+
 def test_near_zone_receptacle_bore_and_plug() -> None:
     """Each part looked at from 5 cm over it twice, the wrist turned a half turn between the looks, so
     the camera (65 mm behind the tool) sees it from opposite sides; the near-zone envelope is fit over
