@@ -244,6 +244,8 @@ class World:
         self.tcp_site = int(self.model.site("tcp").id)
         self.hand_body = int(self.model.body("hand").id)
         self.tool_body_ids = frozenset(int(self.model.body(b).id) for b in TOOL_BODIES)
+        self.arm_body_ids = frozenset(int(self.model.body(b).id) for b in ARM_BODIES)
+        self.task_body_ids = frozenset(int(self.model.body(o.name).id) for o in self.scene.objects)
         self.tool_body_mask = np.zeros(self.model.nbody, dtype=bool)
         """``tool_body_ids`` as a mask over body ids (read every control period)."""
         self.tool_body_mask[list(self.tool_body_ids)] = True
