@@ -53,6 +53,10 @@ class ZenohEdgeLink:
     """
 
     HOLD_LOG_S = 5.0
+    ASK_SCENE_S = 5.0
+    """A wait for a scene asks the edge for its newest one after this long without it (and again as long
+    again): an idle edge publishes nothing, and a scene its late-joiner cache should have handed over can be
+    lost to a history query that timed out on a loaded host."""
 
     def __init__(self, bus: Bus, robot: str, camera: str | None = None, keep_results: int = 256,
                  edge_timeout_s: float = 30.0, query_timeout_s: float = 1.0,
@@ -217,19 +221,30 @@ class ZenohEdgeLink:
         return self._gone_at is not None
 
     # --- holding ------------------------------------------------------------------------------------
-    def _wait(self, ready: Callable[[], bool], timeout_s: float, on_return: Callable[[], object] | None = None) -> bool:
+    def _wait(self, ready: Callable[[], bool], timeout_s: float, on_return: Callable[[], object] | None = None,
+              ask: Callable[[], object] | None = None) -> bool:
         """Wait (holding ``self._cond``) until ``ready()``, at most ``timeout_s``; the deadline pauses while the
         edge is gone, which raises :class:`EdgeGoneError` after ``edge_timeout_s`` away. ``on_return`` runs
-        (lock released) each time the edge comes back during the wait."""
+        (lock released) each time the edge comes back during the wait, ``ask`` every ``ASK_SCENE_S`` the wait
+        lasts."""
         deadline = time.monotonic() + max(0.0, timeout_s)
         returns = self.edge_returns
         next_log = time.monotonic() + self.HOLD_LOG_S
+        next_ask = time.monotonic() + self.ASK_SCENE_S
         while True:
             if self._ended is not None:
                 raise EdgeGoneError(self._ended)
             if ready():
                 return True
             now = time.monotonic()
+            if ask is not None and now >= next_ask and self._gone_at is None:
+                next_ask = now + self.ASK_SCENE_S
+                self._cond.release()
+                try:
+                    ask()
+                finally:
+                    self._cond.acquire()
+                continue
             gone_at = self._gone_at
             if gone_at is not None:
                 away = now - gone_at
@@ -273,8 +288,8 @@ class ZenohEdgeLink:
 
     def wait_scene(self, newer_than_seq: int, timeout_s: float) -> SceneGraph | None:
         with self._cond:
-            self._wait(lambda: self._fresh(newer_than_seq), timeout_s,
-                       on_return=lambda: self.request_scene(self.query_timeout_s))
+            ask = lambda: self.request_scene(self.query_timeout_s)  # noqa: E731
+            self._wait(lambda: self._fresh(newer_than_seq), timeout_s, on_return=ask, ask=ask)
             return self._hand() if self._fresh(newer_than_seq) else None
 
     def wait_scene_after(self, result: ActionResult, timeout_s: float) -> SceneGraph | None:
@@ -290,7 +305,8 @@ class ZenohEdgeLink:
                     return True  # another run of the edge: observed after any result of the old one
                 return s.stamp_ns >= result.stamp_ns > 0 or s.seq > seq0 >= 0
 
-            self._wait(after, timeout_s, on_return=lambda: self.request_scene(self.query_timeout_s))
+            ask = lambda: self.request_scene(self.query_timeout_s)  # noqa: E731
+            self._wait(after, timeout_s, on_return=ask, ask=ask)
             return self._hand() if after() else None
 
     def send_goal(self, goal: ActionGoal, timeout_s: float) -> GoalReply:

@@ -180,3 +180,26 @@ def test_the_cloud_process_carries_on_with_a_restarted_edge_whose_seq_and_stamps
     assert old_seq > 1 and second.stale == [] and first.stale == []
     assert "a new edge epoch appeared" in err
     assert Counter(k for k, _ in world.events) == {"grasped": 1, "seated": 1, "released_seated": 1}
+
+
+def test_a_wait_for_a_scene_asks_the_edge_when_none_comes() -> None:
+    """An idle edge publishes nothing, and its first scene can miss a cloud (a history query lost on a loaded
+    host): a wait that goes ``ASK_SCENE_S`` without a scene asks the edge for its newest one."""
+    port = free_port()
+    with Bus(settings(port, listen=True)) as edge_bus, Bus(settings(port)) as cloud_bus:
+        asked: list[int] = []
+        newest = scene(5_000, x=0.3).model_copy(update={"seq": 7})
+
+        def on_request(req: Any) -> SceneGraph:
+            asked.append(req.newer_than_seq)
+            return newest
+
+        edge_bus.queryable(streams.SCENE_REQUEST, K, on_request)
+        edge_bus.declare_token(streams.EDGE_ALIVE, K)
+        link = ZenohEdgeLink(cloud_bus, ROBOT)
+        link.ASK_SCENE_S = 0.5
+        assert until(lambda: link.edge_epoch == edge_bus.epoch)
+        got = link.wait_scene(-1, 10.0)
+        assert got is not None and got.seq == 7 and asked and asked[0] == -1
+        assert link.wait_scene(7, 1.2) is None  # asked again, nothing newer: the wait still ends at its deadline
+        assert len(asked) >= 2
