@@ -64,9 +64,10 @@ def object_json(o: SceneObject, components: bool = False) -> dict[str, Any]:
         "extent_m": r(geometry.principal_sigmas_m(o)) if refined else None,
         "yaw_deg": round(principal_yaw_deg(o), 1) if refined else None,
     }
-    if components and refined:  # S_local: the horizontal spread (major, minor) and the vertical one, as sigma
+    if refined:  # the horizontal spread (major, minor), as sigma: a footprint's size and roundness
         w = np.sqrt(np.clip(np.linalg.eigvalsh(np.asarray(o.cov)[:2, :2]), 0.0, None))[::-1]
         out["sigma_xy_m"] = r(w)
+    if components and refined:  # S_local: the vertical spread too
         out["sigma_z_m"] = r(math.sqrt(max(float(o.cov[2, 2]), 0.0)))
     if components:
         out["components"] = [component_json(c) for c in o.components]

@@ -190,7 +190,7 @@ FUNCTIONS: tuple[FunctionSpec, ...] = (
     FunctionSpec(
         "insert",
         "force-guarded insertion: approach until contact, search for the entry, insert compliantly, back off on jam",
-        (_TARGET, _f("depth", "insertion depth past the entry", "m", 0.001, 0.05),
+        (_TARGET, _f("depth", "insertion depth past the entry", "m", 0.001, 0.15),
          _f("max_force", "axial force limit", "N", 1.0, 40.0, 15.0),
          ArgSpec("search", "str", "entry search pattern", choices=("none", "spiral", "lateral", "slot"), default="spiral"),
          _f("search_radius", "largest search offset", "m", 0.0, 0.006, 0.002),

@@ -21,6 +21,8 @@ import ast
 import re
 from pathlib import Path
 
+import pytest
+
 from progvlm.common.vocabulary import CATEGORIES, NOUNS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,13 +124,19 @@ CONSTANTS: dict[tuple[str, str], str] = {
     ("cloud/vlm/offline.py", "LOOK_OFFSETS_M"): "where to look from for a lost object: a search pattern",
     ("cloud/vlm/offline.py", "LOOK_AROUND_YAW_DEG"): "six wrist headings a hexagon apart: a viewing pattern",
     ("cloud/vlm/offline.py", "LOOK_STANDOFF_M"): "camera height over a part while looking round it: a viewing margin",
-    ("cloud/vlm/offline.py", "SURVEY_STANDOFF_M"): "TODO: camera height from which the paper's slot fits the image",
-    ("cloud/vlm/offline.py", "LONG_PART_SIGMA_M"): "TODO: 'a 9 cm bar': a part length from the truss task",
-    ("cloud/vlm/offline.py", "LONG_PART_STANDOFF_M"): "TODO: pick approach height chosen for the truss bars",
-    ("cloud/vlm/offline.py", "DEPTH_M"): "TODO: first-try insertion depths of the two paper fixtures; after two "
-                                         "jams at one depth the floor is measured by feedback (_floor_depth), but "
-                                         "a bore deeper than the first try still needs a bore-depth component",
-    ("cloud/vlm/offline.py", "YAW_SWEEP_DEG"): "TODO: key yaw sweep tuned on the connector's keyway",
+    ("cloud/vlm/offline.py", "ROUND_ELONGATION"): "principal-sigma ratio below which a footprint has no heading",
+    ("cloud/vlm/offline.py", "LONG_ELONGATION"): "principal-sigma ratio above which a part is long (scale-free)",
+    ("cloud/vlm/offline.py", "WRIST_VIEW_RATIO"): "the wrist camera's field of view (a sensor property)",
+    ("cloud/vlm/offline.py", "SURVEY_MARGIN"): "view width over a target's length when surveying it: a viewing margin",
+    ("cloud/vlm/offline.py", "SURVEY_STANDOFF_RANGE_M"): "heights the near zone covers: a sensor range",
+    ("cloud/vlm/offline.py", "PICK_VIEW_MAX_M"): "highest pick approach the fine grasp follows from (planner tau_m)",
+    ("cloud/vlm/offline.py", "PICK_STANDOFF_M"): "pick approach height over a part's top: a motion margin",
+    ("cloud/vlm/offline.py", "INSERT_APPROACH_M"): "held tip's height over the entry after coarse insert: a motion margin",
+    ("cloud/vlm/offline.py", "QUARTER_TURN_DEG"): "a quarter turn (geometry, not a part)",
+    ("cloud/vlm/offline.py", "MAX_DEPTH_M"): "the catalogue's deepest insertion",
+    ("cloud/vlm/offline.py", "FLOOR_MARGIN_M"): "an unmeasured floor's least height over the envelope bottom: a bound",
+    ("cloud/vlm/offline.py", "YAW_SWEEP_DEG"): "TODO: key yaw sweep tuned on the connector's keyway (an unperceived "
+                                               "keyway's angular tolerance is not measured)",
     ("cloud/vlm/offline.py", "KEYED_SWEEP_DEG"): "yaw steps spanning the perception error of a measured keyway",
     ("cloud/vlm/offline.py", "RELEASE_CALLS"): "open to the Franka hand's full 8 cm and back off 10 cm: robot motion margins",
     ("cloud/vlm/offline.py", "LOOKS_PER_ANSWER"): "headings asked for per answer: planning cadence, not a part",
@@ -157,9 +165,7 @@ CATEGORY_NAMES: dict[tuple[str, str], str] = {
     ("edge/control/targets.py", "slot"): "Component.kind: a measured opening's kind, not a part category",
     ("edge/spatial/components.py", "slot"): "Component.kind: a measured opening's kind, not a part category",
     ("edge/spatial/components.py", "bore"): "Component.kind: a measured opening's kind, not a part category",
-    ("cloud/vlm/offline.py", "receptacle"): "TODO: DEPTH_M keyed by the paper's fixture categories",
-    ("cloud/vlm/offline.py", "slot"): "TODO: DEPTH_M, SURVEY_CATEGORIES and the slot search keyed by category",
-    ("cloud/vlm/offline.py", "plug"): "TODO: KEYED_CATEGORIES: look round a 'plug' for its key before grasping",
+    ("cloud/vlm/offline.py", "slot"): "Component.kind: the slot search for a measured slot opening, not a category",
 }
 
 # (module, function) -> (numbers, reason)
@@ -181,18 +187,17 @@ INLINE: dict[tuple[str, str], tuple[frozenset[float], str]] = {
         frozenset({0.1, 0.3, 0.6, 0.9, 1.2, 90.0}),
         "workspace clamps, mid-zone look height 30 cm, speeds, a quarter turn to put a long axis across"),
     ("cloud/vlm/offline.py", "_coarse"): (
-        frozenset({0.05, 0.06, 0.1, 0.15, 0.25, 0.3, 0.4, 0.6, 0.9, 1.2, 180}),
-        "TODO: approach standoffs 5 / 6 cm chosen on the paper parts; the rest workspace clamps and speeds"),
+        frozenset({0.1, 0.15, 0.25, 0.3, 0.4, 0.6, 0.9, 1.2, 180}),
+        "workspace clamps, look heights over a lost object, speeds"),
     ("cloud/vlm/offline.py", "_fine_pick"): (
-        frozenset({0.003, 0.005, 0.01, 0.02, 0.05, 0.06, 0.075, 0.078, 0.08, 0.2, 0.3, 3.0, 5.0, 10.0, 20.0, 70.0,
-                   180}),
-        "TODO: grasp width from sqrt(12) sigma (a box's) and a 2 cm default sigma; gripper range 0-8 cm, "
-        "forces 20 +10 N up to 70 N, lift 6 cm"),
+        frozenset({0.003, 0.005, 0.05, 0.06, 0.075, 0.078, 0.08, 0.3, 5.0, 10.0, 20.0, 70.0, 180}),
+        "gripper range 0-8 cm (widths read as closed-on-nothing / wide open), forces 20 +10 N up to 70 N, "
+        "lift and retreat 5-6 cm: robot limits and motion margins; the width is the envelope's"),
     ("cloud/vlm/offline.py", "_fine_insert"): (
-        frozenset({0.0005, 0.001, 0.002, 0.004, 0.006, 0.01, 0.015, 0.05, 0.08, 0.1, 0.4, 0.8, 1.2, 1.5, 5, 15.0,
-                   30.0, 40.0}),
-        "TODO: default depth 15 mm and slot search 6 mm are part sizes; spiral 2-6 mm, forces 15-40 N, "
-        "offsets clamped to 1 cm, depth x1.2 on a short insert are search and force limits"),
+        frozenset({0.0005, 0.001, 0.002, 0.004, 0.006, 0.01, 0.4, 0.8, 1.5, 5, 15.0, 30.0, 40.0}),
+        "catalogue limits (search radius 6 mm, offsets 1 cm, yaw 30 deg, force 40 N), a 2 mm first spiral "
+        "widened x1.5, forces 15 +5 N: search and force limits; the depth is the scene's (_insert_depth)"),
+    ("cloud/vlm/offline.py", "_insert_depth"): (frozenset({0.001}), "the catalogue's shallowest insertion"),
     ("cloud/vlm/offline.py", "_decompose"): (frozenset({0.0001}), "placeholder covariance of a decomposition scene"),
     ("edge/control/targets.py", "grasp_height"): (
         frozenset({0.005, 0.015, 0.33}), "finger pad margins: grasp a third of the way down, 5-15 mm clear"),
@@ -272,6 +277,25 @@ def test_allow_list_has_no_stale_entries() -> None:
     stale = [k for k in CONSTANTS if k[0] not in sources or not re.search(rf"^{k[1]}\s*[:=]", sources[k[0]], re.M)]
     stale += [k for k in CATEGORY_NAMES if k[0] not in sources or f'"{k[1]}"' not in sources[k[0]]]
     assert not stale, stale
+
+
+def _todos() -> list[str]:
+    return sorted([f"{m}: {c}" for (m, c), why in CONSTANTS.items() if why.startswith("TODO")]
+                  + [f"{m}: {c!r}" for (m, c), why in CATEGORY_NAMES.items() if why.startswith("TODO")]
+                  + [f"{m}: numbers in {f}" for (m, f), (_, why) in INLINE.items() if why.startswith("TODO")])
+
+
+@pytest.mark.xfail(strict=True, reason="YAW_SWEEP_DEG (the key sweep for a keyway nobody perceived) is tuned on "
+                                       "the connector: the angular tolerance of an unseen key is not measured")
+def test_no_part_constant_is_left() -> None:
+    """Every allow-list entry is general: a TODO is a part-specific constant still there (when the last goes,
+    this test passes, and strict xfail makes that a failure until the mark is removed)."""
+    assert _todos() == []
+
+
+def test_the_part_constants_left_are_these() -> None:
+    """The TODOs are exactly these: a new part constant cannot be waved through as a TODO."""
+    assert _todos() == ["cloud/vlm/offline.py: YAW_SWEEP_DEG"]
 
 
 def test_a_new_part_constant_fails() -> None:

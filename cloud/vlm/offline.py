@@ -9,16 +9,21 @@ Policy (the paper's interaction algorithm, Sec. III-E):
 * coarse pick: ``move_to`` above the object at a safe height, ``approach`` it.
 * coarse insert: ``move_to`` above the target's entry, ``approach`` it; slower after failed
   coarse moves; a target out of view is looked for from above where it was last seen.
-* coarse pick of a keyed part (a plug) nothing of which is measured close up: the first two looks
-  around it (``LOOKS_PER_ANSWER``) follow the approach in the same answer; a pick for a slot not yet
-  measured starts with the close look at the slot, then goes on to the part.
-* fine pick: a keyed part whose key the scene does not show yet is looked at from around
+* coarse pick of a part whose footprint is round (its outline gives no heading, so only a key rib
+  could) and nothing of which is measured close up, for a target not measured to be keyless: the
+  first two looks around it (``LOOKS_PER_ANSWER``) follow the approach in the same answer; a pick of
+  a long part (it hides the opening it is carried over) for a target not yet measured starts with
+  the close look at the target, from a height at which its envelope fits the wrist camera's view.
+* fine pick: such a part whose key the scene does not show yet is looked at from around
   (``look_at`` at six wrist headings, two looks per answer); then
   ``grasp`` with a width from the envelope (or a past success in
   MSH_similar); after a failed or slipping grasp (``slip_mm``, ``grasped``,
   ``grasp_width_m`` in D_t) re-grasp: open, more force, measured width; after a
-  collision retreat first and grasp with ``width=0`` (fully open, no width check).
-* fine insert: ``align`` + ``insert``, starting from the offsets/yaw of the
+  collision retreat first and grasp turned a quarter turn (the fingers' footprint hit something).
+* fine insert: ``align`` + ``insert`` to a depth from the scene's geometry (rim to floor when both are
+  measured, else as deep as the target's envelope allows: the part stops on the floor, and the
+  depth it stops at, the same after every back-off, is the depth of the next try), starting from
+  the offsets/yaw of the
   newest similar success; after a failure add the measured search offset
   (``search_offset_x_m``/``_y_m``), widen the search when no entry was found,
   correct yaw from ``yaw_error_deg`` on a jam, raise the force limit a little; when the
@@ -44,8 +49,8 @@ from progvlm.cloud.prompts import payload_of
 from progvlm.cloud.sections import flat_measured
 from progvlm.cloud.vlm.base import VLM, Messages, ToolCall, VLMResponse
 from progvlm.common.errors import DecompositionError
+from progvlm.common.geometry import EXTENT_SIGMA, OPENINGS
 
-DEPTH_M = {"receptacle": 0.012, "slot": 0.014}
 SAFE_CLEARANCE_M = 0.15
 
 
@@ -65,8 +70,11 @@ LOOK_OFFSETS_M = ((0.0, 0.0), (-0.08, 0.0), (0.0, 0.08), (0.0, -0.08))
 INFEASIBLE = frozenset({"trajectory", "trajectoryerror", "ik", "ikerror", "unreachable", "unreachableerror",
                         "joint_limits", "workspace"})
 """Error codes meaning the commanded pose cannot be reached (not a contact outcome)."""
-KEYED_CATEGORIES = frozenset({"plug"})
-"""Parts whose key must be seen before grasping (its heading in the hand is fixed at grasp time)."""
+ROUND_ELONGATION = 1.5
+"""Below this major/minor sigma ratio a footprint is round: its outline gives no heading, so a key rib
+is the only thing that could (and it must be seen before the grasp fixes the part's heading in the hand)."""
+LONG_ELONGATION = 2.5
+"""Above this major/minor sigma ratio a part is long: carried over its target, it hides the opening."""
 LOOK_AROUND_YAW_DEG = (0.0, 60.0, 120.0, 180.0, -120.0, -60.0)
 """Wrist headings (``look_at`` on a round part: from base +x, not folded by a half turn) to look at a
 keyed part from before grasping it: the wrist camera sits off the tool axis, so six headings walk it
@@ -74,18 +82,32 @@ round six sides. (Looks through ``approach`` were folded onto the nearer grasp y
 camera on one half: seed 17's rib was never seen and its plug went in 180 deg off.)"""
 LOOK_STANDOFF_M = 0.08
 """Height above a keyed part's top while looking around it (the pick stays in fine mode)."""
-SURVEY_STANDOFF_M = 0.22
-"""Height over a slot from which the wrist camera sees it whole (its long axis across the image)."""
-LONG_PART_SIGMA_M = 0.025
-"""A part whose envelope's largest sigma exceeds this (a 9 cm bar) is long: see LONG_PART_STANDOFF_M."""
-LONG_PART_STANDOFF_M = 0.07
-"""Pick approach height over a long part, so its whole length shows in the near-zone view (and the
-tool stays within the planner's tau_m of the pick point, so the fine grasp follows)."""
-SURVEY_CATEGORIES = frozenset({"slot"})
-"""Targets to look at closely *before* the pick: a held bar hides the slot it is carried over, so its
-throat must be measured (near zone, unoccluded) while the gripper is still empty."""
+WRIST_VIEW_RATIO = (1.1, 1.47)
+"""Width of the wrist camera's view per metre of distance, across its short and its long image side
+(2 tan(fov / 2) of its 58 x 77 deg field of view): a sensor property."""
+SURVEY_MARGIN = 2.0
+"""The view's width over the target's length at the survey height: room for the camera's offset from
+the tool axis and the near zone's border cut (a viewing margin)."""
+PICK_VIEW_MAX_M = 0.07
+"""Highest pick approach over a part's top: the fine grasp follows only with the tool within the
+planner's tau_m (6 cm) of the grasp point, a centimetre or so below the top (a motion margin)."""
+SURVEY_STANDOFF_RANGE_M = (0.12, 0.3)
+"""Survey heights the near zone covers (closer, the rim is inside the camera's minimum range; higher,
+the target leaves the near zone): a sensor range."""
+PICK_STANDOFF_M = 0.05
+"""Pick approach height over a part's top (the fine grasp descends from there): a motion margin."""
+INSERT_APPROACH_M = 0.06
+"""Height of the held tip over the entry the coarse insert ends at: a motion margin."""
 YAW_SWEEP_DEG = (0.0, 12.0, -12.0, 24.0, -24.0, 30.0, -30.0)
 """Key yaw corrections tried in turn when the part rests on the rim and the edge reports no yaw error."""
+
+
+QUARTER_TURN_DEG = 90.0
+MAX_DEPTH_M = 0.15
+"""The catalogue's deepest insertion (``insert.depth``)."""
+FLOOR_MARGIN_M = 0.002
+"""An unmeasured floor is at least this far above the target's envelope bottom (a bore has a floor
+or the fixture a plate; the bound is only pushed to, never counted as reached)."""
 
 
 RELEASE_CALLS: tuple[dict[str, Any], ...] = ({"name": "release", "args": {"width": 0.08}},
@@ -115,13 +137,81 @@ def _keyed(obj: dict[str, Any]) -> bool:
     return any(isinstance(c, dict) and c.get("key_dir") is not None for c in obj.get("components") or [])
 
 
+def _sigma_xy(obj: dict[str, Any]) -> list[float] | None:
+    """The envelope's horizontal sigmas (major, minor), or None when the scene gives none."""
+    sig = obj.get("sigma_xy_m")
+    if isinstance(sig, list) and len(sig) >= 2 and all(isinstance(v, int | float) for v in sig[:2]):
+        return sorted((float(v) for v in sig[:2]), reverse=True)
+    return None
+
+
+def _elongation(obj: dict[str, Any]) -> float | None:
+    sig = _sigma_xy(obj)
+    return None if sig is None else sig[0] / max(sig[1], 1e-6)
+
+
+def _length_m(obj: dict[str, Any]) -> float:
+    """The part's longest horizontal size from its envelope (a solid's faces at EXTENT_SIGMA sigma)."""
+    sig = _sigma_xy(obj)
+    return 2.0 * EXTENT_SIGMA * sig[0] if sig is not None else 0.0
+
+
+def _target_of_pick(p: dict[str, Any], objs: dict[Any, dict[str, Any]]) -> dict[str, Any] | None:
+    """The object the picked part is to be inserted into next (the plan's following insert), if known."""
+    then = (p.get("TTP_motion") or {}).get("then") or []
+    nxt = next((t for t in then if isinstance(t, dict) and t.get("kind") == "insert"), None)
+    return objs.get(nxt.get("target_id")) if nxt else None
+
+
+def _needs_key_look(part: dict[str, Any], target: dict[str, Any] | None) -> bool:
+    """Whether to look round ``part`` for a key before grasping it: its footprint is round (its outline
+    gives no heading, so only a key rib would), and its target is not measured to be keyless (an
+    opening measured close up with no keyway)."""
+    el = _elongation(part)
+    if el is None or el >= ROUND_ELONGATION:
+        return False
+    if target is not None:
+        kinds = set(target.get("components_seen") or [c.get("kind") for c in target.get("components") or []
+                                                      if isinstance(c, dict)])
+        if kinds & set(OPENINGS) and "keyway" not in kinds:
+            return False
+    return True
+
+
+def _insert_depth(p: dict[str, Any], target: dict[str, Any]) -> tuple[float, bool]:
+    """The depth to insert to, and whether it was measured. Measured: rim to floor, an opening's
+    component at the rim and the floor's (``throat``) below it. Otherwise a bound: from the entry
+    down to just above the target envelope's bottom (no opening goes through its own fixture), which
+    the part is pushed towards until it stops on the floor (the edge reports that depth)."""
+    comps = [c for c in target.get("components") or [] if isinstance(c, dict) and isinstance(c.get("center"), list)]
+    rim = next((c for kind in OPENINGS[:2] for c in comps if c.get("kind") == kind), None)
+    floor = next((c for c in comps if c.get("kind") == "throat"), None)
+    if rim is not None and floor is not None:
+        d = float(rim["center"][2]) - float(floor["center"][2])
+        if d > 0.0:
+            return d, True
+    local = p.get("S_local") or {}
+    ee = ((local.get("robot") or {}).get("p_base_ee")) or None
+    rel = local.get("entry_minus_ee_m")
+    sz = _num(target, "sigma_z_m")
+    if isinstance(ee, list) and isinstance(rel, list) and "p_base" in target and sz is not None:
+        entry_z = float(ee[2]) + float(rel[2])
+        bottom_z = float(target["p_base"][2]) - EXTENT_SIGMA * sz
+        return _clamp(entry_z - bottom_z - FLOOR_MARGIN_M, 0.001, MAX_DEPTH_M), False
+    return MAX_DEPTH_M, False  # nothing to bound it by: push until the part stops
+
+
 FLOOR_AGREEMENT_M = 0.001
 """Two jams inside the entry this close in depth, the second pushed harder, are the opening's floor."""
 
 
-def _floor_depth(p: dict[str, Any], sub: dict[str, Any]) -> float | None:
-    """The depth at which this subtask's last two inserts both jammed after entering (the bore's floor,
-    measured by feedback: the bore's depth is not in the scene), or None when they disagree."""
+def _floor_depth(p: dict[str, Any], sub: dict[str, Any], measured: dict[str, Any]) -> float | None:
+    """The opening's floor measured by feedback (the scene did not measure it): the depth the last insert
+    stopped at after every back-off (``floor_depth_m``, the edge's), else the depth at which this
+    subtask's last two inserts both jammed after entering, or None when they disagree."""
+    floor = _num(measured, "floor_depth_m")
+    if floor is not None and floor > 0.0 and measured.get("entry_found") is True:
+        return floor
     own = [m for m in p.get("MSH_similar") or [] if m.get("subtask") == sub.get("id")
            and _args_of(m.get("calls") or [], "insert") is not None]
     depths = []
@@ -228,27 +318,31 @@ class OfflineVLM(VLM):
     # --- coarse -------------------------------------------------------------------------------
     @staticmethod
     def _survey(p: dict[str, Any], sub: dict[str, Any], objs: dict[Any, dict[str, Any]]) -> list[dict[str, Any]]:
-        """Before picking a part for a slot the edge has not measured yet, look at that slot up close."""
+        """Before picking a long part for a target the edge has not measured yet, look at that target up
+        close: carried over it, the part hides the opening, which must be measured while the gripper is
+        still empty."""
         if sub.get("kind") != "pick":
             return []
-        then = (p.get("TTP_motion") or {}).get("then") or []
-        nxt = next((t for t in then if isinstance(t, dict) and t.get("kind") == "insert"), None)
-        target = objs.get(nxt.get("target_id")) if nxt else None
-        if (not target or target.get("category") not in SURVEY_CATEGORIES or target.get("components_seen")
-                or "pixel_uv" in target):  # the 2D-only view has no near-zone parts to survey for
+        target = _target_of_pick(p, objs)
+        part = objs.get(sub.get("object_id")) or {}
+        if (not target or target.get("components_seen") or "pixel_uv" in target  # the 2D-only view: no near zone
+                or (_elongation(part) or 0.0) < LONG_ELONGATION):
             return []
         for m in p.get("MSH_similar") or []:  # this subtask's own motions are in the history
             done = _args_of(m.get("calls") or [], "look_at") if m.get("subtask") == sub.get("id") else None
             if done is not None and done.get("target_id") == target.get("id"):
                 return []  # looked once and measured nothing: go on with the pick
-        if target.get("yaw_deg") is None and "p_base" in target:
-            # Seen only from afar (no extent, so no long axis to turn the camera across): get a
+        if _sigma_xy(target) is None and "p_base" in target:
+            # Seen only from afar (no envelope, so no long axis to turn the camera across): get a
             # mid-zone view from above it first.
             x, y, z = target["p_base"]
             return [{"name": "move_to", "args": {"x": round(_clamp(x, -0.9, 0.9), 4), "y": round(_clamp(y, -0.9, 0.9), 4),
                                                  "z": round(_clamp(z + 0.3, -0.1, 1.2), 4), "speed": 0.6}},
                     {"name": "observe", "args": {"hold_s": 0.3}}]
-        return [{"name": "look_at", "args": {"target_id": target["id"], "standoff": SURVEY_STANDOFF_M,
+        # Its long axis across the image's long side, from where the view is SURVEY_MARGIN times its length.
+        lo, hi = SURVEY_STANDOFF_RANGE_M
+        standoff = _clamp(SURVEY_MARGIN * _length_m(target) / WRIST_VIEW_RATIO[0], lo, hi)
+        return [{"name": "look_at", "args": {"target_id": target["id"], "standoff": round(standoff, 3),
                                              "yaw_deg": 90.0, "speed": 0.5}},
                 {"name": "observe", "args": {"hold_s": 0.5}}]
 
@@ -257,14 +351,14 @@ class OfflineVLM(VLM):
         objs = {o.get("id"): o for o in sg.get("objects", []) if isinstance(o, dict)}
         survey = self._survey(p, sub, objs)
         if survey and survey[0]["name"] != "look_at":
-            return survey  # the slot seen only from afar: a mid-zone view first, the close look is asked for next
+            return survey  # the target seen only from afar: a mid-zone view first, the close look is asked for next
         goal_id = sub.get("target_id") if sub.get("kind") == "insert" else sub.get("object_id")
         o = objs.get(goal_id) or {}
         robot = sg.get("robot") or {}
         ee = robot.get("p_base_ee") or [0.3, 0.0, 0.4]
         failures = int(((p.get("SS_motion") or {}).get("current") or {}).get("failures", 0) or 0)
         speed = round(max(0.15, 0.6 / (1 + failures)), 2)  # slower after failed coarse moves
-        calls: list[dict[str, Any]] = list(survey)  # the close look at the slot, then on to the pick in one answer
+        calls: list[dict[str, Any]] = list(survey)  # the close look at the target, then on to the pick in one answer
         if not o:  # not in view: look again from above where it was last seen, or from higher up
             last = next((u for u in sg.get("unseen", []) if isinstance(u, dict) and u.get("id") == goal_id), None)
             if last and last.get("last_p_base"):
@@ -286,15 +380,17 @@ class OfflineVLM(VLM):
             calls.append({"name": "move_to", "args": {"x": round(_clamp(x, -0.9, 0.9), 4),
                                                       "y": round(_clamp(y, -0.9, 0.9), 4), "z": round(zs, 4),
                                                       "yaw_deg": round(_clamp(yaw, -180, 180), 1), "speed": speed}})
-        standoff = 0.06 if sub.get("kind") == "insert" else 0.05
-        if sub.get("kind") == "pick" and max(o.get("extent_m") or [0.0]) > LONG_PART_SIGMA_M:
-            standoff = LONG_PART_STANDOFF_M  # a bar seen from close is cut by the image border and the fingers
-        calls.append({"name": "approach", "args": {"object_id": goal_id, "standoff": standoff,
+        standoff = INSERT_APPROACH_M if sub.get("kind") == "insert" else PICK_STANDOFF_M
+        if sub.get("kind") == "pick":
+            # From close, a long part is cut by the image border and the fingers: approach from where its
+            # length fits the view's long side (no higher than the fine grasp can follow from).
+            standoff = _clamp(_length_m(o) / WRIST_VIEW_RATIO[1], PICK_STANDOFF_M, PICK_VIEW_MAX_M)
+        calls.append({"name": "approach", "args": {"object_id": goal_id, "standoff": round(standoff, 3),
                                                    "speed": min(0.4, speed)}})
         if sub.get("kind") == "pick":  # let the near-zone envelope settle on still frames before the grasp
             calls.append({"name": "observe", "args": {"hold_s": 0.3}})
-            if o.get("category") in KEYED_CATEGORIES and not o.get("components_seen"):
-                # Nothing of the part measured close up: where its key faces is unknown, so the first looks
+            if not o.get("components_seen") and _needs_key_look(o, _target_of_pick(p, objs)):
+                # Nothing of the part measured close up: where a key would face is unknown, so the first looks
                 # around it belong to this answer (the fine answer grasps once the scene shows the key).
                 calls += _looks(goal_id, LOOK_AROUND_YAW_DEG[:LOOKS_PER_ANSWER])
         return calls
@@ -302,22 +398,26 @@ class OfflineVLM(VLM):
     # --- fine pick -----------------------------------------------------------------------------
     def _fine_pick(self, p: dict[str, Any], sub: dict[str, Any]) -> list[dict[str, Any]]:
         held = (p.get("S_local") or {}).get("held") or {}
-        sig = held.get("sigma_xy_m") or (held.get("extent_m") or [0.02, 0.01, 0.005])[1:]
-        width = _clamp(2.0 * math.sqrt(3.0) * float(min(sig[:2])), 0.005, 0.075)  # box: width = sqrt(12) sigma
+        sig = _sigma_xy(held)
+        # Across the narrow side: a solid's faces are EXTENT_SIGMA sigma from its centre (common/geometry);
+        # with no envelope the width is unknown (0: open fully, no width check).
+        width = _clamp(2.0 * EXTENT_SIGMA * sig[1], 0.005, 0.075) if sig is not None else 0.0
         force, yaw = 20.0, 0.0
         for m in p.get("MSH_similar") or []:
             g = _args_of(m.get("calls") or [], "grasp")
             if g and m.get("status") == "succeeded" and m.get("subtask") != sub.get("id"):
-                width, force = float(g.get("width", width)), float(g.get("force", force))
+                force = float(g.get("force", force))  # the force carries over; the width is this part's own
         last = (p.get("D_t") or {}).get("last") or {}
         measured = flat_measured(last.get("measured") or {})
         prev = _args_of(last.get("calls") or [], "grasp")
         calls: list[dict[str, Any]] = []
         keyed = _keyed(held)
+        sg = p.get("S_global") or {}
+        objs = {o.get("id"): o for o in sg.get("objects", []) if isinstance(o, dict)}
         # Without feedback (the w/o-interaction ablation sends no D_t at all) there is no telling
         # which side the last look saw, so the part is grasped at once: a single shot.
-        if prev is None and not keyed and held.get("category") in KEYED_CATEGORIES and p.get("D_t"):
-            # A plug's key rib faces one way and no single view shows every side: turn the wrist
+        if prev is None and not keyed and _needs_key_look(held, _target_of_pick(p, objs)) and p.get("D_t"):
+            # A round part's key rib would face one way and no single view shows every side: turn the wrist
             # (its camera sits off the TCP axis) over the part, one look per step, until the
             # scene shows the rib or every side was seen; then grasp.
             looked = _args_of(last.get("calls") or [], "observe") is not None
@@ -330,9 +430,14 @@ class OfflineVLM(VLM):
             yaw = _clamp(float(prev.get("yaw_deg", 0.0)) - (_num(measured, "grasp_yaw_error_deg", 0.0) or 0.0), -180, 180)
             force = float(prev.get("force", force))
             if _error_code(last) in {"collision", "over_force", "contact"}:
-                # the fingers hit the part on the way down: get clear, then open fully (width 0 = unknown)
+                # The fingers hit something on the way down: get clear first. A round or square footprint
+                # is grasped turned a quarter turn (the fingers' footprint moves off what they hit); a
+                # long one only across its narrow side, so there fully open (width 0: no width check).
                 calls.append({"name": "retreat", "args": {"dz": 0.05, "speed": 0.3}})
-                width = 0.0
+                if (_elongation(held) or 0.0) < ROUND_ELONGATION and width > 0.0:
+                    yaw = _clamp(yaw + QUARTER_TURN_DEG if yaw <= 0.0 else yaw - QUARTER_TURN_DEG, -180, 180)
+                else:
+                    width = 0.0
             else:
                 force = _clamp(force + 10.0, 5.0, 70.0)
                 seen = _num(measured, "grasp_width_m")  # fingers closed on nothing (~0) or wide open say nothing
@@ -351,28 +456,25 @@ class OfflineVLM(VLM):
         if seated:
             return list(RELEASE_CALLS)
         target = (p.get("S_local") or {}).get("target") or {}
-        category = target.get("category", "")
         # With the keyway perceived, the edge turns the held key onto it (the key's heading in the
         # hand was fixed when the part was grasped), so only a fine sweep is left to do.
         sweep = KEYED_SWEEP_DEG if _keyed(target) else YAW_SWEEP_DEG
-        st: dict[str, Any] = {"depth": DEPTH_M.get(category, 0.015), "max_force": 15.0, "search": "spiral",
+        depth, measured_depth = _insert_depth(p, target)
+        st: dict[str, Any] = {"depth": depth, "max_force": 15.0, "search": "spiral",
                               "search_radius": 0.002, "offset_x": 0.0, "offset_y": 0.0, "yaw_offset_deg": 0.0}
-        if category == "slot":
-            # The V-guides centre a bar across the slot; along it only the end walls' clearance is
-            # left, so the search sweeps the slot's length. The depth is rim to pocket floor when
-            # both were measured (slot component at the rim, throat component on the floor).
+        comps = {c.get("kind") for c in target.get("components") or [] if isinstance(c, dict)}
+        if next((k for k in OPENINGS if k in comps), None) == "slot":  # the measured opening's kind
+            # A slot's V-guides centre a bar across it; along it only the end walls' clearance is
+            # left, so the search sweeps the slot's length (at most the catalogue's search radius).
             st["search"], st["search_radius"] = "slot", 0.006
-            comps = {c.get("kind"): c for c in target.get("components") or [] if isinstance(c, dict)}
-            if "slot" in comps and "throat" in comps:
-                st["depth"] = float(comps["slot"]["center"][2]) - float(comps["throat"]["center"][2])
         for m in p.get("MSH_similar") or []:  # start from the newest similar success
             a = _args_of(m.get("calls") or [], "insert")
             if a and m.get("status") == "succeeded" and m.get("subtask") != sub.get("id"):
-                st.update({k: a[k] for k in st if k in a})
+                st.update({k: a[k] for k in st if k in a and k != "depth"})  # the depth is this target's own
         base_yaw = float(st["yaw_offset_deg"])
         prev = _args_of(last.get("calls") or [], "insert")
         if prev is not None:
-            st.update({k: prev[k] for k in st if k in prev})
+            st.update({k: prev[k] for k in st if k in prev and (k != "depth" or not measured_depth)})
             dx, dy = _num(measured, "search_offset_x_m"), _num(measured, "search_offset_y_m")
             yaw_err = _num(measured, "yaw_error_deg")
             # resting on the rim above the entry, with no lateral or yaw hint: the key is likely off
@@ -402,18 +504,15 @@ class OfflineVLM(VLM):
                    or (_num(measured, "jams", 0.0) or 0.0) > 0)
             if jam:
                 st["max_force"] = float(st["max_force"]) + 5.0
-                floor = _floor_depth(p, sub)
-                if floor is not None:  # the part stops at the same depth however hard it is pushed
+                floor = _floor_depth(p, sub, measured)
+                if floor is not None and not measured_depth:  # it stops at one depth however hard it is pushed
                     st["depth"] = floor
-            depth_done = _num(measured, "achieved_depth_m")
-            if depth_done is not None and not jam and depth_done > 0.8 * float(st["depth"]):
-                st["depth"] = float(st["depth"]) * 1.2
         st["offset_x"] = round(_clamp(float(st["offset_x"]), -0.01, 0.01), 5)
         st["offset_y"] = round(_clamp(float(st["offset_y"]), -0.01, 0.01), 5)
         st["yaw_offset_deg"] = round(_clamp(float(st["yaw_offset_deg"]), -30.0, 30.0), 2)
         st["search_radius"] = round(_clamp(float(st["search_radius"]), 0.0, 0.006), 5)
         st["max_force"] = round(_clamp(float(st["max_force"]), 1.0, 40.0), 1)
-        st["depth"] = round(_clamp(float(st["depth"]), 0.001, 0.05), 4)
+        st["depth"] = round(_clamp(float(st["depth"]), 0.001, MAX_DEPTH_M), 4)
         align = {"target_id": tid, "standoff": 0.01, "offset_x": st["offset_x"], "offset_y": st["offset_y"],
                  "yaw_offset_deg": st["yaw_offset_deg"]}
         # Release and retreat ride on the same goal: the edge runs them only if the insert succeeded (a goal

@@ -15,7 +15,9 @@ so the per-cycle cost is one Pinocchio Jacobian and a 6x6 solve.
 3. *compliant insertion*: advance along ``a`` while ``F_ax`` stays under ``max_force``,
    yielding sideways to lateral force (``v_lat = c f_lat``);
 4. *jam*: no depth progress for ``jam_time_s`` at the force limit backs off
-   ``jam_backoff_m`` and retries, up to ``max_jams`` times. A part that went in without
+   ``jam_backoff_m`` and retries, up to ``max_jams`` times; when every retry stopped within half a
+   back-off of the same depth, that depth is reported as ``floor_depth_m`` (the opening's floor,
+   when the commanded depth was only a bound on it). A part that went in without
    touching the rim and stops where it first touched has reached the bottom
    (``bottomed``; its depth is then measured from the perceived entry, not from contact).
 
@@ -146,7 +148,8 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
     u, v = _basis(a)
     meas: dict[str, float | bool] = {"entry_found": False, "jams": 0, "max_force_n": 0.0}
     p_cmd = np.asarray(p_tcp_start, dtype=float).copy()
-    t_budget = int(g.max_fine_s / dt)
+    # The budget is for contact, search and jams; travelling the depth itself comes on top of it.
+    t_budget = int((g.max_fine_s + depth / g.insert_speed_mps) / dt)
     cycles = 0
 
     def tick(p: FloatArray) -> tuple[RobotState, float, FloatArray]:
@@ -223,6 +226,7 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
 
     # 3./4. compliant insertion with jam back-off
     best, since_best = 0.0, 0
+    stops: list[float] = []
     jam_cycles = int(g.jam_time_s / dt)
     direct = p_ref is expected_entry_tcp
     first_stop = float((st.T_base_ee[:3, 3] - p_ref) @ a)
@@ -244,6 +248,11 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
                 meas["bottomed"] = True
                 break
             meas["jams"] = int(meas["jams"]) + 1
+            stops.append(achieved)
+            if len(stops) > 1 and max(stops) - min(stops) <= g.jam_backoff_m / 2:
+                meas["floor_depth_m"] = max(stops)
+            else:
+                meas.pop("floor_depth_m", None)
             if int(meas["jams"]) > g.max_jams:
                 raise ContactError(f"jammed at {achieved * 1e3:.1f} mm of {depth * 1e3:.1f} mm after "
                                    f"{g.max_jams} back-offs", "jammed", dict(meas))

@@ -1,4 +1,5 @@
-"""Offline policy for keyed parts: look around a plug before grasping it; fine key sweep at a keyway."""
+"""Offline policy for keyed parts: look around a round part before grasping it (its outline gives no
+heading, a key rib would); fine key sweep at a keyway."""
 
 from __future__ import annotations
 
@@ -17,7 +18,8 @@ def _pick(held: dict[str, Any], last_calls: list[dict[str, Any]] | None) -> list
 
 
 def test_plug_is_looked_at_from_around_then_grasped() -> None:
-    plug = {"id": 0, "category": "plug", "extent_m": [0.016, 0.016, 0.045], "components": []}
+    plug = {"id": 0, "category": "plug", "extent_m": [0.045, 0.016, 0.016], "sigma_xy_m": [0.016, 0.015],
+            "components": []}
     calls = _pick(plug, [{"name": "approach", "args": {"object_id": 0, "standoff": 0.05, "yaw_deg": 0.0}}])
     seen = []
     for _ in range(len(LOOK_AROUND_YAW_DEG) // LOOKS_PER_ANSWER):  # several looks per answer: fewer model calls
@@ -29,7 +31,8 @@ def test_plug_is_looked_at_from_around_then_grasped() -> None:
 
 
 def test_the_coarse_pick_of_a_plug_not_measured_close_up_looks_around_it_in_the_same_answer() -> None:
-    plug = {"id": 0, "category": "plug", "p_base": [0.5, 0.1, 0.03], "extent_m": [0.01, 0.01, 0.02], "yaw_deg": 0.0}
+    plug = {"id": 0, "category": "plug", "p_base": [0.5, 0.1, 0.03], "extent_m": [0.02, 0.01, 0.01], "yaw_deg": 0.0,
+            "sigma_xy_m": [0.01, 0.01]}
     p: dict[str, Any] = {"S_global": {"objects": [plug], "robot": {"p_base_ee": [0.3, 0.0, 0.4]}}}
     names = [c["name"] for c in OfflineVLM()._coarse(p, SUB)]  # noqa: SLF001
     assert names == ["move_to", "approach", "observe", *["look_at", "observe"] * LOOKS_PER_ANSWER]
@@ -39,10 +42,24 @@ def test_the_coarse_pick_of_a_plug_not_measured_close_up_looks_around_it_in_the_
 
 
 def test_plug_showing_its_rib_and_other_parts_are_grasped_at_once() -> None:
-    keyed = {"id": 0, "category": "plug", "components": [{"kind": "rib", "key_dir": [1.0, 0.0, 0.0]}]}
-    bar = {"id": 0, "category": "truss_bar", "components": []}
+    keyed = {"id": 0, "category": "plug", "sigma_xy_m": [0.01, 0.01],
+             "components": [{"kind": "rib", "key_dir": [1.0, 0.0, 0.0]}]}
+    bar = {"id": 0, "category": "truss_bar", "sigma_xy_m": [0.03, 0.005], "components": []}
     assert [c["name"] for c in _pick(keyed, None)] == ["grasp"]
     assert [c["name"] for c in _pick(bar, None)] == ["grasp"]
+
+
+def test_the_look_around_follows_the_footprint_not_the_category() -> None:
+    """Any round part is looked round (a key rib is the only heading it could have), whatever it is called;
+    not when its target was measured close up and has an opening with no keyway."""
+    peg = {"id": 0, "category": "unknown", "sigma_xy_m": [0.006, 0.006], "components": []}
+    approach = [{"name": "approach", "args": {"object_id": 0, "standoff": 0.05, "yaw_deg": 0.0}}]
+    assert _pick(peg, approach)[0]["name"] == "look_at"
+    keyless = {"id": 1, "category": "receptacle", "components_seen": ["bore"]}
+    p: dict[str, Any] = {"S_local": {"held": peg}, "S_global": {"objects": [keyless]},
+                         "TTP_motion": {"then": [{"kind": "insert", "target_id": 1}]},
+                         "D_t": {"last": {"status": "succeeded", "calls": approach, "measured": {}}}}
+    assert [c["name"] for c in OfflineVLM()._fine_pick(p, SUB)] == ["grasp"]  # noqa: SLF001
 
 
 def test_key_sweep_is_fine_when_the_keyway_is_perceived() -> None:
