@@ -107,7 +107,7 @@ class FunctionSpec:
         raise KeyError(name)
 
     def signature(self) -> str:
-        """One line for prompts: ``insert(target_id:int, depth:float[0.001,0.05] m=...)``."""
+        """One line for prompts: ``insert(target_id:int, depth:float[0.001,0.15] m=...)``."""
         parts = []
         for a in self.args:
             rng = f"[{a.lo:g},{a.hi:g}]" if a.lo is not None and a.hi is not None else ""

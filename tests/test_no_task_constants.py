@@ -22,7 +22,6 @@ import re
 from pathlib import Path
 
 import pytest
-
 from progvlm.common.vocabulary import CATEGORIES, NOUNS
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -25,8 +25,10 @@ from progvlm.common.actions import ValidatedCall
 from progvlm.common.errors import SafetyRefusal
 from progvlm.common.messages import SceneGraph
 from progvlm.edge.control.kinematics import FloatArray
+from progvlm.edge.control.obstacles import FINGER_CLEAR_M, finger_clearance_m
 from progvlm.edge.control.targets import (
     INSERT_STANDOFF_M,
+    ROUND_ELONGATION,
     CallPlan,
     Held,
     ObjectGeometry,
@@ -38,6 +40,7 @@ from progvlm.edge.control.targets import (
     grasp_yaw,
     look_yaw,
     object_geometry,
+    open_width,
     tcp_down,
     tcp_yaw,
 )
@@ -69,6 +72,21 @@ def _over_centre(geo: ObjectGeometry, T0: FloatArray, pred: Predicted, standoff:
     yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(yaw_deg))
     tip = pred.held.tip_below_tcp_m if pred.held is not None else 0.0
     return tcp_down(np.array([geo.center[0], geo.center[1], geo.top_z + standoff + tip]), yaw)
+
+
+def _clear_grasp_yaw(yaw: float, geo: ObjectGeometry, z: float, width: float, scene: SceneGraph | None,
+                     floor_z: float | None) -> float:
+    """``yaw``, unless the open fingers there would come down on another object: then, for a footprint
+    that is as wide one way as the other (round, square, hexagonal: ``ROUND_ELONGATION``), a quarter turn
+    when that is clearer. (The path down is checked for the hand's box; the fingers' footprint at the
+    grasp pose is what lands on a neighbour standing close, family seed 0's distractor.)"""
+    skip = {geo.id}
+    p = np.array([geo.center[0], geo.center[1], z])
+    gap = finger_clearance_m(p, yaw, open_width(width), scene, skip, floor_z)
+    if gap >= FINGER_CLEAR_M or geo.elongation >= ROUND_ELONGATION:
+        return yaw
+    turned = yaw + math.pi / 2
+    return turned if finger_clearance_m(p, turned, open_width(width), scene, skip, floor_z) > gap else yaw
 
 
 def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, floor_z: float | None = None) -> CallPlan:
@@ -105,8 +123,9 @@ def resolve(call: ValidatedCall, scene: SceneGraph | None, pred: Predicted, floo
         if pred.held is not None:
             raise SafetyRefusal("bad_argument", f"grasp: the gripper already holds object {pred.held.object_id}")
         geo = _geometry(scene, a.integer("object_id"), floor_z)
-        yaw = grasp_yaw(tcp_yaw(T0), geo, math.radians(a.number("yaw_deg")))
         z = grasp_height(geo)
+        yaw = _clear_grasp_yaw(grasp_yaw(tcp_yaw(T0), geo, math.radians(a.number("yaw_deg"))), geo, z,
+                               a.number("width"), scene, floor_z)
         T_grasp = tcp_down(np.array([geo.center[0], geo.center[1], z]), yaw)
         T_pre, T_lift = T_grasp.copy(), T_grasp.copy()
         T_pre[2, 3] += PREGRASP_M

@@ -42,7 +42,7 @@ from progvlm.edge.control.kinematics import FloatArray, Fr3Kinematics, pose_erro
 from progvlm.edge.control.motion import Brake, JointTrajectory, plan_cartesian_line, plan_joint_trajectory
 from progvlm.edge.control.obstacles import via_poses
 from progvlm.edge.control.report import Measured, Progress, Report, failure
-from progvlm.edge.control.targets import Held, ObjectGeometry, Predicted, entry_point
+from progvlm.edge.control.targets import Held, ObjectGeometry, Predicted, entry_point, open_width
 from progvlm.edge.interfaces import Robot, RobotState
 
 log = logging.getLogger(__name__)
@@ -310,7 +310,7 @@ class Executor:
         a = call
         T_pre, T_grasp, T_lift = poses
         width = a.number("width")
-        self.robot.gripper_move(min(0.08, max(width + 0.03, 0.04)) if width > 0 else 0.08)
+        self.robot.gripper_move(open_width(width))
         self.move_coarse(T_pre, 0.5, scene, exclude=geo)
         self.move_line(T_grasp, 0.3)
         ok = self.robot.gripper_grasp(width, a.number("force"), epsilon_m=self.config.grasp_width_tol_m if width
@@ -326,6 +326,17 @@ class Executor:
         assert after is not None and after.held is not None
         self.held = replace(after.held, width_m=g.width_m, T_base_tcp_grasp=self.robot.state().T_base_ee.copy())
         self.move_line(T_lift, 0.5)
+        # Verified again once lifted: a part held by an edge or pinned by a neighbour stays behind, and
+        # the fingers then close on nothing (or the force drops). Carrying on as if it were held would
+        # take an empty gripper to the target.
+        g = self.robot.state().gripper
+        meas["lifted_finger_width_m"] = g.width_m
+        if g.width_m < meas["finger_width_m"] - self.config.grasp_width_tol_m / 2 or g.force_n < self.config.min_grasp_force_n:
+            self.held = None
+            self.robot.gripper_move(0.08)
+            raise ContactError(f"grasp lost on the lift: fingers at {g.width_m * 1e3:.1f} mm (closed at "
+                               f"{meas['finger_width_m'] * 1e3:.1f} mm), force {g.force_n:.1f} N", "grasp_failed",
+                               dict(meas))
         return meas
 
     def _insert(self, call: ValidatedCall, poses: list[FloatArray], geo: ObjectGeometry | None) -> Measured:

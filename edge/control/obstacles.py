@@ -47,3 +47,42 @@ def via_poses(T_from: FloatArray, T_to: FloatArray, scene: SceneGraph | None, sk
     up, over = T_from.copy(), T_to.copy()
     up[2, 3], over[2, 3] = z, z
     return [up, over]
+
+
+FINGER_HALF_M = np.array([0.011, 0.0045, 0.027])
+"""Half sizes of one Franka Hand finger (along the TCP's x, y, z), about those of its drawing, and ..."""
+FINGER_CENTER_ABOVE_TCP_M = 0.018
+"""... the height of a finger's centre over the TCP (the fingertip centre)."""
+FINGER_CLEAR_M = 0.003
+"""Least gap between an open finger and another object's envelope box for a grasp pose to count as clear."""
+
+
+def finger_clearance_m(p_tcp: FloatArray, yaw: float, open_width_m: float, scene: SceneGraph | None,
+                       skip_ids: set[int], floor_z: float | None = None) -> float:
+    """The least horizontal gap between the open fingers at a grasp pose (TCP at ``p_tcp`` turned ``yaw``,
+    fingers ``open_width_m`` apart along the TCP's y) and any other object whose envelope box reaches up
+    to them; negative when a finger overlaps one, ``inf`` when nothing is near."""
+    if scene is None:
+        return math.inf
+    c, s = math.cos(yaw), math.sin(yaw)
+    x_dir, y_dir = np.array([c, s]), np.array([s, -c])  # the TCP's x and y in the base frame (tcp_down)
+    # A finger's footprint as points on its outline and inside it: an envelope box is convex, so a
+    # box that overlaps the footprint contains one of these or lies within the sample spacing of one.
+    u = np.linspace(-1.0, 1.0, 5)[:, None, None] * FINGER_HALF_M[0] * x_dir
+    v = np.linspace(-1.0, 1.0, 3)[None, :, None] * FINGER_HALF_M[1] * y_dir
+    pad = (u + v).reshape(-1, 2)
+    offset = (open_width_m / 2 + FINGER_HALF_M[1]) * y_dir
+    points = np.vstack([p_tcp[:2] + offset + pad, p_tcp[:2] - offset + pad])
+    tip_z = float(p_tcp[2]) + FINGER_CENTER_ABOVE_TCP_M - FINGER_HALF_M[2]
+    gap = math.inf
+    for obj in scene.objects:
+        if obj.id in skip_ids:
+            continue
+        box = geometry.extent(obj, floor_z)
+        if box.top_z <= tip_z:
+            continue  # below the fingertips
+        outside = np.abs(points - box.center_base[:2]) - box.half_extents_m[:2]
+        d = np.where(np.all(outside < 0.0, axis=1), outside.max(axis=1),
+                     np.linalg.norm(np.clip(outside, 0.0, None), axis=1))
+        gap = min(gap, float(d.min()))
+    return gap

@@ -181,6 +181,17 @@ def look_yaw(current_yaw: float, geo: ObjectGeometry, heading: float) -> float:
     return grasp_yaw(current_yaw, geo, heading)
 
 
+MAX_OPEN_M = 0.08
+"""The Franka Hand's largest opening."""
+OPEN_MARGIN_M = 0.03
+"""How much wider than the part the fingers open before a grasp (and no narrower than 4 cm): a margin."""
+
+
+def open_width(width_m: float) -> float:
+    """How wide the fingers open over a part ``width_m`` wide (0: unknown, fully open)."""
+    return min(MAX_OPEN_M, max(width_m + OPEN_MARGIN_M, 0.04)) if width_m > 0 else MAX_OPEN_M
+
+
 def grasp_height(geo: ObjectGeometry) -> float:
     height = 2.0 * float(geo.half_extents[2])
     return max(geo.top_z - float(np.clip(0.33 * height, 0.005, 0.015)), geo.bottom_z + TABLE_CLEARANCE_M)

@@ -37,7 +37,7 @@ def test_coarse_and_fine_sections(planner: Planner) -> None:
     system = coarse.messages[0]["content"]
     assert system == fine.messages[0]["content"]  # one system prefix for both modes: the prompt cache keeps it
     assert "move_to(x:float[0.2,0.8] m" in system and "[coarse only]" in system.split("move_to(")[1].split("\n")[0]
-    assert "insert(target_id:object_id, depth:float[0.001,0.05] m" in system
+    assert "insert(target_id:object_id, depth:float[0.001,0.15] m" in system
     assert {t["function"]["name"] for t in fine.tools} >= {"align", "insert", "grasp"}
     schema = prompts.output_schema("fine")
     assert schema["additionalProperties"] is False and schema["required"] == ["calls"]
