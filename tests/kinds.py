@@ -41,6 +41,7 @@ MODULES: dict[str, Kind] = {
     "cloud/test_cloud_node.py": "integration",
     "cloud/test_cloud_fleet.py": "integration",
     "cloud/test_cloud_fleet_netns.py": "integration",
+    "cloud/test_cloud_offline_depth.py": "unit",
     "cloud/test_cloud_offline_keyed.py": "unit",
     "cloud/test_cloud_offline_survey.py": "unit",
     "cloud/test_cloud_parsing.py": "unit",

@@ -267,3 +267,34 @@ def test_via_points_clear_the_real_top_of_a_post_not_its_box_top() -> None:
     T_from, T_to = tcp_down(np.array([0.45, 0.0, 0.12]), 0.0), tcp_down(np.array([0.65, 0.0, 0.12]), 0.0)
     vias = via_poses(T_from, T_to, scene, set(), 0.0, 0.05, 0.0)
     assert vias and all(T[2, 3] >= 0.104 + 0.05 - 1e-3 for T in vias), [T[2, 3] for T in vias]
+
+
+def test_a_grasp_whose_fingers_would_land_on_a_neighbour_turns_a_quarter_turn() -> None:
+    """A round part with a block standing close along the fingers' closing direction: at the usual yaw
+    one finger comes down on the block (family seed 0 closed on such a distractor and carried it off);
+    a quarter turn round the fingers close across the free direction. With nothing near, no turn."""
+    from progvlm.common.messages import SceneGraph, SceneObject
+    from progvlm.edge.control.calls import resolve
+    from progvlm.edge.control.obstacles import FINGER_CLEAR_M, finger_clearance_m
+    from progvlm.edge.control.targets import Predicted, open_width, tcp_yaw
+
+    def box(i: int, xyz: tuple[float, float, float], half: tuple[float, float, float]) -> SceneObject:
+        return SceneObject(id=i, category="unknown", mean=list(xyz), zone="near",
+                           cov=np.diag([(h / math.sqrt(3.0)) ** 2 for h in half]))  # type: ignore[arg-type]
+
+    part = box(1, (0.5, 0.0, 0.02), (0.008, 0.0079, 0.02))
+    call = validate_call({"name": "grasp", "args": {"object_id": 1, "width": 0.016, "force": 20.0}}, "fine")
+    pred = Predicted(tcp_down(np.array([0.5, 0.0, 0.1]), 0.0), None)
+    free = resolve(call, SceneGraph(seq=1, focus=[0.5, 0.0, 0.0], T_base_ee=np.eye(4), objects=[part]), pred, 0.0)
+    yaw0 = tcp_yaw(free.poses[1])
+    # the block beside the part, where the TCP's y (the closing direction) points at yaw0
+    y_dir = np.array([math.sin(yaw0), -math.cos(yaw0)])
+    cx, cy = np.array([0.5, 0.0]) + 0.03 * y_dir
+    block = box(2, (float(cx), float(cy), 0.02), (0.01, 0.01, 0.02))
+    scene = SceneGraph(seq=1, focus=[0.5, 0.0, 0.0], T_base_ee=np.eye(4), objects=[part, block])
+    p = free.poses[1][:3, 3]
+    assert finger_clearance_m(p, yaw0, open_width(0.016), scene, {1}, 0.0) < 0.0
+    plan = resolve(call, scene, pred, 0.0)
+    yaw = tcp_yaw(plan.poses[1])
+    assert abs(math.cos(yaw - yaw0)) < 1e-6  # a quarter turn
+    assert finger_clearance_m(plan.poses[1][:3, 3], yaw, open_width(0.016), scene, {1}, 0.0) >= FINGER_CLEAR_M

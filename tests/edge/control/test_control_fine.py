@@ -58,6 +58,8 @@ def test_a_shallow_bore_jams_backs_off_and_gives_up() -> None:
     assert info.value.code == "jammed"
     assert info.value.measured["jams"] == ControlConfig().fine.max_jams + 1
     assert info.value.measured["max_force_n"] <= 15.0 * 1.5
+    # it stopped on the floor after every back-off: that depth is the bore's (the cloud's next try goes there)
+    assert abs(info.value.measured["floor_depth_m"] - 0.006) < 0.0015
 
 
 def test_bottoming_out_within_a_millimetre_counts_as_seated() -> None:
