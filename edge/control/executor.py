@@ -316,6 +316,7 @@ class Executor:
         ok = self.robot.gripper_grasp(width, a.number("force"), epsilon_m=self.config.grasp_width_tol_m if width
                                       else 0.04)
         g = self.robot.state().gripper
+        closed_m = g.width_m
         meas: Measured = {"finger_width_m": g.width_m, "grip_force_n": g.force_n}
         width_ok = abs(g.width_m - width) <= self.config.grasp_width_tol_m if width > 0 else 0.002 < g.width_m < 0.078
         if not (ok and width_ok and g.force_n >= self.config.min_grasp_force_n):
@@ -331,11 +332,11 @@ class Executor:
         # take an empty gripper to the target.
         g = self.robot.state().gripper
         meas["lifted_finger_width_m"] = g.width_m
-        if g.width_m < meas["finger_width_m"] - self.config.grasp_width_tol_m / 2 or g.force_n < self.config.min_grasp_force_n:
+        if g.width_m < closed_m - self.config.grasp_width_tol_m / 2 or g.force_n < self.config.min_grasp_force_n:
             self.held = None
             self.robot.gripper_move(0.08)
             raise ContactError(f"grasp lost on the lift: fingers at {g.width_m * 1e3:.1f} mm (closed at "
-                               f"{meas['finger_width_m'] * 1e3:.1f} mm), force {g.force_n:.1f} N", "grasp_failed",
+                               f"{closed_m * 1e3:.1f} mm), force {g.force_n:.1f} N", "grasp_failed",
                                dict(meas))
         return meas
 
