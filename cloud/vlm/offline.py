@@ -85,9 +85,10 @@ LOOK_STANDOFF_M = 0.08
 WRIST_VIEW_RATIO = (1.1, 1.47)
 """Width of the wrist camera's view per metre of distance, across its short and its long image side
 (2 tan(fov / 2) of its 58 x 77 deg field of view): a sensor property."""
-SURVEY_MARGIN = 2.0
+SURVEY_MARGIN = 2.3
 """The view's width over the target's length at the survey height: room for the camera's offset from
-the tool axis and the near zone's border cut (a viewing margin)."""
+the tool axis and the near zone's border cut (a viewing margin; at 2.0 the truss's second slot, seen
+from 19.5 cm, had its long axis read a quarter turn off, dev seed 0)."""
 PICK_VIEW_MAX_M = 0.07
 """Highest pick approach over a part's top: the fine grasp follows only with the tool within the
 planner's tau_m (6 cm) of the grasp point, a centimetre or so below the top (a motion margin)."""
@@ -383,8 +384,9 @@ class OfflineVLM(VLM):
         standoff = INSERT_APPROACH_M if sub.get("kind") == "insert" else PICK_STANDOFF_M
         if sub.get("kind") == "pick":
             # From close, a long part is cut by the image border and the fingers: approach from where its
-            # length fits the view's long side (no higher than the fine grasp can follow from).
-            standoff = _clamp(_length_m(o) / WRIST_VIEW_RATIO[1], PICK_STANDOFF_M, PICK_VIEW_MAX_M)
+            # length fits the view whichever way it lies across the image (no higher than the fine grasp
+            # can follow from).
+            standoff = _clamp(_length_m(o) / WRIST_VIEW_RATIO[0], PICK_STANDOFF_M, PICK_VIEW_MAX_M)
         calls.append({"name": "approach", "args": {"object_id": goal_id, "standoff": round(standoff, 3),
                                                    "speed": min(0.4, speed)}})
         if sub.get("kind") == "pick":  # let the near-zone envelope settle on still frames before the grasp
