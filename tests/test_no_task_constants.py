@@ -65,6 +65,11 @@ CONSTANTS: dict[tuple[str, str], str] = {
     ("edge/control/motion.py", "_ROT_RADIUS_M"): "lever arm converting rotation to Cartesian distance for timing",
     ("edge/control/targets.py", "TABLE_CLEARANCE_M"): "fingertip clearance above the support plane: a robot margin",
     ("edge/control/targets.py", "INSERT_STANDOFF_M"): "height above the entry an insertion starts from: a motion margin",
+    ("edge/control/targets.py", "MAX_OPEN_M"): "Franka Hand maximum opening (datasheet)",
+    ("edge/control/targets.py", "OPEN_MARGIN_M"): "how much wider than the part the fingers open: a motion margin",
+    ("edge/control/obstacles.py", "FINGER_HALF_M"): "Franka Hand finger size (its drawing)",
+    ("edge/control/obstacles.py", "FINGER_CENTER_ABOVE_TCP_M"): "Franka Hand finger position over the TCP (its drawing)",
+    ("edge/control/obstacles.py", "FINGER_CLEAR_M"): "least finger gap to a neighbour at a grasp pose: a motion margin",
     ("edge/control/targets.py", "ROUND_ELONGATION"): "principal-sigma ratio below which a footprint has no heading",
     ("edge/devices/franky_robot.py", "MAX_WIDTH_M"): "Franka Hand maximum opening (datasheet)",
     ("edge/loops.py", "OBSERVE_FRAMES"): "frames an observe call waits for",
@@ -201,6 +206,7 @@ INLINE: dict[tuple[str, str], tuple[frozenset[float], str]] = {
     ("edge/control/targets.py", "grasp_height"): (
         frozenset({0.005, 0.015, 0.33}), "finger pad margins: grasp a third of the way down, 5-15 mm clear"),
     ("edge/control/targets.py", "tcp_down"): (frozenset(), "matrix indices"),
+    ("edge/control/targets.py", "open_width"): (frozenset({0.04}), "the fingers open at least 4 cm: a motion margin"),
 }
 
 
