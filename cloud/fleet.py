@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from progvlm.cloud.config import PlannerConfig
+from progvlm.cloud.prompts import counting_method
 from progvlm.cloud.robot_desk import RobotDesk
 from progvlm.cloud.vlm.base import VLM
 from progvlm.cloud.vlm.registry import VLMS, make_vlm
@@ -87,6 +88,8 @@ class FleetWorker:
                 "plan_p50_s": round(lat[len(lat) // 2], 4) if lat else None,
                 "plan_p99_s": round(lat[min(len(lat) - 1, int(0.99 * len(lat)))], 4) if lat else None,
                 "plan_s": [round(x, 4) for x in desk.latencies_s[-1000:]],
+                "scenes_received": desk.link.scenes_received if desk.link is not None else 0,
+                "scenes_missed": desk.link.scenes_missed if desk.link is not None else 0,
             }
         return {"worker": self.worker, "robots": out}
 
@@ -131,6 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         config_from_args(args)
         make_vlm(args.vlm, **options)  # a bad backend is a configuration error now, not one per robot later
+        # The token counter's encoding costs ~2 s of CPU to load: paid here, before any robot is served, not
+        # on the first statistics tick while every robot's planner wants the same core.
+        counting_method()
         with Bus(session_settings(args)) as bus:
             worker = FleetWorker(bus, args.worker, args.state_dir, lambda _robot: make_vlm(args.vlm, **options),
                                  config_from_args(args), args.on_new_edge).start()

@@ -21,8 +21,10 @@ another client's ``stats/cloud`` cannot write the episode's figures.
 Ends (``end_reason``) when the cloud's task memory says ``done``; ``failed`` when it marks a subtask
 failed (the planner's run ends there), with ``failure`` saying which, after how many attempts and the
 edge's last unsuccessful result; ``cloud_stopped`` when the cloud sent its final statistics without
-either (out of iterations, no scene); ``cloud_gone`` when its liveliness goes without a word; or
-``timeout`` at the wall-time limit. Writes ``episode.json`` and keyframes
+either (out of iterations, no scene); ``cloud_gone`` when its liveliness goes without a word; ``stopped``
+on SIGTERM (the launcher sends it when the cloud process has exited, seen or not); or ``timeout`` at the
+wall-time limit. Every end writes
+the episode's results. Writes ``episode.json`` and keyframes
 (scene and wrist camera PNGs when a subtask finishes) into the episode folder.
 """
 
@@ -30,9 +32,11 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import threading
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,8 +55,9 @@ from progvlm.edge.node import EdgeNode
 from progvlm.edge.spatial.config import SpatialConfig
 from progvlm.edge.spatial.pipeline import SpatialPipeline
 from progvlm.sim import scoring
-from progvlm.sim.devices import make_sim
+from progvlm.sim.devices import SimFixedCamera, make_sim
 from progvlm.sim.faults import FaultConfig
+from progvlm.sim.metrics import rest_and_overlap
 from progvlm.sim.render import CameraRenderer
 
 log = logging.getLogger("progvlm.sim.episode")
@@ -79,6 +84,8 @@ class EpisodeSpec:
     lease_ms: int = 10_000
     """Zenoh link lease of every session of the episode. A loaded host can starve a process past the
     1 s default, which drops its link and the messages in flight; one host needs no fast loss detection."""
+    scene_camera: bool = False
+    """The edge folds a fixed scene camera's frames (``SimFixedCamera``) in beside the wrist camera's."""
     cloud_grace_s: float = CLOUD_GRACE_S
     """With no cloud alive this long (after one was seen) and no goal running, the episode ends as
     ``cloud_gone``. A campaign that restarts the cloud on purpose sets it above a restart's time."""
@@ -197,7 +204,8 @@ def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, clo
     transport meanwhile and less the frames an ``observe`` call renders and folds (rendering, perception);
     startup: until the cloud's liveliness first appears (the cloud process starting). ``other`` is the rest:
     waiting, Python between stages, the harness. Stages of different processes may overlap in wall time (the
-    cloud decodes feedback while the edge moves; the edge folds its first view while the cloud starts).
+    cloud decodes feedback while the edge moves; the edge folds its first view while the cloud starts); when
+    they sum past the wall time, ``other`` is 0 and ``overlap`` is the excess.
     """
     gauges = cloud.gauges if cloud is not None else {}
     stage_s = {
@@ -210,7 +218,7 @@ def _stage_times(wall_s: float, render_s: float, node: EdgeNode, robot: Any, clo
     }
     shares = {k: v / wall_s for k, v in stage_s.items()} if wall_s > 0 else {}
     if shares:
-        shares["other"] = 1.0 - sum(shares.values())
+        shares.update(rest_and_overlap(shares))
     counters = dict(cloud.counters) if cloud is not None else {}
     tokens = [[m, counters.pop(f"prompt_tokens.{m}", 0)] for m in ("coarse", "fine")]
     return {"stage_wall_s": {**stage_s, "physics": robot.physics_s}, "wall_share": shares,
@@ -234,6 +242,11 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
 
     gone_since: list[float] = []
     seen_at: list[float] = []
+    # SIGTERM ends the episode at the loop's next turn, scored and written like any other end; the launcher
+    # sends it when the cloud process exits before the episode ends.
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda _sig, _frame: stop.set())
 
     clouds_alive: set[str] = set()
 
@@ -255,11 +268,12 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
             cloud_gone.set()
 
     settings = SessionSettings(**{"listen" if listen else "connect": [endpoint]}, lease_ms=spec.lease_ms)
-    with robot, camera, Bus(settings, clock=camera.now_ns) as bus:
+    scene_camera = SimFixedCamera(world=world) if spec.scene_camera else None
+    with robot, camera, scene_camera or nullcontext(), Bus(settings, clock=camera.now_ns) as bus:
         pipeline = SpatialPipeline(SpatialConfig(dual_layer=spec.dual_layer, mask=spec.mask), instruction=instruction)
         executor = Executor(robot, at_dynamics(spec.dynamics_factor))
         node = EdgeNode(bus, spec.robot_name, robot, camera, pipeline, executor,
-                        instruction=instruction, inline_goals=spec.lockstep).start()
+                        instruction=instruction, inline_goals=spec.lockstep, scene_camera=scene_camera).start()
         loop = LockstepLoop(node) if spec.lockstep else WallClockLoop(node)
         slpc = _SlpcRecorder(world)
         node.on_scene = slpc.on_scene
@@ -314,6 +328,10 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
                         and time.monotonic() - gone_since[0] > spec.cloud_grace_s):
                     reason = "cloud_gone"
                     break
+                if stop.is_set():
+                    reason, failure = "stopped", "SIGTERM: the harness stopped the episode"
+                    log.warning("SIGTERM: ending the episode at %.1f s", time.monotonic() - t0)
+                    break
                 time.sleep(0.002)
             robot.idle(1.0)  # the plug must stay put once let go
             report = scoring.check_success(world)
@@ -341,7 +359,8 @@ def run_sim_edge(spec_dict: dict[str, Any], endpoint: str, out_dir: str, listen:
         "sim_time_s": world.sim_time_ns / 1e9,
         "robot_time": node.server.robot_time.summary(),
         "wall_time_s": wall_s,
-        **_stage_times(wall_s, camera.render_s + (frames.render_s if frames else 0.0), node, robot,
+        **_stage_times(wall_s, camera.render_s + (scene_camera.render_s if scene_camera else 0.0)
+                       + (frames.render_s if frames else 0.0), node, robot,
                        cloud_stats.latest, (seen_at[0] - t0) if seen_at else 0.0),
         "edge_counters": dict(node.counters),
         "perception_s": {k: float(v) for k, v in node.pipeline.timings.items()},
