@@ -47,6 +47,11 @@ from progvlm.edge.interfaces import Robot, RobotState
 
 log = logging.getLogger(__name__)
 
+WITHDRAW_CLEAR_M = 0.005
+"""How far above where it entered a part is left after a failed insert (a motion margin)."""
+WITHDRAW_SPEED_MPS = 0.02
+"""Speed of pulling a part out along the insertion axis (it is aligned with the opening it is in)."""
+
 
 class Executor:
     """Runs validated calls on ``robot``. One goal at a time; ``cancel()`` may be called from any thread."""
@@ -361,13 +366,30 @@ class Executor:
                 max_force=a.number("max_force"), search=a.text("search"), search_radius=a.number("search_radius"),
                 expected_entry_tcp=expected_entry_tcp, dt=self._dt,
                 line_dir=np.asarray(geo.entry.axis, dtype=float) if geo.entry is not None else None,
+                opening_depth_m=geo.opening_depth_m,
             ))
         except ContactError as exc:
-            if exc.code not in ("over_force", "collision"):
-                # Leave the part clear of the fixture, still held, for the cloud's next attempt.
-                fine.back_off(servo, into, 0.005, self._dt)
-                exc.measured["backed_off_m"] = 0.005
+            self._withdraw(servo, into, exc)
             raise
+
+    def _withdraw(self, servo: fine.CartesianServo, into: FloatArray, exc: ContactError) -> None:
+        """After a failed insert, leave the part clear of the fixture, still held, for the cloud's next
+        attempt: a part that went in comes out along the insertion axis by as far as it went (the next
+        attempt's align moves sideways and turns the key, which a part still in the opening cannot do),
+        one that rests on the rim is lifted off it."""
+        m = exc.measured
+        engaged = m.get("entry_found") is True
+        depth = float(m.get("achieved_depth_m", 0.0) or 0.0) if engaged else 0.0
+        distance = max(depth, 0.0) + WITHDRAW_CLEAR_M
+        if exc.code in ("over_force", "collision") and not engaged:
+            return  # pressed on something that is not the opening: the next call plans its own way off
+        try:
+            fine.back_off(servo, into, distance, self._dt, speed_mps=WITHDRAW_SPEED_MPS if engaged else 0.01)
+        except ContactError as again:
+            log.warning("withdrawing the part after a failed insert: %s", again)
+            m["withdraw_error"] = str(again)[:120]
+            return
+        m["backed_off_m"] = distance
 
     def _fine_progress(self, st: RobotState) -> None:
         self._fb_count = getattr(self, "_fb_count", 0) + 1

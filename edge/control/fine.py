@@ -17,7 +17,8 @@ so the per-cycle cost is one Pinocchio Jacobian and a 6x6 solve.
 4. *jam*: no depth progress for ``jam_time_s`` at the force limit backs off
    ``jam_backoff_m`` and retries, up to ``max_jams`` times; when every retry stopped within half a
    back-off of the same depth, that depth is reported as ``floor_depth_m`` (the opening's floor,
-   when the commanded depth was only a bound on it). A part that went in without
+   when the commanded depth was only a bound on it); when it matches the opening's perceived depth
+   (rim to floor) the part is seated there (``on_floor``). A part that went in without
    touching the rim and stops where it first touched has reached the bottom
    (``bottomed``; its depth is then measured from the perceived entry, not from contact).
 
@@ -140,9 +141,12 @@ def search_offsets(kind: str, radius: float, pitch: float, ds: float,
 
 def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray, a: FloatArray, *,
            depth: float, max_force: float, search: str, search_radius: float, expected_entry_tcp: FloatArray,
-           dt: float, line_dir: FloatArray | None = None) -> dict[str, float | bool]:
+           dt: float, line_dir: FloatArray | None = None,
+           opening_depth_m: float | None = None) -> dict[str, float | bool]:
     """Run the four phases from the current pose (TCP at ``p_tcp_start``); return measured data or raise.
-    ``line_dir``: the slot's length direction (base frame), for the ``slot`` search."""
+    ``line_dir``: the slot's length direction (base frame), for the ``slot`` search. ``opening_depth_m``:
+    the opening's rim-to-floor depth as perceived; a floor found (every back-off stops at one depth)
+    within ``bottom_tol_m`` of it is the part seated on that floor, however deep ``depth`` asked for."""
     g = config.fine
     a = np.asarray(a, dtype=float) / np.linalg.norm(a)
     u, v = _basis(a)
@@ -251,11 +255,15 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
             stops.append(achieved)
             if len(stops) > 1 and max(stops) - min(stops) <= g.jam_backoff_m / 2:
                 meas["floor_depth_m"] = max(stops)
+                if opening_depth_m is not None and abs(max(stops) - opening_depth_m) <= g.bottom_tol_m:
+                    meas["on_floor"] = True  # the floor perception measured: seated, not jammed
+                    break
             else:
                 meas.pop("floor_depth_m", None)
-            if int(meas["jams"]) > g.max_jams:
+            if int(meas["jams"]) > g.max_jams or "floor_depth_m" in meas:
+                # (a floor found ends the try: every further back-off would stop on it again)
                 raise ContactError(f"jammed at {achieved * 1e3:.1f} mm of {depth * 1e3:.1f} mm after "
-                                   f"{g.max_jams} back-offs", "jammed", dict(meas))
+                                   f"{int(meas['jams']) - 1} back-offs", "jammed", dict(meas))
             p_back = p_cmd - a * g.jam_backoff_m
             for _ in range(int(0.15 / dt)):
                 p_cmd = p_cmd + (p_back - p_cmd) * 0.05
@@ -280,11 +288,11 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
     return meas
 
 
-def back_off(servo: CartesianServo, a: FloatArray, distance_m: float, dt: float) -> None:
+def back_off(servo: CartesianServo, a: FloatArray, distance_m: float, dt: float, speed_mps: float = 0.01) -> None:
     """Withdraw ``distance_m`` against the insertion direction ``a`` (after a failed fine primitive)."""
     st = servo.robot.state()
     p = st.T_base_ee[:3, 3].copy()
     goal = p - np.asarray(a, dtype=float) * distance_m
-    n = max(int(distance_m / 0.01 / dt), 1)  # at 10 mm/s
+    n = max(int(distance_m / speed_mps / dt), 1)
     for k in range(1, n + 1):
         servo.step(p + (goal - p) * (k / n))

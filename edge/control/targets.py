@@ -65,6 +65,8 @@ class ObjectGeometry:
     """The bore or slot to insert into, when the object has one."""
     entry_base: geometry.Entry
     """Where an insertion into the object starts and its direction (:func:`geometry.entry_point`)."""
+    opening_depth_m: float | None = None
+    """Rim to floor of the opening, when perception measures both (a bore or slot and its throat)."""
 
     @property
     def top_z(self) -> float:
@@ -86,8 +88,14 @@ def object_geometry(obj: SceneObject, floor_z: float | None = None) -> ObjectGeo
     axes = geometry.horizontal_axes(obj)
     key = next((c.key_dir for c in obj.components if c.key_dir is not None), None)
     heading = None if key is None else math.atan2(float(key[1]), float(key[0]))
+    entry = geometry.opening(obj)
+    floor = next((c for c in obj.components if c.kind == "throat"), None)
+    depth = None
+    if entry is not None and entry.kind != "throat" and floor is not None:
+        d = float(entry.center[2]) - float(floor.center[2])
+        depth = d if d > 0.0 else None
     return ObjectGeometry(obj.id, box.center_base, box.half_extents_m, axes.minor_yaw_rad, axes.major_yaw_rad,
-                          axes.elongation, heading, geometry.opening(obj), geometry.entry_point(obj))
+                          axes.elongation, heading, entry, geometry.entry_point(obj), depth)
 
 
 def find_object(scene: SceneGraph, object_id: int) -> SceneObject:

@@ -154,6 +154,39 @@ def test_insert_finds_a_bore_offset_by_1_5_mm(seed: int) -> None:
     assert abs(t["search"] + t["insert"] - info["insert_s"]) < 1e-9
 
 
+def test_a_part_stopped_on_an_unmeasured_floor_comes_out_before_the_next_align() -> None:
+    """The depth asked for is only a bound (21 mm; the bore is 15 mm): the plug stops on the floor, the
+    insert fails as jammed with that floor, and the part is pulled out along the bore's axis as far as it
+    went in, so the next attempt's align (sideways, key turned) cannot drag it against the bore wall; the
+    next insert to the floor seats it."""
+    robot, _ = sim_devices.make_sim("connector-docking", seed=0)
+    with robot:
+        scene = perceived_scene_standin(robot.world, bore_offset_m=(0.0012, 0.0))  # it lands on the rim
+        ex = Executor(robot)
+        report = ex.run(_calls(
+            ("approach", {"object_id": PLUG_ID, "standoff": 0.05}),
+            ("grasp", {"object_id": PLUG_ID, "width": 0.016, "force": 20.0}),
+            ("approach", {"object_id": RECEPTACLE_ID, "standoff": 0.03}),
+            ("align", {"target_id": RECEPTACLE_ID, "standoff": 0.005}),
+            ("insert", {"target_id": RECEPTACLE_ID, "depth": 0.021, "max_force": 15.0, "search": "spiral",
+                        "search_radius": 0.002}),
+        ), scene)
+        assert report.status == "failed" and report.error_code == "jammed", report
+        m = report.measured
+        floor = float(m["4.floor_depth_m"])
+        assert m["4.entry_found"] and abs(floor - 0.015) < 0.002
+        assert float(m["4.backed_off_m"]) > float(m["4.achieved_depth_m"])
+        report = ex.run(_calls(
+            ("align", {"target_id": RECEPTACLE_ID, "standoff": 0.01, "offset_x": 0.001, "yaw_offset_deg": 4.0}),
+            ("align", {"target_id": RECEPTACLE_ID, "standoff": 0.005}),
+            ("insert", {"target_id": RECEPTACLE_ID, "depth": floor, "max_force": 20.0, "search": "spiral",
+                        "search_radius": 0.002}),
+            ("release", {}), ("retreat", {"dz": 0.05}),
+        ), scene)
+        assert report.status == "succeeded", report
+        assert scoring.seated_states(robot.world)[0].seated
+
+
 @pytest.mark.slow
 def test_insert_with_1_5_mm_offset_succeeds_in_95_percent_of_20_trials() -> None:
     results = [_insert_trial(seed, 0.0015)[0] for seed in range(100, 120)]

@@ -52,14 +52,33 @@ def test_nothing_under_the_part_is_no_contact() -> None:
     assert info.value.code == "no_contact"
 
 
-def test_a_shallow_bore_jams_backs_off_and_gives_up() -> None:
+def test_a_shallow_bore_jams_backs_off_and_gives_up_once_it_stops_on_a_floor() -> None:
     with pytest.raises(ContactError) as info:
         _run((0.0005, 0.0), hole_depth=0.006, depth=0.012)
     assert info.value.code == "jammed"
-    assert info.value.measured["jams"] == ControlConfig().fine.max_jams + 1
+    # it stopped at one depth after a back-off: that depth is the bore's floor (the cloud's next try goes
+    # there), and more back-offs would only stop on it again
+    assert info.value.measured["jams"] == 2 < ControlConfig().fine.max_jams + 1
     assert info.value.measured["max_force_n"] <= 15.0 * 1.5
-    # it stopped on the floor after every back-off: that depth is the bore's (the cloud's next try goes there)
     assert abs(info.value.measured["floor_depth_m"] - 0.006) < 0.0015
+    assert "on_floor" not in info.value.measured
+
+
+def test_a_floor_at_the_perceived_opening_depth_is_seated_however_deep_the_bound() -> None:
+    robot = KinematicArmOnBorePlate(KIN, Q0, TIP, np.array([0.5005, 0.0, Z0]), Z0, 0.006)
+    servo = fine.CartesianServo(robot, KIN, Q0, T0[:3, :3], threading.Event(), 1e9)
+    m = fine.insert(servo, ControlConfig(), T0[:3, 3], np.array([0.0, 0.0, -1.0]), depth=0.012, max_force=15.0,
+                    search="spiral", search_radius=0.003, expected_entry_tcp=np.array([0.5, 0.0, Z0 + TIP]),
+                    dt=0.001, opening_depth_m=0.0062)
+    assert m["on_floor"] is True and abs(m["floor_depth_m"] - 0.006) < 0.0015 and m["entry_found"]
+    # a floor that is not the perceived one (a part wedged half way) stays a jam
+    robot = KinematicArmOnBorePlate(KIN, Q0, TIP, np.array([0.5005, 0.0, Z0]), Z0, 0.006)
+    servo = fine.CartesianServo(robot, KIN, Q0, T0[:3, :3], threading.Event(), 1e9)
+    with pytest.raises(ContactError) as info:
+        fine.insert(servo, ControlConfig(), T0[:3, 3], np.array([0.0, 0.0, -1.0]), depth=0.012, max_force=15.0,
+                    search="spiral", search_radius=0.003, expected_entry_tcp=np.array([0.5, 0.0, Z0 + TIP]),
+                    dt=0.001, opening_depth_m=0.011)
+    assert info.value.code == "jammed"
 
 
 def test_bottoming_out_within_a_millimetre_counts_as_seated() -> None:
