@@ -149,7 +149,8 @@ def target_heading(geo: ObjectGeometry) -> tuple[float | None, float]:
     """The target's heading and its period: a key (2 pi) or a slot's axis (pi)."""
     if geo.heading is not None:
         return geo.heading, 2 * math.pi
-    if geo.entry is not None and geo.entry.kind in ("slot", "throat"):
+    if geo.entry is not None and geo.entry.kind in ("slot", "throat") and abs(float(geo.entry.axis[2])) < 0.5:
+        # (a slot's and its throat's axis is the slot's length; a bore's throat has the bore's axis, no heading)
         return math.atan2(float(geo.entry.axis[1]), float(geo.entry.axis[0])), math.pi
     return None, 2 * math.pi
 

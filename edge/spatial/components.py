@@ -12,7 +12,8 @@ For a near-zone object (the paper's ``V_i = {Voxelize(P_j, 1 mm)}``):
 3. A round opening is a **bore**: a circle is fit to its boundary voxels (algebraic
    Kåsa fit, then refit without the voxels more than 1 mm off the circle, which are
    the keyway notch). The **keyway** is a notch in the rim's inner radius around
-   the axis (see :func:`_key_angle`); ``key_dir`` points from the axis towards it.
+   the axis (see :func:`_key_angle`); ``key_dir`` points from the axis towards it. A floor seen
+   down the middle of the bore is its **throat** (``bore.center - throat.center``: the bore's depth).
 4. An elongated opening is a **slot**: centre, length direction (``axis`` of the
    slot component is then its length direction, as the message documents) and the
    opening width; the **throat** component sits on the pocket floor (its centre is where the
@@ -172,6 +173,15 @@ def _opening(
                 Component(name=f"keyway{index}", kind="keyway", center=_to_base(c + (r + 1.5 * VOXEL_M) * np.array(
                     [np.cos(key), np.sin(key)]), c_rim, e1, e2), axis=axis, key_dir=kd, n_voxels=0)
             )
+        # The bore's floor, as the slot's below: the lowest surface seen down the middle of the bore
+        # (its walls and the table around the fixture are left out), so rim to floor is its depth.
+        rel = points - center3
+        radial = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1)
+        inside = (radial < 0.5 * r) & (h < top - 0.003)
+        if int(inside.sum()) >= 10:
+            floor = float(np.median(h[inside]))
+            comps.append(Component(name=f"throat{index}", kind="throat", center=center3 - axis * (h_center - floor),
+                                   axis=axis, width_m=2.0 * r, n_voxels=int(inside.sum())))
         return comps
     major = evecs[:, 1]
     minor = evecs[:, 0]

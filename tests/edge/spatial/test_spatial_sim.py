@@ -74,6 +74,9 @@ def test_near_zone_receptacle_bore_and_plug() -> None:
                 assert abs(bore.radius_m - 0.0083) <= 0.0006
                 assert bore.key_dir is not None
                 assert np.degrees(np.arccos(float(bore.key_dir @ T_rec[:3, 0]))) <= 3.0
+                # the floor seen down the bore: rim to floor is the bore's depth (15 mm over a 5 mm plate)
+                floor = next(cpt for cpt in obj.components if cpt.kind == "throat")
+                assert abs(float(bore.center[2] - floor.center[2]) - 0.015) <= 0.001
 
 
 def test_ids_stable_over_100_frames_with_the_arm_moving() -> None:
