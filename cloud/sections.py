@@ -64,6 +64,8 @@ def object_json(o: SceneObject, components: bool = False) -> dict[str, Any]:
         "extent_m": r(geometry.principal_sigmas_m(o)) if refined else None,
         "yaw_deg": round(principal_yaw_deg(o), 1) if refined else None,
     }
+    if o.label:  # the instruction's words the edge named it by ("green square peg"): its shape word
+        out["label"] = o.label
     if refined:  # the horizontal spread (major, minor), as sigma: a footprint's size and roundness
         w = np.sqrt(np.clip(np.linalg.eigvalsh(np.asarray(o.cov)[:2, :2]), 0.0, None))[::-1]
         out["sigma_xy_m"] = r(w)

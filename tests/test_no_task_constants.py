@@ -21,7 +21,6 @@ import ast
 import re
 from pathlib import Path
 
-import pytest
 from progvlm.common.vocabulary import CATEGORIES, NOUNS
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -148,10 +147,12 @@ CONSTANTS: dict[tuple[str, str], str] = {
     ("cloud/vlm/offline.py", "PICK_STANDOFF_M"): "pick approach height over a part's top: a motion margin",
     ("cloud/vlm/offline.py", "INSERT_APPROACH_M"): "held tip's height over the entry after coarse insert: a motion margin",
     ("cloud/vlm/offline.py", "QUARTER_TURN_DEG"): "a quarter turn (geometry, not a part)",
+    ("cloud/vlm/offline.py", "HALF_TURN_DEG"): "a half turn (geometry, not a part)",
     ("cloud/vlm/offline.py", "MAX_DEPTH_M"): "the catalogue's deepest insertion",
     ("cloud/vlm/offline.py", "FLOOR_MARGIN_M"): "an unmeasured floor's least height over the envelope bottom: a bound",
-    ("cloud/vlm/offline.py", "YAW_SWEEP_DEG"): "TODO: key yaw sweep tuned on the connector's keyway (an unperceived "
-                                               "keyway's angular tolerance is not measured)",
+    ("cloud/vlm/offline.py", "SYMMETRY_DEG"): "the turn mapping each shape class's cross-section onto itself (geometry)",
+    ("cloud/vlm/offline.py", "UNKNOWN_SYMMETRY_DEG"): "the finest of those turns, for an unnamed cross-section",
+    ("cloud/vlm/offline.py", "YAW_STEPS_PER_PERIOD"): "yaw steps per symmetry turn: a search resolution",
     ("cloud/vlm/offline.py", "KEYED_SWEEP_DEG"): "yaw steps spanning the perception error of a measured keyway",
     ("cloud/vlm/offline.py", "RELEASE_CALLS"): "open to the Franka hand's full 8 cm and back off 10 cm: robot motion margins",
     ("cloud/vlm/offline.py", "LOOKS_PER_ANSWER"): "headings asked for per answer: planning cadence, not a part",
@@ -209,8 +210,8 @@ INLINE: dict[tuple[str, str], tuple[frozenset[float], str]] = {
         "gripper range 0-8 cm (widths read as closed-on-nothing / wide open), forces 20 +10 N up to 70 N, "
         "lift and retreat 5-6 cm: robot limits and motion margins; the width is the envelope's"),
     ("cloud/vlm/offline.py", "_fine_insert"): (
-        frozenset({0.0005, 0.001, 0.002, 0.004, 0.006, 0.01, 0.4, 0.8, 1.5, 5, 15.0, 30.0, 40.0}),
-        "catalogue limits (search radius 6 mm, offsets 1 cm, yaw 30 deg, force 40 N), a 2 mm first spiral "
+        frozenset({0.0005, 0.001, 0.002, 0.004, 0.006, 0.01, 0.4, 0.8, 1.5, 5, 15.0, 40.0}),
+        "catalogue limits (search radius 6 mm, offsets 1 cm, force 40 N), a 2 mm first spiral "
         "widened x1.5, forces 15 +5 N: search and force limits; the depth is the scene's (_insert_depth)"),
     ("cloud/vlm/offline.py", "_insert_depth"): (frozenset({0.001}), "the catalogue's shallowest insertion"),
     ("cloud/vlm/offline.py", "_decompose"): (frozenset({0.0001}), "placeholder covariance of a decomposition scene"),
@@ -301,17 +302,10 @@ def _todos() -> list[str]:
                   + [f"{m}: numbers in {f}" for (m, f), (_, why) in INLINE.items() if why.startswith("TODO")])
 
 
-@pytest.mark.xfail(strict=True, reason="YAW_SWEEP_DEG (the key sweep for a keyway nobody perceived) is tuned on "
-                                       "the connector: the angular tolerance of an unseen key is not measured")
 def test_no_part_constant_is_left() -> None:
     """Every allow-list entry is general: a TODO is a part-specific constant still there (when the last goes,
     this test passes, and strict xfail makes that a failure until the mark is removed)."""
     assert _todos() == []
-
-
-def test_the_part_constants_left_are_these() -> None:
-    """The TODOs are exactly these: a new part constant cannot be waved through as a TODO."""
-    assert _todos() == ["cloud/vlm/offline.py: YAW_SWEEP_DEG"]
 
 
 def test_a_new_part_constant_fails() -> None:

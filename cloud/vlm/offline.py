@@ -28,8 +28,13 @@ Policy (the paper's interaction algorithm, Sec. III-E):
   (``search_offset_x_m``/``_y_m``), widen the search when no entry was found,
   correct yaw from ``yaw_error_deg`` on a jam, raise the force limit a little; when the
   part rests on the rim (``contact_below_entry_m`` < -2 mm) with no lateral or yaw hint,
-  sweep the key yaw (0, +-12, +-24, +-30 deg; 0, +-1.5 ... +-6 deg when the target's keyway is
-  perceived, since the edge then aligns the key itself) and keep the spiral small.
+  sweep the yaw in steps across half the finest symmetry turn either way (``yaw_sweep``: 0, +-12,
+  +-24, +-30 deg; 0, +-1.5 ... +-6 deg when the target's keyway is perceived, since the edge then
+  aligns the key itself) and keep the spiral small. A cross-section the labels name (a square turns
+  onto itself every 90 deg, a hex 60, a D or keyed part 360; ``SYMMETRY_DEG``), not round and not
+  keyed in the scene, is twisted on the rim instead (``search: twist``, out to half that turn) after
+  a try without entry or hint, a wider spiral and a twist in turn; the turn it entered at
+  (``twist_yaw_deg``) is kept.
   With a perceived keyway a try without entry turns the key and keeps the spiral's radius (it widens
   once the yaw sweep has come round). ``release`` and ``retreat`` follow ``insert`` in the same answer
   (the edge runs them only if the insert succeeded); once D_t reports ``seated`` without a release: those.
@@ -42,6 +47,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from typing import Any
 
 from progvlm.cloud.decompose import RuleDecomposer
@@ -50,6 +56,7 @@ from progvlm.cloud.sections import flat_measured
 from progvlm.cloud.vlm.base import VLM, Messages, ToolCall, VLMResponse
 from progvlm.common.errors import DecompositionError
 from progvlm.common.geometry import EXTENT_SIGMA, OPENINGS
+from progvlm.common.vocabulary import SHAPE_WORDS
 
 SAFE_CLEARANCE_M = 0.15
 
@@ -99,11 +106,19 @@ PICK_STANDOFF_M = 0.05
 """Pick approach height over a part's top (the fine grasp descends from there): a motion margin."""
 INSERT_APPROACH_M = 0.06
 """Height of the held tip over the entry the coarse insert ends at: a motion margin."""
-YAW_SWEEP_DEG = (0.0, 12.0, -12.0, 24.0, -24.0, 30.0, -30.0)
-"""Key yaw corrections tried in turn when the part rests on the rim and the edge reports no yaw error."""
+SYMMETRY_DEG: dict[str, float] = {"round": 0.0, "square": 90.0, "rectangular": 180.0, "hexagonal": 60.0,
+                                  "d-shaped": 360.0, "keyed": 360.0, "multi-pin": 360.0}
+"""The turn that maps a cross-section of each shape class (common/vocabulary.SHAPE_WORDS) onto itself
+(0: any turn, a circle). A part a turn off by more than its clearance allows rests on the rim; the turn
+it can be off by is at most half of this."""
+UNKNOWN_SYMMETRY_DEG = min(v for v in SYMMETRY_DEG.values() if v > 0.0)
+"""A cross-section no word names is searched as the most symmetric polygon: the finest sweep."""
+YAW_STEPS_PER_PERIOD = 5
+"""Yaw steps across one symmetry period when the part rests on the rim: a search resolution."""
 
 
 QUARTER_TURN_DEG = 90.0
+HALF_TURN_DEG = 180.0
 MAX_DEPTH_M = 0.15
 """The catalogue's deepest insertion (``insert.depth``)."""
 FLOOR_MARGIN_M = 0.002
@@ -129,7 +144,33 @@ KEYED_SWEEP_DEG = (0.0, 1.5, -1.5, 3.0, -3.0, 4.5, -4.5, 6.0, -6.0)
 grasp, see ``LOOK_AROUND_YAW_DEG``) onto it, so only the perception error (a few degrees) is left."""
 
 
-def _next_in_sweep(current: float, sweep: tuple[float, ...] = YAW_SWEEP_DEG) -> float:
+def _symmetry_deg(*objs: dict[str, Any]) -> float | None:
+    """The cross-section's symmetry turn from the first shape word in the objects' labels (the
+    instruction's words the edge named them by), or None when no label names a shape."""
+    for o in objs:
+        for word in re.findall(r"[a-z0-9-]+", str(o.get("label") or "").lower()):
+            shape = SHAPE_WORDS.get(word)
+            if shape in SYMMETRY_DEG:
+                return SYMMETRY_DEG[shape]
+    return None
+
+
+def yaw_sweep(period_deg: float) -> tuple[float, ...]:
+    """Yaw corrections tried in turn for a part resting on the rim: out to half the symmetry turn either
+    way in ``YAW_STEPS_PER_PERIOD`` steps per turn (60 deg: 0, +-12, +-24, +-30); none for a circle."""
+    if period_deg <= 0.0:
+        return (0.0,)
+    step, half = period_deg / YAW_STEPS_PER_PERIOD, period_deg / 2.0
+    out = [0.0]
+    k = 1
+    while k * step < half - 1e-6:
+        out += [round(k * step, 2), -round(k * step, 2)]
+        k += 1
+    out += [half] if half >= HALF_TURN_DEG else [half, -half]
+    return tuple(out)
+
+
+def _next_in_sweep(current: float, sweep: tuple[float, ...]) -> float:
     k = min(range(len(sweep)), key=lambda i: abs(sweep[i] - current))
     return sweep[(k + 1) % len(sweep)]
 
@@ -458,12 +499,21 @@ class OfflineVLM(VLM):
         if seated:
             return list(RELEASE_CALLS)
         target = (p.get("S_local") or {}).get("target") or {}
+        held = (p.get("S_local") or {}).get("held") or {}
         # With the keyway perceived, the edge turns the held key onto it (the key's heading in the
-        # hand was fixed when the part was grasped), so only a fine sweep is left to do.
-        sweep = KEYED_SWEEP_DEG if _keyed(target) else YAW_SWEEP_DEG
+        # hand was fixed when the part was grasped), so only a fine sweep is left to do. A cross-section the
+        # labels name as other than round (a square or hex peg, a D or keyed one whose keyway nobody saw:
+        # the edge has no heading for it) may be off by up to half its symmetry turn: after a try without
+        # entry or hint the next one twists it through that turn on the rim, then a wider spiral, in turn.
+        # An unnamed one is swept in steps (``yaw_sweep``) only when it is seen resting on the rim.
+        # (a long part's axis the edge turns onto the opening's itself: only its end faces are left)
+        period = _symmetry_deg(held, target) if (_elongation(held) or 0.0) < ROUND_ELONGATION else None
+        keyed = _keyed(target)
+        sweep = KEYED_SWEEP_DEG if keyed else yaw_sweep(UNKNOWN_SYMMETRY_DEG)
+        twist_deg = min(period / 2.0, HALF_TURN_DEG) if not keyed and period is not None and period > 0.0 else 0.0
         depth, measured_depth = _insert_depth(p, target)
-        st: dict[str, Any] = {"depth": depth, "max_force": 15.0, "search": "spiral",
-                              "search_radius": 0.002, "offset_x": 0.0, "offset_y": 0.0, "yaw_offset_deg": 0.0}
+        st: dict[str, Any] = {"depth": depth, "max_force": 15.0, "search": "spiral", "search_radius": 0.002,
+                              "twist_deg": 0.0, "offset_x": 0.0, "offset_y": 0.0, "yaw_offset_deg": 0.0}
         comps = {c.get("kind") for c in target.get("components") or [] if isinstance(c, dict)}
         if next((k for k in OPENINGS if k in comps), None) == "slot":  # the measured opening's kind
             # A slot's V-guides centre a bar across it; along it only the end walls' clearance is
@@ -482,12 +532,22 @@ class OfflineVLM(VLM):
             # resting on the rim above the entry, with no lateral or yaw hint: the key is likely off
             blocked = (_num(measured, "contact_below_entry_m", 0.0) or 0.0) < -0.002 and measured.get("entry_found") is not True
             infeasible = _error_code(last) in INFEASIBLE
+            no_hint = (dx is None and yaw_err is None and measured.get("entry_found") is not True and not infeasible)
+            twisted = _num(measured, "twist_yaw_deg")
+            if twisted is not None:  # the twist found the turn it enters at: keep it
+                st["yaw_offset_deg"] = float(st["yaw_offset_deg"]) + twisted
+            if twist_deg > 0.0 and no_hint and prev.get("search") != "twist":
+                st["search"], st["twist_deg"] = "twist", twist_deg
+            elif twist_deg > 0.0 and (no_hint or twisted is not None):
+                st["search"], st["twist_deg"] = "spiral", 0.0
             if infeasible:  # the arm could not reach that pose: try the next yaw, change nothing else
                 st["yaw_offset_deg"] = base_yaw + _next_in_sweep(float(prev.get("yaw_offset_deg", base_yaw)) - base_yaw, sweep)
             elif dx is not None and dy is not None:
                 st["offset_x"] = float(st["offset_x"]) + dx
                 st["offset_y"] = float(st["offset_y"]) + dy
-            elif not (sweep is KEYED_SWEEP_DEG and yaw_err is None and measured.get("entry_found") is not True
+            elif st["search"] == "twist":
+                pass  # a twist turns the part where it touched; the spiral's radius waits for the next try
+            elif not (keyed and yaw_err is None and measured.get("entry_found") is not True
                       and _next_in_sweep(float(prev.get("yaw_offset_deg", base_yaw)) - base_yaw, sweep) != 0.0):
                 cap = 0.004 if blocked else 0.006  # a wide spiral on the rim only runs out of time
                 st["search_radius"] = min(cap, float(st["search_radius"]) * 1.5 + 0.0005)
@@ -498,7 +558,8 @@ class OfflineVLM(VLM):
                 pass
             elif yaw_err is not None:
                 st["yaw_offset_deg"] = float(st["yaw_offset_deg"]) - yaw_err
-            elif (blocked or sweep is KEYED_SWEEP_DEG) and dx is None and measured.get("entry_found") is not True:
+            elif ((blocked and period is None) or keyed) and dx is None and measured.get("entry_found") is not True:
+                # (a named cross-section is twisted instead, and a round one any turn fits)
                 # (with a perceived keyway the sweep is small, so it goes on whatever the contact height:
                 # a 2 mm slip makes a key resting on the rim look barely above the entry)
                 st["yaw_offset_deg"] = base_yaw + _next_in_sweep(float(prev.get("yaw_offset_deg", base_yaw)) - base_yaw, sweep)
@@ -511,8 +572,9 @@ class OfflineVLM(VLM):
                     st["depth"] = floor
         st["offset_x"] = round(_clamp(float(st["offset_x"]), -0.01, 0.01), 5)
         st["offset_y"] = round(_clamp(float(st["offset_y"]), -0.01, 0.01), 5)
-        st["yaw_offset_deg"] = round(_clamp(float(st["yaw_offset_deg"]), -30.0, 30.0), 2)
+        st["yaw_offset_deg"] = round(_clamp(float(st["yaw_offset_deg"]), -HALF_TURN_DEG, HALF_TURN_DEG), 2)
         st["search_radius"] = round(_clamp(float(st["search_radius"]), 0.0, 0.006), 5)
+        st["twist_deg"] = round(_clamp(float(st["twist_deg"]), 0.0, HALF_TURN_DEG), 1)
         st["max_force"] = round(_clamp(float(st["max_force"]), 1.0, 40.0), 1)
         st["depth"] = round(_clamp(float(st["depth"]), 0.001, MAX_DEPTH_M), 4)
         align = {"target_id": tid, "standoff": 0.01, "offset_x": st["offset_x"], "offset_y": st["offset_y"],

@@ -65,6 +65,8 @@ class FineGains(Config):
     search_force_n: float = Field(4.0, ge=0.5, le=30.0)
     """Axial force held while searching."""
     search_speed_mps: float = Field(0.006, ge=0.0005, le=0.05)
+    twist_speed_rps: float = Field(1.0, ge=0.05, le=3.0)
+    """Turn rate of the ``twist`` search about the insertion axis."""
     spiral_pitch_m: float = Field(0.0005, ge=0.0001, le=0.005)
     """Radial growth per turn."""
     drop_m: float = Field(0.0015, ge=0.0002, le=0.01)

@@ -366,7 +366,7 @@ class Executor:
                 max_force=a.number("max_force"), search=a.text("search"), search_radius=a.number("search_radius"),
                 expected_entry_tcp=expected_entry_tcp, dt=self._dt,
                 line_dir=np.asarray(geo.entry.axis, dtype=float) if geo.entry is not None else None,
-                opening_depth_m=geo.opening_depth_m,
+                opening_depth_m=geo.opening_depth_m, twist_rad=math.radians(a.number("twist_deg")),
             ))
         except ContactError as exc:
             self._withdraw(servo, into, exc)

@@ -8,7 +8,8 @@ so the per-cycle cost is one Pinocchio Jacobian and a 6x6 solve.
 ``F_ax = -(f . a)`` the axial force the environment pushes back with:
 
 1. *guarded approach*: move along ``a`` until ``F_ax > contact_force_n``;
-2. *search* (spiral or lateral raster, pitch ``spiral_pitch_m``, radius ``search_radius``):
+2. *search* (spiral or lateral raster, pitch ``spiral_pitch_m``, radius ``search_radius``; or a
+   ``twist`` about the insertion axis, at ``twist_speed_rps``, for a part whose turn is off):
    hold ``search_force_n`` axially by admittance (``v_ax = k (F_target - F_ax)``) while the
    pattern moves sideways; a drop of ``drop_m`` below the contact height means the
    entry is found (the pattern pauses on any partial drop so the part can fall in);
@@ -109,6 +110,22 @@ def _basis(a: FloatArray) -> tuple[FloatArray, FloatArray]:
     return u, np.cross(a, u)
 
 
+def _rot_about(a: FloatArray, angle: float) -> FloatArray:
+    """Rotation by ``angle`` about the unit axis ``a`` (Rodrigues)."""
+    out: FloatArray = pin.exp3(np.asarray(a, dtype=float) * angle)
+    return out
+
+
+def twist_angles(limit_rad: float, step_rad: float) -> list[float]:
+    """Turns of the ``twist`` search, ``step_rad`` apart: 0 -> +limit -> -limit -> 0, nearest first."""
+    if limit_rad <= 0.0:
+        return [0.0]
+    step = max(step_rad, 1e-6)
+    ts = np.concatenate([np.arange(0.0, limit_rad, step), np.arange(limit_rad, -limit_rad, -step),
+                         np.arange(-limit_rad, step / 2, step)])
+    return [float(t) for t in ts]
+
+
 def search_offsets(kind: str, radius: float, pitch: float, ds: float,
                    line_uv: tuple[float, float] = (1.0, 0.0)) -> list[tuple[float, float]]:
     """Lateral offsets of the search pattern, ``ds`` apart along the path (first at 0, 0).
@@ -142,11 +159,13 @@ def search_offsets(kind: str, radius: float, pitch: float, ds: float,
 def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray, a: FloatArray, *,
            depth: float, max_force: float, search: str, search_radius: float, expected_entry_tcp: FloatArray,
            dt: float, line_dir: FloatArray | None = None,
-           opening_depth_m: float | None = None) -> dict[str, float | bool]:
+           opening_depth_m: float | None = None, twist_rad: float = 0.0) -> dict[str, float | bool]:
     """Run the four phases from the current pose (TCP at ``p_tcp_start``); return measured data or raise.
     ``line_dir``: the slot's length direction (base frame), for the ``slot`` search. ``opening_depth_m``:
     the opening's rim-to-floor depth as perceived; a floor found (every back-off stops at one depth)
-    within ``bottom_tol_m`` of it is the part seated on that floor, however deep ``depth`` asked for."""
+    within ``bottom_tol_m`` of it is the part seated on that floor, however deep ``depth`` asked for.
+    ``twist``: the search turns the part about the insertion axis, out to ``twist_rad`` either way, while
+    it presses on the rim (a polygon or a key that is a turn off finds its opening as it comes round)."""
     g = config.fine
     a = np.asarray(a, dtype=float) / np.linalg.norm(a)
     u, v = _basis(a)
@@ -198,6 +217,10 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
         ld = np.asarray(line_dir, dtype=float) if line_dir is not None else u
         pattern = search_offsets(search, search_radius, g.spiral_pitch_m, g.search_speed_mps * dt,
                                  (float(ld @ u), float(ld @ v)))
+        turns = twist_angles(twist_rad, g.twist_speed_rps * dt) if search == "twist" else [0.0]
+        R0 = servo.R.copy()
+        if search == "twist":
+            pattern = [(0.0, 0.0)] * len(turns)
         k = 0
         t_search = paused = 0
         pause_max = int(0.3 / dt)
@@ -216,12 +239,16 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
                     raise ContactError(f"no entry within {search_radius * 1e3:.1f} mm ({search} search)",
                                        "no_entry", dict(meas))
             ox, oy = pattern[min(k, len(pattern) - 1)]
+            if search == "twist":
+                servo.R = _rot_about(a, turns[min(k, len(turns) - 1)]) @ R0
             v_ax = min(max(g.admittance_mps_per_n * (g.search_force_n - f_ax), -0.005), 0.01)
             p_ax = float((p_cmd - lateral0) @ a) + v_ax * dt
             p_cmd = lateral0 + ox * u + oy * v + p_ax * a
             st, f_ax, _ = tick(p_cmd)
             t_search += 1
         meas["search_time_s"] = t_search * dt
+        if search == "twist":  # the turn it entered at, as a yaw about base z (the cloud keeps it)
+            meas["twist_yaw_deg"] = math.degrees(float(a[2]) * turns[min(k, len(turns) - 1)])
     meas["entry_time_s"] = cycles * dt  # where the fine time splits into search and insertion
     off = st.T_base_ee[:3, 3] - p_contact
     off -= (off @ a) * a

@@ -13,7 +13,7 @@ from progvlm.cloud.answer_schema import SceneCheck
 from progvlm.cloud.parsing import parse_response
 from progvlm.cloud.vlm.base import VLMResponse
 from progvlm.cloud.vlm.faults import FAULTS, FaultyVLM
-from progvlm.cloud.vlm.offline import OfflineVLM
+from progvlm.cloud.vlm.offline import OfflineVLM, yaw_sweep
 from progvlm.cloud.vlm.registry import VLMS, make_vlm
 from progvlm.cloud.vlm.replay import ReplayVLM
 from progvlm.common.errors import UnknownBackendError, VLMError
@@ -134,6 +134,69 @@ def test_offline_sweeps_key_yaw_when_resting_on_the_rim() -> None:
         seen.append(args["yaw_offset_deg"])
     assert seen == [12.0, -12.0, 24.0, -24.0]
     assert args["search_radius"] <= 0.004
+
+
+def _labelled_insert_prompt(last: dict | None, held_label: str, target_label: str) -> list[dict]:
+    msgs = fine_insert_prompt(last)
+    payload = json.loads(msgs[1]["content"])
+    payload["S_local"] = {"held": {"id": 0, "category": "plug", "label": held_label},
+                          "target": {"id": 1, "category": "receptacle", "label": target_label}}
+    msgs[1]["content"] = json.dumps(payload)
+    return msgs
+
+
+@pytest.mark.parametrize(("held", "target", "twist"), [
+    ("green square peg", "square hole in the cyan stand", 45.0),
+    ("red hex plug", "hexagonal hole in the yellow block", 30.0),
+    ("blue d-shaped peg", "bore in the brown block", 180.0),
+])
+def test_offline_twists_a_named_polygon_through_half_its_symmetry_after_a_try_without_entry(
+        held: str, target: str, twist: float) -> None:
+    """A square peg is the same a quarter turn on, so it is at most 45 deg off: a try that found no entry
+    and no lateral hint, even one whose contact height (a 2 mm slip makes a part on the rim read -2 mm)
+    does not say it rests on the rim, is followed by a twist through that on the rim, then a wider
+    spiral, then a twist again; the turn a twist entered at is kept."""
+    first = insert_args(OfflineVLM().complete(_labelled_insert_prompt(None, held, target)))
+    assert first["search"] == "spiral" and first["twist_deg"] == 0.0
+    no_entry = {"1.entry_found": False, "1.contact_below_entry_m": -0.002}
+
+    def after(args: dict, measured: dict, error: str = "no_entry: none") -> dict:
+        last = {"status": "failed", "calls": [{"name": "insert", "args": args}], "error": error, "measured": measured}
+        return insert_args(OfflineVLM().complete(_labelled_insert_prompt(last, held, target)))
+
+    second = after(first, no_entry)
+    assert (second["search"], second["twist_deg"], second["yaw_offset_deg"]) == ("twist", twist, 0.0)
+    assert second["search_radius"] == first["search_radius"]
+    third = after(second, no_entry)
+    assert third["search"] == "spiral" and third["search_radius"] > first["search_radius"]
+    assert after(third, no_entry)["search"] == "twist"
+    jammed = after(second, {"1.entry_found": True, "1.twist_yaw_deg": -25.0, "1.jams": 1}, "jammed: at 3 mm")
+    assert jammed["yaw_offset_deg"] == -25.0 and jammed["search"] == "spiral"
+
+
+def test_offline_never_turns_a_round_peg_and_widens_its_spiral_instead() -> None:
+    args = insert_args(OfflineVLM().complete(_labelled_insert_prompt(None, "black cylindrical peg", "round hole")))
+    last = {"status": "failed", "calls": [{"name": "insert", "args": args}], "error": "no_entry: none",
+            "measured": {"1.entry_found": False, "1.contact_below_entry_m": -0.0045}}
+    nxt = insert_args(OfflineVLM().complete(_labelled_insert_prompt(last, "black cylindrical peg", "round hole")))
+    assert nxt["yaw_offset_deg"] == 0.0 and nxt["search_radius"] > args["search_radius"]
+
+
+def test_a_long_part_is_not_swept_through_its_symmetry_its_axis_is_aligned_by_the_edge() -> None:
+    msgs = _labelled_insert_prompt(None, "navy rectangular bar", "rectangular slot")
+    payload = json.loads(msgs[1]["content"])
+    payload["S_local"]["held"]["sigma_xy_m"] = [0.03, 0.005]
+    last = {"status": "failed", "calls": [{"name": "insert", "args": insert_args(OfflineVLM().complete(msgs))}],
+            "error": "no_entry: none", "measured": {"1.entry_found": False, "1.contact_below_entry_m": -0.002}}
+    payload["D_t"] = {"last": last}
+    msgs[1]["content"] = json.dumps(payload)
+    assert insert_args(OfflineVLM().complete(msgs))["yaw_offset_deg"] == 0.0
+
+
+def test_the_yaw_sweep_spans_half_the_symmetry_turn() -> None:
+    assert yaw_sweep(60.0) == (0.0, 12.0, -12.0, 24.0, -24.0, 30.0, -30.0)
+    assert yaw_sweep(360.0) == (0.0, 72.0, -72.0, 144.0, -144.0, 180.0)
+    assert yaw_sweep(0.0) == (0.0,)
 
 
 def test_offline_moves_on_when_a_pose_is_unreachable() -> None:

@@ -119,3 +119,51 @@ def test_slot_search_sweeps_the_slot_length_only() -> None:
     assert np.abs(across).max() < 1e-12 and along.max() == pytest.approx(0.006) and along.min() == pytest.approx(-0.006)
     assert np.abs(np.diff(along)).max() <= ds + 1e-12  # one control step apart, so no opening is jumped over
     assert abs(along[len(along) // 4]) > 0.004  # out to one end first, then the other
+
+
+class _KeyedBorePlate(KinematicArmOnBorePlate):
+    """The bore takes the part only with the wrist turned within ``tol_rad`` of ``key_yaw_rad`` (a polygon or a key)."""
+
+    def __init__(self, *args: object, key_yaw_rad: float, tol_rad: float, **kw: object) -> None:
+        super().__init__(*args, **kw)  # type: ignore[arg-type]
+        self.key, self.tol = key_yaw_rad, tol_rad
+
+    def state(self):  # type: ignore[no-untyped-def]
+        st = super().state()
+        T = st.T_base_ee
+        yaw = np.arctan2(T[1, 0], T[0, 0])
+        off = (yaw - self.key + np.pi) % (2 * np.pi) - np.pi
+        if abs(off) > self.tol:  # turned off: it rests on the rim
+            p_tip = T[:3, 3] - [0.0, 0.0, self.tip]
+            fz = self.k * max(0.0, self.z0 - p_tip[2])
+            st = st.__class__(q=st.q, dq=st.dq, T_base_ee=T, wrench_ee=np.array([0, 0, fz, 0, 0, 0.0]),
+                              gripper=st.gripper, stamp_ns=st.stamp_ns)
+        return st
+
+
+def test_the_twist_search_turns_a_part_a_quarter_off_into_its_opening_and_reports_the_turn() -> None:
+    yaw0 = float(np.arctan2(T0[1, 0], T0[0, 0]))
+    robot = _KeyedBorePlate(KIN, Q0, TIP, np.array([0.5, 0.0, Z0]), Z0, 0.015, capture_m=0.001,
+                            key_yaw_rad=yaw0 - np.radians(25.0), tol_rad=np.radians(2.0))
+    servo = fine.CartesianServo(robot, KIN, Q0, T0[:3, :3], threading.Event(), 1e9)
+    m = fine.insert(servo, ControlConfig(), T0[:3, 3], np.array([0.0, 0.0, -1.0]), depth=0.012, max_force=15.0,
+                    search="twist", search_radius=0.0, expected_entry_tcp=np.array([0.5, 0.0, Z0 + TIP]),
+                    dt=0.001, twist_rad=np.radians(45.0))
+    assert m["entry_found"] and m["achieved_depth_m"] >= 0.012
+    assert abs(m["twist_yaw_deg"] + 25.0) < 3.0
+    # the spiral at the part's own turn finds nothing, however wide
+    robot = _KeyedBorePlate(KIN, Q0, TIP, np.array([0.5, 0.0, Z0]), Z0, 0.015, capture_m=0.001,
+                            key_yaw_rad=yaw0 - np.radians(25.0), tol_rad=np.radians(2.0))
+    servo = fine.CartesianServo(robot, KIN, Q0, T0[:3, :3], threading.Event(), 1e9)
+    with pytest.raises(ContactError) as info:
+        fine.insert(servo, ControlConfig(), T0[:3, 3], np.array([0.0, 0.0, -1.0]), depth=0.012, max_force=15.0,
+                    search="spiral", search_radius=0.002, expected_entry_tcp=np.array([0.5, 0.0, Z0 + TIP]),
+                    dt=0.001)
+    assert info.value.code == "no_entry"
+
+
+def test_twist_angles_go_out_to_the_limit_both_ways_nearest_first() -> None:
+    t = np.array(fine.twist_angles(0.5, 0.01))
+    assert t[0] == 0.0 and t.max() == pytest.approx(0.5) and t.min() == pytest.approx(-0.5)
+    assert np.abs(np.diff(t)).max() <= 0.01 + 1e-12 and np.argmax(t) < np.argmin(t)
+    assert fine.twist_angles(0.0, 0.01) == [0.0]
