@@ -33,6 +33,7 @@ from progvlm.common.errors import (
     SafetyRefusal,
     UnreachableError,
 )
+from progvlm.common.geometry import OPENINGS
 from progvlm.common.messages import SceneGraph
 from progvlm.edge.control import fine
 from progvlm.edge.control.calls import resolve
@@ -367,6 +368,7 @@ class Executor:
                 expected_entry_tcp=expected_entry_tcp, dt=self._dt,
                 line_dir=np.asarray(geo.entry.axis, dtype=float) if geo.entry is not None else None,
                 opening_depth_m=geo.opening_depth_m, twist_rad=math.radians(a.number("twist_deg")),
+                entry_measured=geo.entry is not None and geo.entry.kind in OPENINGS[:2],  # a bore or slot rim
             ))
         except ContactError as exc:
             self._withdraw(servo, into, exc)
@@ -376,11 +378,13 @@ class Executor:
         """After a failed insert, leave the part clear of the fixture, still held, for the cloud's next
         attempt: a part that went in comes out along the insertion axis by as far as it went (the next
         attempt's align moves sideways and turns the key, which a part still in the opening cannot do),
-        one that rests on the rim is lifted off it."""
+        one that rests on the rim is lifted off it (and out of an opening it touched inside)."""
         m = exc.measured
         engaged = m.get("entry_found") is True
         depth = float(m.get("achieved_depth_m", 0.0) or 0.0) if engaged else 0.0
-        distance = max(depth, 0.0) + WITHDRAW_CLEAR_M
+        # (a contact below the expected entry may have been inside an opening it was not told of)
+        below = float(m.get("contact_below_entry_m", 0.0) or 0.0)
+        distance = max(depth, below, 0.0) + WITHDRAW_CLEAR_M
         if exc.code in ("over_force", "collision") and not engaged:
             return  # pressed on something that is not the opening: the next call plans its own way off
         try:

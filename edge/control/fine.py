@@ -159,13 +159,17 @@ def search_offsets(kind: str, radius: float, pitch: float, ds: float,
 def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray, a: FloatArray, *,
            depth: float, max_force: float, search: str, search_radius: float, expected_entry_tcp: FloatArray,
            dt: float, line_dir: FloatArray | None = None,
-           opening_depth_m: float | None = None, twist_rad: float = 0.0) -> dict[str, float | bool]:
+           opening_depth_m: float | None = None, twist_rad: float = 0.0,
+           entry_measured: bool = True) -> dict[str, float | bool]:
     """Run the four phases from the current pose (TCP at ``p_tcp_start``); return measured data or raise.
     ``line_dir``: the slot's length direction (base frame), for the ``slot`` search. ``opening_depth_m``:
     the opening's rim-to-floor depth as perceived; a floor found (every back-off stops at one depth)
     within ``bottom_tol_m`` of it is the part seated on that floor, however deep ``depth`` asked for.
     ``twist``: the search turns the part about the insertion axis, out to ``twist_rad`` either way, while
-    it presses on the rim (a polygon or a key that is a turn off finds its opening as it comes round)."""
+    it presses on the rim (a polygon or a key that is a turn off finds its opening as it comes round).
+    ``entry_measured``: the expected entry is a perceived opening; when it is only the target's top, a
+    contact below it says nothing of having entered (the rim may be lower than the top read), so the
+    search runs from the contact."""
     g = config.fine
     a = np.asarray(a, dtype=float) / np.linalg.norm(a)
     u, v = _basis(a)
@@ -210,7 +214,7 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
     lateral0 = p_cmd.copy()
 
     # 2. search, unless the part is already past the entry
-    if below_entry > 3.0 * g.drop_m:
+    if below_entry > 3.0 * g.drop_m and entry_measured:
         meas["entry_found"] = True
         p_ref = expected_entry_tcp
     else:

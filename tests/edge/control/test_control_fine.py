@@ -167,3 +167,16 @@ def test_twist_angles_go_out_to_the_limit_both_ways_nearest_first() -> None:
     assert t[0] == 0.0 and t.max() == pytest.approx(0.5) and t.min() == pytest.approx(-0.5)
     assert np.abs(np.diff(t)).max() <= 0.01 + 1e-12 and np.argmax(t) < np.argmin(t)
     assert fine.twist_angles(0.0, 0.01) == [0.0]
+
+
+def test_a_contact_below_an_unmeasured_entry_is_searched_from_not_taken_for_entered() -> None:
+    """The entry read from the target's top (no opening perceived) may be above the rim: touching below it
+    is touching the rim as likely as having gone in, so it is no entry and no bottom until a drop says so."""
+    robot = KinematicArmOnBorePlate(KIN, Q0, TIP, np.array([0.5 + 0.004, 0.0, Z0 - 0.006]), Z0 - 0.006, 0.015)
+    servo = fine.CartesianServo(robot, KIN, Q0, T0[:3, :3], threading.Event(), 1e9)
+    with pytest.raises(ContactError) as info:  # the rim is 6 mm below the top read, the bore 4 mm aside
+        fine.insert(servo, ControlConfig(), T0[:3, 3], np.array([0.0, 0.0, -1.0]), depth=0.012, max_force=15.0,
+                    search="spiral", search_radius=0.002, expected_entry_tcp=np.array([0.5, 0.0, Z0 + TIP]),
+                    dt=0.001, entry_measured=False)
+    assert info.value.code == "no_entry" and info.value.measured["contact_below_entry_m"] > 0.004
+    assert info.value.measured["entry_found"] is False
