@@ -522,7 +522,8 @@ class OfflineVLM(VLM):
         for m in p.get("MSH_similar") or []:  # start from the newest similar success
             a = _args_of(m.get("calls") or [], "insert")
             if a and m.get("status") == "succeeded" and m.get("subtask") != sub.get("id"):
-                st.update({k: a[k] for k in st if k in a and k != "depth"})  # the depth is this target's own
+                # the depth, the search kind and its twist are this target's and this part's own
+                st.update({k: a[k] for k in st if k in a and k not in ("depth", "search", "twist_deg")})
         base_yaw = float(st["yaw_offset_deg"])
         prev = _args_of(last.get("calls") or [], "insert")
         if prev is not None:
@@ -574,7 +575,9 @@ class OfflineVLM(VLM):
         st["offset_y"] = round(_clamp(float(st["offset_y"]), -0.01, 0.01), 5)
         st["yaw_offset_deg"] = round(_clamp(float(st["yaw_offset_deg"]), -HALF_TURN_DEG, HALF_TURN_DEG), 2)
         st["search_radius"] = round(_clamp(float(st["search_radius"]), 0.0, 0.006), 5)
-        st["twist_deg"] = round(_clamp(float(st["twist_deg"]), 0.0, HALF_TURN_DEG), 1)
+        if twist_deg == 0.0 and st["search"] == "twist":  # (a keyway seen since: the edge turns the key)
+            st["search"] = "spiral"
+        st["twist_deg"] = round(_clamp(float(st["twist_deg"]), 0.0, HALF_TURN_DEG), 1) if st["search"] == "twist" else 0.0
         st["max_force"] = round(_clamp(float(st["max_force"]), 1.0, 40.0), 1)
         st["depth"] = round(_clamp(float(st["depth"]), 0.001, MAX_DEPTH_M), 4)
         align = {"target_id": tid, "standoff": 0.01, "offset_x": st["offset_x"], "offset_y": st["offset_y"],

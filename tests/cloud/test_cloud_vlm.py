@@ -172,6 +172,14 @@ def test_offline_twists_a_named_polygon_through_half_its_symmetry_after_a_try_wi
     assert after(third, no_entry)["search"] == "twist"
     jammed = after(second, {"1.entry_found": True, "1.twist_yaw_deg": -25.0, "1.jams": 1}, "jammed: at 3 mm")
     assert jammed["yaw_offset_deg"] == -25.0 and jammed["search"] == "spiral"
+    # a twist that seated one part is not the next part's first search: its shape is its own
+    msgs = _labelled_insert_prompt(None, "black cylindrical peg", "round hole")
+    payload = json.loads(msgs[1]["content"])
+    payload["MSH_similar"] = [{"subtask": "g0.insert", "status": "succeeded",
+                               "calls": [{"name": "insert", "args": dict(second, offset_x=0.001)}]}]
+    msgs[1]["content"] = json.dumps(payload)
+    carried = insert_args(OfflineVLM().complete(msgs))
+    assert (carried["search"], carried["twist_deg"], carried["offset_x"]) == ("spiral", 0.0, 0.001)
 
 
 def test_offline_never_turns_a_round_peg_and_widens_its_spiral_instead() -> None:
