@@ -41,7 +41,7 @@ def test_bounds_are_the_edge_limits_and_ids_the_subtask_ids() -> None:
     assert fine["grasp"]["properties"]["object_id"]["enum"] == [3]
     assert fine["insert"]["properties"]["target_id"]["enum"] == [7]
     assert coarse["look_at"]["properties"]["target_id"]["enum"] == [3, 7]
-    assert fine["insert"]["properties"]["search"]["enum"] == ["none", "spiral", "lateral", "slot"]
+    assert fine["insert"]["properties"]["search"]["enum"] == ["none", "spiral", "lateral", "slot", "twist"]
     assert fine["insert"]["required"] == ["target_id", "depth"]  # optional arguments stay optional
 
 
