@@ -522,8 +522,9 @@ class OfflineVLM(VLM):
         for m in p.get("MSH_similar") or []:  # start from the newest similar success
             a = _args_of(m.get("calls") or [], "insert")
             if a and m.get("status") == "succeeded" and m.get("subtask") != sub.get("id"):
-                # the depth, the search kind and its twist are this target's and this part's own
-                st.update({k: a[k] for k in st if k in a and k not in ("depth", "search", "twist_deg")})
+                # the depth is this target's own, a twist this part's (its shape); a slot search carries over
+                st.update({k: a[k] for k in st if k in a and k not in ("depth", "twist_deg")
+                           and not (k == "search" and a[k] == "twist")})
         base_yaw = float(st["yaw_offset_deg"])
         prev = _args_of(last.get("calls") or [], "insert")
         if prev is not None:
