@@ -33,6 +33,7 @@ from progvlm.common.errors import (
     SafetyRefusal,
     UnreachableError,
 )
+from progvlm.common.geometry import OPENINGS
 from progvlm.common.messages import SceneGraph
 from progvlm.edge.control import fine
 from progvlm.edge.control.calls import resolve
@@ -42,10 +43,15 @@ from progvlm.edge.control.kinematics import FloatArray, Fr3Kinematics, pose_erro
 from progvlm.edge.control.motion import Brake, JointTrajectory, plan_cartesian_line, plan_joint_trajectory
 from progvlm.edge.control.obstacles import via_poses
 from progvlm.edge.control.report import Measured, Progress, Report, failure
-from progvlm.edge.control.targets import Held, ObjectGeometry, Predicted, entry_point
+from progvlm.edge.control.targets import Held, ObjectGeometry, Predicted, entry_point, open_width
 from progvlm.edge.interfaces import Robot, RobotState
 
 log = logging.getLogger(__name__)
+
+WITHDRAW_CLEAR_M = 0.005
+"""How far above where it entered a part is left after a failed insert (a motion margin)."""
+WITHDRAW_SPEED_MPS = 0.02
+"""Speed of pulling a part out along the insertion axis (it is aligned with the opening it is in)."""
 
 
 class Executor:
@@ -310,12 +316,13 @@ class Executor:
         a = call
         T_pre, T_grasp, T_lift = poses
         width = a.number("width")
-        self.robot.gripper_move(min(0.08, max(width + 0.03, 0.04)) if width > 0 else 0.08)
+        self.robot.gripper_move(open_width(width))
         self.move_coarse(T_pre, 0.5, scene, exclude=geo)
         self.move_line(T_grasp, 0.3)
         ok = self.robot.gripper_grasp(width, a.number("force"), epsilon_m=self.config.grasp_width_tol_m if width
                                       else 0.04)
         g = self.robot.state().gripper
+        closed_m = g.width_m
         meas: Measured = {"finger_width_m": g.width_m, "grip_force_n": g.force_n}
         width_ok = abs(g.width_m - width) <= self.config.grasp_width_tol_m if width > 0 else 0.002 < g.width_m < 0.078
         if not (ok and width_ok and g.force_n >= self.config.min_grasp_force_n):
@@ -326,6 +333,17 @@ class Executor:
         assert after is not None and after.held is not None
         self.held = replace(after.held, width_m=g.width_m, T_base_tcp_grasp=self.robot.state().T_base_ee.copy())
         self.move_line(T_lift, 0.5)
+        # Verified again once lifted: a part held by an edge or pinned by a neighbour stays behind, and
+        # the fingers then close on nothing (or the force drops). Carrying on as if it were held would
+        # take an empty gripper to the target.
+        g = self.robot.state().gripper
+        meas["lifted_finger_width_m"] = g.width_m
+        if g.width_m < closed_m - self.config.grasp_width_tol_m / 2 or g.force_n < self.config.min_grasp_force_n:
+            self.held = None
+            self.robot.gripper_move(0.08)
+            raise ContactError(f"grasp lost on the lift: fingers at {g.width_m * 1e3:.1f} mm (closed at "
+                               f"{closed_m * 1e3:.1f} mm), force {g.force_n:.1f} N", "grasp_failed",
+                               dict(meas))
         return meas
 
     def _insert(self, call: ValidatedCall, poses: list[FloatArray], geo: ObjectGeometry | None) -> Measured:
@@ -349,13 +367,33 @@ class Executor:
                 max_force=a.number("max_force"), search=a.text("search"), search_radius=a.number("search_radius"),
                 expected_entry_tcp=expected_entry_tcp, dt=self._dt,
                 line_dir=np.asarray(geo.entry.axis, dtype=float) if geo.entry is not None else None,
+                opening_depth_m=geo.opening_depth_m, twist_rad=math.radians(a.number("twist_deg")),
+                entry_measured=geo.entry is not None and geo.entry.kind in OPENINGS[:2],  # a bore or slot rim
             ))
         except ContactError as exc:
-            if exc.code not in ("over_force", "collision"):
-                # Leave the part clear of the fixture, still held, for the cloud's next attempt.
-                fine.back_off(servo, into, 0.005, self._dt)
-                exc.measured["backed_off_m"] = 0.005
+            self._withdraw(servo, into, exc)
             raise
+
+    def _withdraw(self, servo: fine.CartesianServo, into: FloatArray, exc: ContactError) -> None:
+        """After a failed insert, leave the part clear of the fixture, still held, for the cloud's next
+        attempt: a part that went in comes out along the insertion axis by as far as it went (the next
+        attempt's align moves sideways and turns the key, which a part still in the opening cannot do),
+        one that rests on the rim is lifted off it (and out of an opening it touched inside)."""
+        m = exc.measured
+        engaged = m.get("entry_found") is True
+        depth = float(m.get("achieved_depth_m", 0.0) or 0.0) if engaged else 0.0
+        # (a contact below the expected entry may have been inside an opening it was not told of)
+        below = float(m.get("contact_below_entry_m", 0.0) or 0.0)
+        distance = max(depth, below, 0.0) + WITHDRAW_CLEAR_M
+        if exc.code in ("over_force", "collision") and not engaged:
+            return  # pressed on something that is not the opening: the next call plans its own way off
+        try:
+            fine.back_off(servo, into, distance, self._dt, speed_mps=WITHDRAW_SPEED_MPS if engaged else 0.01)
+        except ContactError as again:
+            log.warning("withdrawing the part after a failed insert: %s", again)
+            m["withdraw_error"] = str(again)[:120]
+            return
+        m["backed_off_m"] = distance
 
     def _fine_progress(self, st: RobotState) -> None:
         self._fb_count = getattr(self, "_fb_count", 0) + 1

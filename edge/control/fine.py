@@ -8,14 +8,18 @@ so the per-cycle cost is one Pinocchio Jacobian and a 6x6 solve.
 ``F_ax = -(f . a)`` the axial force the environment pushes back with:
 
 1. *guarded approach*: move along ``a`` until ``F_ax > contact_force_n``;
-2. *search* (spiral or lateral raster, pitch ``spiral_pitch_m``, radius ``search_radius``):
+2. *search* (spiral or lateral raster, pitch ``spiral_pitch_m``, radius ``search_radius``; or a
+   ``twist`` about the insertion axis, at ``twist_speed_rps``, for a part whose turn is off):
    hold ``search_force_n`` axially by admittance (``v_ax = k (F_target - F_ax)``) while the
    pattern moves sideways; a drop of ``drop_m`` below the contact height means the
    entry is found (the pattern pauses on any partial drop so the part can fall in);
 3. *compliant insertion*: advance along ``a`` while ``F_ax`` stays under ``max_force``,
    yielding sideways to lateral force (``v_lat = c f_lat``);
 4. *jam*: no depth progress for ``jam_time_s`` at the force limit backs off
-   ``jam_backoff_m`` and retries, up to ``max_jams`` times. A part that went in without
+   ``jam_backoff_m`` and retries, up to ``max_jams`` times; when every retry stopped within half a
+   back-off of the same depth, that depth is reported as ``floor_depth_m`` (the opening's floor,
+   when the commanded depth was only a bound on it); when it matches the opening's perceived depth
+   (rim to floor) the part is seated there (``on_floor``). A part that went in without
    touching the rim and stops where it first touched has reached the bottom
    (``bottomed``; its depth is then measured from the perceived entry, not from contact).
 
@@ -106,6 +110,22 @@ def _basis(a: FloatArray) -> tuple[FloatArray, FloatArray]:
     return u, np.cross(a, u)
 
 
+def _rot_about(a: FloatArray, angle: float) -> FloatArray:
+    """Rotation by ``angle`` about the unit axis ``a`` (Rodrigues)."""
+    out: FloatArray = pin.exp3(np.asarray(a, dtype=float) * angle)
+    return out
+
+
+def twist_angles(limit_rad: float, step_rad: float) -> list[float]:
+    """Turns of the ``twist`` search, ``step_rad`` apart: 0 -> +limit -> -limit -> 0, nearest first."""
+    if limit_rad <= 0.0:
+        return [0.0]
+    step = max(step_rad, 1e-6)
+    ts = np.concatenate([np.arange(0.0, limit_rad, step), np.arange(limit_rad, -limit_rad, -step),
+                         np.arange(-limit_rad, step / 2, step)])
+    return [float(t) for t in ts]
+
+
 def search_offsets(kind: str, radius: float, pitch: float, ds: float,
                    line_uv: tuple[float, float] = (1.0, 0.0)) -> list[tuple[float, float]]:
     """Lateral offsets of the search pattern, ``ds`` apart along the path (first at 0, 0).
@@ -138,15 +158,25 @@ def search_offsets(kind: str, radius: float, pitch: float, ds: float,
 
 def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray, a: FloatArray, *,
            depth: float, max_force: float, search: str, search_radius: float, expected_entry_tcp: FloatArray,
-           dt: float, line_dir: FloatArray | None = None) -> dict[str, float | bool]:
+           dt: float, line_dir: FloatArray | None = None,
+           opening_depth_m: float | None = None, twist_rad: float = 0.0,
+           entry_measured: bool = True) -> dict[str, float | bool]:
     """Run the four phases from the current pose (TCP at ``p_tcp_start``); return measured data or raise.
-    ``line_dir``: the slot's length direction (base frame), for the ``slot`` search."""
+    ``line_dir``: the slot's length direction (base frame), for the ``slot`` search. ``opening_depth_m``:
+    the opening's rim-to-floor depth as perceived; a floor found (every back-off stops at one depth)
+    within ``bottom_tol_m`` of it is the part seated on that floor, however deep ``depth`` asked for.
+    ``twist``: the search turns the part about the insertion axis, out to ``twist_rad`` either way, while
+    it presses on the rim (a polygon or a key that is a turn off finds its opening as it comes round).
+    ``entry_measured``: the expected entry is a perceived opening; when it is only the target's top, a
+    contact below it says nothing of having entered (the rim may be lower than the top read), so the
+    search runs from the contact."""
     g = config.fine
     a = np.asarray(a, dtype=float) / np.linalg.norm(a)
     u, v = _basis(a)
     meas: dict[str, float | bool] = {"entry_found": False, "jams": 0, "max_force_n": 0.0}
     p_cmd = np.asarray(p_tcp_start, dtype=float).copy()
-    t_budget = int(g.max_fine_s / dt)
+    # The budget is for contact, search and jams; travelling the depth itself comes on top of it.
+    t_budget = int((g.max_fine_s + depth / g.insert_speed_mps) / dt)
     cycles = 0
 
     def tick(p: FloatArray) -> tuple[RobotState, float, FloatArray]:
@@ -184,13 +214,17 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
     lateral0 = p_cmd.copy()
 
     # 2. search, unless the part is already past the entry
-    if below_entry > 3.0 * g.drop_m:
+    if below_entry > 3.0 * g.drop_m and entry_measured:
         meas["entry_found"] = True
         p_ref = expected_entry_tcp
     else:
         ld = np.asarray(line_dir, dtype=float) if line_dir is not None else u
         pattern = search_offsets(search, search_radius, g.spiral_pitch_m, g.search_speed_mps * dt,
                                  (float(ld @ u), float(ld @ v)))
+        turns = twist_angles(twist_rad, g.twist_speed_rps * dt) if search == "twist" else [0.0]
+        R0 = servo.R.copy()
+        if search == "twist":
+            pattern = [(0.0, 0.0)] * len(turns)
         k = 0
         t_search = paused = 0
         pause_max = int(0.3 / dt)
@@ -209,12 +243,16 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
                     raise ContactError(f"no entry within {search_radius * 1e3:.1f} mm ({search} search)",
                                        "no_entry", dict(meas))
             ox, oy = pattern[min(k, len(pattern) - 1)]
+            if search == "twist":
+                servo.R = _rot_about(a, turns[min(k, len(turns) - 1)]) @ R0
             v_ax = min(max(g.admittance_mps_per_n * (g.search_force_n - f_ax), -0.005), 0.01)
             p_ax = float((p_cmd - lateral0) @ a) + v_ax * dt
             p_cmd = lateral0 + ox * u + oy * v + p_ax * a
             st, f_ax, _ = tick(p_cmd)
             t_search += 1
         meas["search_time_s"] = t_search * dt
+        if search == "twist":  # the turn it entered at, as a yaw about base z (the cloud keeps it)
+            meas["twist_yaw_deg"] = math.degrees(float(a[2]) * turns[min(k, len(turns) - 1)])
     meas["entry_time_s"] = cycles * dt  # where the fine time splits into search and insertion
     off = st.T_base_ee[:3, 3] - p_contact
     off -= (off @ a) * a
@@ -223,6 +261,7 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
 
     # 3./4. compliant insertion with jam back-off
     best, since_best = 0.0, 0
+    stops: list[float] = []
     jam_cycles = int(g.jam_time_s / dt)
     direct = p_ref is expected_entry_tcp
     first_stop = float((st.T_base_ee[:3, 3] - p_ref) @ a)
@@ -244,9 +283,18 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
                 meas["bottomed"] = True
                 break
             meas["jams"] = int(meas["jams"]) + 1
-            if int(meas["jams"]) > g.max_jams:
+            stops.append(achieved)
+            if len(stops) > 1 and max(stops) - min(stops) <= g.jam_backoff_m / 2:
+                meas["floor_depth_m"] = max(stops)
+                if opening_depth_m is not None and abs(max(stops) - opening_depth_m) <= g.bottom_tol_m:
+                    meas["on_floor"] = True  # the floor perception measured: seated, not jammed
+                    break
+            else:
+                meas.pop("floor_depth_m", None)
+            if int(meas["jams"]) > g.max_jams or "floor_depth_m" in meas:
+                # (a floor found ends the try: every further back-off would stop on it again)
                 raise ContactError(f"jammed at {achieved * 1e3:.1f} mm of {depth * 1e3:.1f} mm after "
-                                   f"{g.max_jams} back-offs", "jammed", dict(meas))
+                                   f"{int(meas['jams']) - 1} back-offs", "jammed", dict(meas))
             p_back = p_cmd - a * g.jam_backoff_m
             for _ in range(int(0.15 / dt)):
                 p_cmd = p_cmd + (p_back - p_cmd) * 0.05
@@ -271,11 +319,11 @@ def insert(servo: CartesianServo, config: ControlConfig, p_tcp_start: FloatArray
     return meas
 
 
-def back_off(servo: CartesianServo, a: FloatArray, distance_m: float, dt: float) -> None:
+def back_off(servo: CartesianServo, a: FloatArray, distance_m: float, dt: float, speed_mps: float = 0.01) -> None:
     """Withdraw ``distance_m`` against the insertion direction ``a`` (after a failed fine primitive)."""
     st = servo.robot.state()
     p = st.T_base_ee[:3, 3].copy()
     goal = p - np.asarray(a, dtype=float) * distance_m
-    n = max(int(distance_m / 0.01 / dt), 1)  # at 10 mm/s
+    n = max(int(distance_m / speed_mps / dt), 1)
     for k in range(1, n + 1):
         servo.step(p + (goal - p) * (k / n))

@@ -65,6 +65,8 @@ class ObjectGeometry:
     """The bore or slot to insert into, when the object has one."""
     entry_base: geometry.Entry
     """Where an insertion into the object starts and its direction (:func:`geometry.entry_point`)."""
+    opening_depth_m: float | None = None
+    """Rim to floor of the opening, when perception measures both (a bore or slot and its throat)."""
 
     @property
     def top_z(self) -> float:
@@ -86,8 +88,14 @@ def object_geometry(obj: SceneObject, floor_z: float | None = None) -> ObjectGeo
     axes = geometry.horizontal_axes(obj)
     key = next((c.key_dir for c in obj.components if c.key_dir is not None), None)
     heading = None if key is None else math.atan2(float(key[1]), float(key[0]))
+    entry = geometry.opening(obj)
+    floor = next((c for c in obj.components if c.kind == "throat"), None)
+    depth = None
+    if entry is not None and entry.kind != "throat" and floor is not None:
+        d = float(entry.center[2]) - float(floor.center[2])
+        depth = d if d > 0.0 else None
     return ObjectGeometry(obj.id, box.center_base, box.half_extents_m, axes.minor_yaw_rad, axes.major_yaw_rad,
-                          axes.elongation, heading, geometry.opening(obj), geometry.entry_point(obj))
+                          axes.elongation, heading, entry, geometry.entry_point(obj), depth)
 
 
 def find_object(scene: SceneGraph, object_id: int) -> SceneObject:
@@ -141,7 +149,8 @@ def target_heading(geo: ObjectGeometry) -> tuple[float | None, float]:
     """The target's heading and its period: a key (2 pi) or a slot's axis (pi)."""
     if geo.heading is not None:
         return geo.heading, 2 * math.pi
-    if geo.entry is not None and geo.entry.kind in ("slot", "throat"):
+    if geo.entry is not None and geo.entry.kind in ("slot", "throat") and abs(float(geo.entry.axis[2])) < 0.5:
+        # (a slot's and its throat's axis is the slot's length; a bore's throat has the bore's axis, no heading)
         return math.atan2(float(geo.entry.axis[1]), float(geo.entry.axis[0])), math.pi
     return None, 2 * math.pi
 
@@ -179,6 +188,17 @@ def look_yaw(current_yaw: float, geo: ObjectGeometry, heading: float) -> float:
     if geo.elongation < ROUND_ELONGATION:
         return heading
     return grasp_yaw(current_yaw, geo, heading)
+
+
+MAX_OPEN_M = 0.08
+"""The Franka Hand's largest opening."""
+OPEN_MARGIN_M = 0.03
+"""How much wider than the part the fingers open before a grasp (and no narrower than 4 cm): a margin."""
+
+
+def open_width(width_m: float) -> float:
+    """How wide the fingers open over a part ``width_m`` wide (0: unknown, fully open)."""
+    return min(MAX_OPEN_M, max(width_m + OPEN_MARGIN_M, 0.04)) if width_m > 0 else MAX_OPEN_M
 
 
 def grasp_height(geo: ObjectGeometry) -> float:
