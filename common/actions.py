@@ -107,7 +107,7 @@ class FunctionSpec:
         raise KeyError(name)
 
     def signature(self) -> str:
-        """One line for prompts: ``insert(target_id:int, depth:float[0.001,0.05] m=...)``."""
+        """One line for prompts: ``insert(target_id:int, depth:float[0.001,0.15] m=...)``."""
         parts = []
         for a in self.args:
             rng = f"[{a.lo:g},{a.hi:g}]" if a.lo is not None and a.hi is not None else ""
@@ -184,19 +184,21 @@ FUNCTIONS: tuple[FunctionSpec, ...] = (
         (_TARGET, _f("standoff", "height of the held object's tip above the target's entry", "m", 0.002, 0.15, 0.02),
          _f("offset_x", "lateral correction x", "m", -0.01, 0.01, 0.0),
          _f("offset_y", "lateral correction y", "m", -0.01, 0.01, 0.0),
-         _f("yaw_offset_deg", "key yaw correction", "deg", -30.0, 30.0, 0.0)),
+         _f("yaw_offset_deg", "key yaw correction", "deg", -180.0, 180.0, 0.0)),
         modes=frozenset({"fine"}),
     ),
     FunctionSpec(
         "insert",
         "force-guarded insertion: approach until contact, search for the entry, insert compliantly, back off on jam",
-        (_TARGET, _f("depth", "insertion depth past the entry", "m", 0.001, 0.05),
+        (_TARGET, _f("depth", "insertion depth past the entry", "m", 0.001, 0.15),
          _f("max_force", "axial force limit", "N", 1.0, 40.0, 15.0),
-         ArgSpec("search", "str", "entry search pattern", choices=("none", "spiral", "lateral", "slot"), default="spiral"),
+         ArgSpec("search", "str", "entry search pattern", choices=("none", "spiral", "lateral", "slot", "twist"),
+                 default="spiral"),
          _f("search_radius", "largest search offset", "m", 0.0, 0.006, 0.002),
+         _f("twist_deg", "largest turn about the insertion axis of the twist search", "deg", 0.0, 180.0, 30.0),
          _f("offset_x", "lateral correction x", "m", -0.01, 0.01, 0.0),
          _f("offset_y", "lateral correction y", "m", -0.01, 0.01, 0.0),
-         _f("yaw_offset_deg", "key yaw correction", "deg", -30.0, 30.0, 0.0)),
+         _f("yaw_offset_deg", "key yaw correction", "deg", -180.0, 180.0, 0.0)),
         modes=frozenset({"fine"}),
     ),
     FunctionSpec("retreat", "move the gripper straight up", (_f("dz", "distance up", "m", 0.0, 0.3, 0.08), _SPEED)),

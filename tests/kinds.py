@@ -43,6 +43,7 @@ MODULES: dict[str, Kind] = {
     "cloud/test_cloud_node.py": "integration",
     "cloud/test_cloud_fleet.py": "integration",
     "cloud/test_cloud_fleet_netns.py": "integration",
+    "cloud/test_cloud_offline_depth.py": "unit",
     "cloud/test_cloud_fleet_processes.py": "integration",
     "cloud/test_fleet_share.py": "unit",
     "cloud/test_cloud_offline_keyed.py": "unit",
