@@ -281,6 +281,8 @@ def test_a_coarse_wrist_turn_that_changes_the_arms_posture_keeps_the_tool_up() -
         assert min(zs) >= T_start[2, 3] - ex.config.coarse_dip_tol_m, (min(zs), T_start[2, 3])
 
 
+# slow (about 14 s): a whole family scene's coarse path on MuJoCo
+@pytest.mark.slow
 def test_via_points_clear_the_real_top_of_a_post_not_its_box_top() -> None:
     """A post on a plate: its points reach the enclosing ellipsoid's pole, far above the box top that
     the prism rule gives. A tool passing near it must be lifted clearance above the real top."""

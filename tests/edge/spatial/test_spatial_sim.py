@@ -98,6 +98,9 @@ def test_near_zone_receptacle_bore_and_plug() -> None:
                 assert abs(float(bore.center[2] - floor.center[2]) - 0.015) <= 0.001
 
 
+# slow (about 17 s): 100 rendered frames; in the default run, test_spatial_pipeline.py keeps ids stable
+# while the camera moves
+@pytest.mark.slow
 def test_ids_stable_over_100_frames_with_the_arm_moving() -> None:
     robot, camera = make_sim("truss-assembly", 2)
     with robot, camera:
