@@ -69,6 +69,7 @@ def test_record_refuses_held_out_seeds_before_any_episode(tmp_path: Path) -> Non
     assert not list(tmp_path.iterdir())  # refused before the first episode
 
 
+@pytest.mark.slow  # about 12 s: a whole offline episode
 @pytest.mark.integration
 def test_without_prompts_the_bench_records_an_offline_episode_and_agrees_with_it(tmp_path: Path) -> None:
     """The default path: ``--seeds 0`` of connector docking, recorded by a whole offline episode

@@ -129,6 +129,7 @@ def test_a_sim_edge_process_never_loads_the_scoring_module(port: int) -> None:
     assert "progvlm.sim.scoring" not in loaded and "progvlm.sim.episode" not in loaded
 
 
+@pytest.mark.slow  # about 21 s: a second whole episode, across network namespaces
 @pytest.mark.netns
 def test_two_namespace_episode_matches_the_loopback_run(loopback, namespaces, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     """The sim+edge process in one namespace, the cloud and ``progvlm router`` in the other."""
